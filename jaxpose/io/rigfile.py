@@ -1,0 +1,140 @@
+"""``calibration.toml``: the camera rig in the layout aniposelib and anipose read and write.
+
+One table per camera, ``[cam_0]``, ``[cam_1]``, … (zero-padded once there are more than ten so
+they sort in camera order), each with ``name, size, matrix, distortions, rotation,
+translation``; a free-form ``[metadata]`` table.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from jaxpose.config import read_toml
+from jaxpose.errors import JaxposeError
+from jaxpose.geometry.camera import Camera, make_camera
+from jaxpose.io.atomic import write_text
+
+_CAMERA_KEYS = {"name", "size", "matrix", "distortions", "rotation", "translation"}
+# aniposelib writes these for fisheye cameras; a pinhole rig must not silently ignore them
+_OPTIONAL_KEYS = {"fisheye"}
+
+
+def _section_names(n: int) -> list[str]:
+    width = len(str(n - 1)) if n > 10 else 1
+    return [f"cam_{i:0{width}d}" for i in range(n)]
+
+
+def _array(value: Any, shape: tuple[int, ...], file: Path, key: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise JaxposeError(f"must be numbers of shape {list(shape)}, got {value!r}.",
+                           file=file, key=key) from None
+    if arr.shape != shape:
+        raise JaxposeError(f"must have shape {list(shape)}, got {list(arr.shape)}.",
+                           file=file, key=key)
+    if not np.all(np.isfinite(arr)):
+        raise JaxposeError("contains NaN or infinity.", file=file, key=key,
+                           fix="Re-run `jaxpose calibrate` or correct the value.")
+    return arr
+
+
+def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, Any]]:
+    """Parse the tables of a calibration.toml into a rig and its metadata."""
+    cam_keys = sorted((k for k in data if k.startswith("cam_")), key=lambda k: int(k[4:]))
+    others = [k for k in data if not k.startswith("cam_") and k != "metadata"]
+    if others:
+        raise JaxposeError(f"unknown table(s) {others}; expected [cam_N] and [metadata].", file=file)
+    if not cam_keys:
+        raise JaxposeError("no [cam_N] tables.", file=file, fix="Is this a calibration.toml?")
+    rvecs, tvecs, focals, centers, dists, names, sizes = [], [], [], [], [], [], []
+    for key in cam_keys:
+        table = data[key]
+        if not isinstance(table, dict):
+            raise JaxposeError("must be a table.", file=file, key=key)
+        missing = _CAMERA_KEYS - set(table)
+        if missing:
+            raise JaxposeError(f"missing key(s) {sorted(missing)}.", file=file, key=key)
+        unknown = set(table) - _CAMERA_KEYS - _OPTIONAL_KEYS
+        if unknown:
+            raise JaxposeError(f"unknown key(s) {sorted(unknown)}.", file=file, key=key)
+        if table.get("fisheye", False):
+            raise JaxposeError("fisheye cameras are not supported.", file=file, key=key)
+        k = _array(table["matrix"], (3, 3), file, f"{key}.matrix")
+        if abs(k[0, 1]) > 1e-9 or np.any(np.abs(k[2] - [0, 0, 1]) > 1e-9) or abs(k[1, 0]) > 1e-9:
+            raise JaxposeError("matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].",
+                               file=file, key=f"{key}.matrix")
+        if k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise JaxposeError("focal lengths must be positive.", file=file, key=f"{key}.matrix")
+        d = np.asarray(table["distortions"], dtype=float).ravel()
+        if d.size > 5 or d.size == 0:
+            raise JaxposeError(f"needs 1 to 5 distortion terms (k1 k2 p1 p2 k3), got {d.size}.",
+                               file=file, key=f"{key}.distortions")
+        d = _array(np.pad(d, (0, 5 - d.size)), (5,), file, f"{key}.distortions")
+        size = _array(table["size"], (2,), file, f"{key}.size")
+        rvecs.append(_array(table["rotation"], (3,), file, f"{key}.rotation"))
+        tvecs.append(_array(table["translation"], (3,), file, f"{key}.translation"))
+        focals.append([k[0, 0], k[1, 1]])
+        centers.append([k[0, 2], k[1, 2]])
+        dists.append(d)
+        names.append(str(table["name"]))
+        sizes.append((int(size[0]), int(size[1])))
+    if len(set(names)) != len(names):
+        raise JaxposeError(f"camera names repeat: {names}.", file=file)
+    rig = make_camera(rvecs, tvecs, focals, centers, dists, names=tuple(names), sizes=tuple(sizes))
+    return rig, dict(data.get("metadata", {}))
+
+
+def read_rig(path: str | Path) -> tuple[Camera, dict[str, Any]]:
+    """Read a calibration.toml. Returns the rig (cameras in file order) and its metadata."""
+    path = Path(path)
+    return rig_from_dict(read_toml(path), path)
+
+
+def rig_to_dict(rig: Camera, metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The TOML tables of a rig (floats kept exactly: TOML floats round-trip via repr)."""
+    n = rig.n_cams
+    names = rig.names or tuple(f"cam{i}" for i in range(n))
+    sizes = rig.sizes or tuple((0, 0) for _ in range(n))
+    out: dict[str, Any] = {}
+    for i, key in enumerate(_section_names(n)):
+        cam = rig[i] if rig.rvec.ndim == 2 else rig
+        fx, fy = (float(v) for v in np.asarray(cam.focal))
+        cx, cy = (float(v) for v in np.asarray(cam.center))
+        out[key] = {
+            "name": names[i],
+            "size": [int(sizes[i][0]), int(sizes[i][1])],
+            "matrix": [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]],
+            "distortions": [float(v) for v in np.asarray(cam.dist)],
+            "rotation": [float(v) for v in np.asarray(cam.rvec)],
+            "translation": [float(v) for v in np.asarray(cam.tvec)],
+        }
+    out["metadata"] = _plain(metadata or {})
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """Metadata to TOML-able values (numpy scalars/arrays to Python, NaN kept as nan)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, float) and math.isinf(value):
+        return str(value)
+    return value
+
+
+def write_rig(path: str | Path, rig: Camera, metadata: dict[str, Any] | None = None) -> Path:
+    """Write a calibration.toml atomically."""
+    return write_text(path, tomli_w.dumps(rig_to_dict(rig, metadata)))

@@ -1,0 +1,235 @@
+"""The session folder: ``session.toml`` and where each file of a recording lives.
+
+Layout (also in the README's data-set section)::
+
+    session/
+      session.toml  calibration/<camera>/NNNN.png  videos/<camera>.mp4 | videos/<camera>/NNNNNN.png
+      init.toml  keypoints/<camera>.csv  calibration.toml  truth/  runs/<run-name>/
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from jaxpose.config import parse_section, read_toml, unknown_key_error
+from jaxpose.errors import JaxposeError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    """``[recording]``: the cameras and frame rate."""
+
+    cameras: tuple[str, ...]
+    fps: float = 70.0
+    root_cameras: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """``[board]``: the calibration board."""
+
+    kind: Literal["chessboard", "charuco"] = "chessboard"
+    inner_corners: tuple[int, int] = (9, 6)
+    square_mm: float = 25.0
+    marker_mm: float | None = None
+    dictionary: str = "DICT_4X4_50"
+
+    @property
+    def n_corners(self) -> int:
+        return self.inner_corners[0] * self.inner_corners[1]
+
+
+@dataclass(frozen=True)
+class AnimalSpec:
+    """``[animal]``: the legs and joints to track."""
+
+    legs: tuple[str, ...] = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+    joints_per_leg: int = 5
+    reference_points: int = 2
+
+
+@dataclass(frozen=True)
+class KeypointsSpec:
+    """``[keypoints]``: which DeepLabCut/SLEAP body part is which joint (root→tip per leg)."""
+
+    parts: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    min_likelihood: float = 0.5
+
+
+@dataclass(frozen=True)
+class Session:
+    """A parsed session folder. Paths are derived, nothing is read beyond session.toml."""
+
+    root: Path
+    recording: RecordingSpec
+    board: BoardSpec
+    animal: AnimalSpec
+    silhouette: dict[str, Any] = field(default_factory=dict)
+    keypoints: KeypointsSpec | None = None
+    animal_given: bool = True
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return self.recording.cameras
+
+    @property
+    def n_cams(self) -> int:
+        return len(self.recording.cameras)
+
+    @property
+    def toml_path(self) -> Path:
+        return self.root / "session.toml"
+
+    @property
+    def calibration_toml(self) -> Path:
+        return self.root / "calibration.toml"
+
+    @property
+    def init_toml(self) -> Path:
+        return self.root / "init.toml"
+
+    @property
+    def truth_dir(self) -> Path:
+        return self.root / "truth"
+
+    def run_dir(self, name: str) -> Path:
+        return self.root / "runs" / name
+
+    def calibration_images(self, camera: str) -> list[Path]:
+        """Board images of one camera, sorted by name (a name = one instant)."""
+        folder = self.root / "calibration" / camera
+        if not folder.is_dir():
+            return []
+        return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+    def calibration_video(self, camera: str) -> Path | None:
+        for suffix in VIDEO_SUFFIXES:
+            p = self.root / "calibration" / f"{camera}{suffix}"
+            if p.is_file():
+                return p
+        return None
+
+    def video_source(self, camera: str) -> Path | None:
+        """``videos/<camera>.mp4`` (or another video suffix) or the ``videos/<camera>/`` folder."""
+        for suffix in VIDEO_SUFFIXES:
+            p = self.root / "videos" / f"{camera}{suffix}"
+            if p.is_file():
+                return p
+        folder = self.root / "videos" / camera
+        if folder.is_dir():
+            return folder
+        return None
+
+    def camera_index(self, camera: str) -> int:
+        try:
+            return self.recording.cameras.index(camera)
+        except ValueError:
+            raise JaxposeError(
+                f"camera '{camera}' is not in [recording] cameras {list(self.cameras)}.",
+                file=self.toml_path,
+            ) from None
+
+
+_SECTIONS = ("recording", "board", "animal", "silhouette", "keypoints")
+
+
+def parse_session(data: dict[str, Any], root: Path) -> Session:
+    """Build a Session from the parsed TOML of ``root/session.toml``."""
+    file = root / "session.toml"
+    for key in data:
+        if key not in _SECTIONS:
+            raise unknown_key_error(key, list(_SECTIONS), file, "")
+    if "recording" not in data:
+        raise JaxposeError("the [recording] table is missing.", file=file, key="recording",
+                           fix="Add [recording] with cameras = [...].")
+    recording = parse_section(RecordingSpec, data["recording"], file=file, section="recording")
+    if not recording.cameras:
+        raise JaxposeError("no cameras listed.", file=file, key="recording.cameras")
+    if len(set(recording.cameras)) != len(recording.cameras):
+        raise JaxposeError("a camera is listed twice.", file=file, key="recording.cameras")
+    for cam in recording.root_cameras:
+        if cam not in recording.cameras:
+            raise JaxposeError(
+                f"root camera '{cam}' is not one of the cameras {list(recording.cameras)}.",
+                file=file, key="recording.root_cameras",
+            )
+    board = parse_section(BoardSpec, data.get("board"), file=file, section="board")
+    if min(board.inner_corners) < 2 or board.square_mm <= 0:
+        raise JaxposeError(
+            f"inner_corners {list(board.inner_corners)} / square_mm {board.square_mm} make no board.",
+            file=file, key="board",
+        )
+    if board.kind == "charuco" and board.marker_mm is None:
+        raise JaxposeError("a charuco board needs marker_mm.", file=file, key="board.marker_mm")
+    animal = parse_section(AnimalSpec, data.get("animal"), file=file, section="animal")
+    if animal.joints_per_leg < 2:
+        raise JaxposeError("needs at least 2 joints per leg.", file=file, key="animal.joints_per_leg")
+    silhouette = data.get("silhouette", {})
+    if not isinstance(silhouette, dict):
+        raise JaxposeError("must be a table.", file=file, key="silhouette")
+    keypoints = None
+    if "keypoints" in data:
+        table = dict(data["keypoints"])
+        min_likelihood = table.pop("min_likelihood", 0.5)
+        for leg in table:
+            if leg not in animal.legs:
+                raise unknown_key_error(leg, list(animal.legs) + ["min_likelihood"], file, "keypoints")
+        parsed = parse_section(
+            KeypointsSpec, {"parts": table, "min_likelihood": min_likelihood},
+            file=file, section="keypoints",
+        )
+        for leg, parts in parsed.parts.items():
+            if len(parts) != animal.joints_per_leg:
+                raise JaxposeError(
+                    f"lists {len(parts)} body parts, expected joints_per_leg = {animal.joints_per_leg}.",
+                    file=file, key=f"keypoints.{leg}",
+                )
+        keypoints = parsed
+    return Session(root, recording, board, animal, dict(silhouette), keypoints, "animal" in data)
+
+
+def load_session(root: str | Path) -> Session:
+    """Read and validate ``root/session.toml``."""
+    root = Path(root)
+    if not root.is_dir():
+        raise JaxposeError("session folder not found.", file=root, fix="Check the path.")
+    file = root / "session.toml"
+    if not file.is_file():
+        raise JaxposeError(
+            "session.toml is missing.", file=file,
+            fix="Every session folder needs one; see the data-set layout in the README.",
+        )
+    return parse_session(read_toml(file), root)
+
+
+def session_to_dict(session: Session) -> dict[str, Any]:
+    """The TOML data of a Session (for writers such as the synthetic generator)."""
+    from jaxpose.config import to_dict
+
+    out: dict[str, Any] = {
+        "recording": to_dict(session.recording),
+        "board": to_dict(session.board),
+        "animal": to_dict(session.animal),
+    }
+    if session.silhouette:
+        out["silhouette"] = dict(session.silhouette)
+    if session.keypoints is not None:
+        out["keypoints"] = {**session.keypoints.parts, "min_likelihood": session.keypoints.min_likelihood}
+    return out
+
+
+__all__ = [
+    "AnimalSpec",
+    "BoardSpec",
+    "KeypointsSpec",
+    "RecordingSpec",
+    "Session",
+    "load_session",
+    "parse_session",
+    "session_to_dict",
+]

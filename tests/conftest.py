@@ -1,0 +1,34 @@
+"""Shared fixtures: float64 everywhere, one synthetic session built once per test run."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The real data sets shipped beside the repository."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"shared data not found at {SHARED_DATA}")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def synth_session(tmp_path_factory) -> Path:
+    """A small synthetic session (12 frames, seed 0), written once and shared read-only."""
+    from jaxpose.synth.writer import write_synthetic_session
+
+    out = tmp_path_factory.mktemp("synth") / "session"
+    return write_synthetic_session(out, frames=12, seed=0)
+
+
+os.environ.setdefault("JAXPOSE_TEST", "1")
