@@ -40,7 +40,9 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise JaxposeError(f"cannot be read ({e}).", file=path) from e
 
 
-def unknown_key_error(key: str, allowed: list[str], file: Path | None, section: str) -> JaxposeError:
+def unknown_key_error(
+    key: str, allowed: list[str], file: Path | None, section: str
+) -> JaxposeError:
     """The error for a key that a section does not have, with the closest allowed key."""
     where = f"{section}.{key}" if section else key
     close = difflib.get_close_matches(key, allowed, n=1)
@@ -96,7 +98,10 @@ def _convert(value: Any, tp: Any, file: Path | None, where: str) -> Any:
                 raise JaxposeError(
                     f"must have {len(args)} entries, got {len(value)}.", file=file, key=where
                 )
-            items = [_convert(v, a, file, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
+            items = [
+                _convert(v, a, file, f"{where}[{i}]")
+                for i, (v, a) in enumerate(zip(value, args, strict=True))
+            ]
         else:
             inner = args[0] if args else Any
             items = [_convert(v, inner, file, f"{where}[{i}]") for i, v in enumerate(value)]

@@ -26,7 +26,9 @@ def rodrigues(rvec: Float[Array, "3"]) -> Float[Array, "3 3"]:
     # safe norm: sqrt has an infinite derivative at 0, so feed it a dummy there
     theta = jnp.sqrt(jnp.where(small, 1.0, theta2))
     a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(theta) / theta)
-    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / jnp.where(small, 1.0, theta2))
+    b = jnp.where(
+        small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / jnp.where(small, 1.0, theta2)
+    )
     k = _skew(rvec)
     return jnp.eye(3, dtype=rvec.dtype) + a * k + b * (k @ k)
 
@@ -48,9 +50,24 @@ def matrix_to_quaternion(rot: Float[Array, "3 3"]) -> Float[Array, "4"]:
     candidates = jnp.array(
         [
             [1.0 + tr, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]],
-            [m[2, 1] - m[1, 2], 1.0 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0]],
-            [m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1.0 - m[0, 0] + m[1, 1] - m[2, 2], m[1, 2] + m[2, 1]],
-            [m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 1.0 - m[0, 0] - m[1, 1] + m[2, 2]],
+            [
+                m[2, 1] - m[1, 2],
+                1.0 + m[0, 0] - m[1, 1] - m[2, 2],
+                m[0, 1] + m[1, 0],
+                m[0, 2] + m[2, 0],
+            ],
+            [
+                m[0, 2] - m[2, 0],
+                m[0, 1] + m[1, 0],
+                1.0 - m[0, 0] + m[1, 1] - m[2, 2],
+                m[1, 2] + m[2, 1],
+            ],
+            [
+                m[1, 0] - m[0, 1],
+                m[0, 2] + m[2, 0],
+                m[1, 2] + m[2, 1],
+                1.0 - m[0, 0] - m[1, 1] + m[2, 2],
+            ],
         ]
     )
     i = jnp.argmax(jnp.array([tr, m[0, 0], m[1, 1], m[2, 2]]))
@@ -85,14 +102,19 @@ def quaternion_to_matrix(q: Float[Array, "4"]) -> Float[Array, "3 3"]:
 
 
 def compose(
-    rvec_a: Float[Array, "3"], tvec_a: Float[Array, "3"], rvec_b: Float[Array, "3"], tvec_b: Float[Array, "3"]
+    rvec_a: Float[Array, "3"],
+    tvec_a: Float[Array, "3"],
+    rvec_b: Float[Array, "3"],
+    tvec_b: Float[Array, "3"],
 ) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
     """Pose ``a ∘ b``: first apply ``b`` (X → R_b X + t_b), then ``a``."""
     ra, rb = rodrigues(rvec_a), rodrigues(rvec_b)
     return rotation_to_rvec(ra @ rb), ra @ tvec_b + tvec_a
 
 
-def invert(rvec: Float[Array, "3"], tvec: Float[Array, "3"]) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+def invert(
+    rvec: Float[Array, "3"], tvec: Float[Array, "3"]
+) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
     """Inverse of the pose X → R X + t."""
     r = rodrigues(rvec)
     return -rvec, -r.T @ tvec

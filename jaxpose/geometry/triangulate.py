@@ -12,7 +12,7 @@ from jaxpose.geometry.camera import Camera, project_rig, projection_matrix, undi
 def triangulate_dlt(
     proj: Float[Array, "cams 3 4"],
     points_2d: Float[Array, "cams 2"],
-    weights: Float[Array, "cams"],
+    weights: Float[Array, " cams"],
 ) -> Float[Array, "3"]:
     """One point from undistorted pixels and projection matrices ``K [R|t]``.
 
@@ -35,7 +35,7 @@ def triangulate_dlt(
 def triangulate(
     rig: Camera,
     points_2d: Float[Array, "cams *n 2"],
-    weights: Float[Array, "cams *n"] | None = None,
+    weights: Float[Array, " cams *n"] | None = None,
 ) -> Float[Array, "*n 3"]:
     """Triangulate points seen by a rig, batched over any number of points.
 
@@ -65,7 +65,7 @@ def triangulate(
 
 def reprojection_errors(
     rig: Camera, points_3d: Float[Array, "*n 3"], points_2d: Float[Array, "cams *n 2"]
-) -> Float[Array, "cams *n"]:
+) -> Float[Array, " cams *n"]:
     """Pixel distance between observations and the projection of 3D points (NaN if unseen)."""
     proj = project_rig(rig, points_3d)
     return jnp.linalg.norm(proj - points_2d, axis=-1)

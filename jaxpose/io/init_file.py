@@ -33,14 +33,19 @@ def _points(value, n: int, file: Path, key: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise JaxposeError(f"must be a list of [x, y] points, got {value!r}.", file=file, key=key) from None
+        raise JaxposeError(
+            f"must be a list of [x, y] points, got {value!r}.", file=file, key=key
+        ) from None
     if arr.shape != (n, 2):
         raise JaxposeError(
             f"must hold {n} points [x, y] (nan for unseen), got shape {list(arr.shape)}.",
-            file=file, key=key,
+            file=file,
+            key=key,
         )
     if np.any(np.isinf(arr)) or np.any(np.isnan(arr[:, 0]) != np.isnan(arr[:, 1])):
-        raise JaxposeError("each point must be two finite numbers or [nan, nan].", file=file, key=key)
+        raise JaxposeError(
+            "each point must be two finite numbers or [nan, nan].", file=file, key=key
+        )
     return arr
 
 
@@ -78,7 +83,9 @@ def parse_init(data: dict, session: Session, file: Path) -> InitClicks:
                 raise JaxposeError(
                     f"leg {leg} joint {j} is clicked in {len(views)} view(s) "
                     f"({', '.join(views) or 'none'}); at least two are needed to triangulate it.",
-                    file=file, key=leg, fix="Click it in another view (`jaxpose annotate`).",
+                    file=file,
+                    key=leg,
+                    fix="Click it in another view (`jaxpose annotate`).",
                 )
     ref_seen = np.all(np.isfinite(reference), axis=-1)
     for r in range(n_ref):
@@ -87,7 +94,9 @@ def parse_init(data: dict, session: Session, file: Path) -> InitClicks:
             raise JaxposeError(
                 f"reference point {r} is clicked in {len(views)} view(s) "
                 f"({', '.join(views) or 'none'}); at least two are needed.",
-                file=file, key="reference", fix="Click it in another view (`jaxpose annotate`).",
+                file=file,
+                key="reference",
+                fix="Click it in another view (`jaxpose annotate`).",
             )
     return InitClicks(frame, joints, reference)
 

@@ -33,14 +33,20 @@ def _array(value: Any, shape: tuple[int, ...], file: Path, key: str) -> np.ndarr
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise JaxposeError(f"must be numbers of shape {list(shape)}, got {value!r}.",
-                           file=file, key=key) from None
+        raise JaxposeError(
+            f"must be numbers of shape {list(shape)}, got {value!r}.", file=file, key=key
+        ) from None
     if arr.shape != shape:
-        raise JaxposeError(f"must have shape {list(shape)}, got {list(arr.shape)}.",
-                           file=file, key=key)
+        raise JaxposeError(
+            f"must have shape {list(shape)}, got {list(arr.shape)}.", file=file, key=key
+        )
     if not np.all(np.isfinite(arr)):
-        raise JaxposeError("contains NaN or infinity.", file=file, key=key,
-                           fix="Re-run `jaxpose calibrate` or correct the value.")
+        raise JaxposeError(
+            "contains NaN or infinity.",
+            file=file,
+            key=key,
+            fix="Re-run `jaxpose calibrate` or correct the value.",
+        )
     return arr
 
 
@@ -49,7 +55,9 @@ def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, A
     cam_keys = sorted((k for k in data if k.startswith("cam_")), key=lambda k: int(k[4:]))
     others = [k for k in data if not k.startswith("cam_") and k != "metadata"]
     if others:
-        raise JaxposeError(f"unknown table(s) {others}; expected [cam_N] and [metadata].", file=file)
+        raise JaxposeError(
+            f"unknown table(s) {others}; expected [cam_N] and [metadata].", file=file
+        )
     if not cam_keys:
         raise JaxposeError("no [cam_N] tables.", file=file, fix="Is this a calibration.toml?")
     rvecs, tvecs, focals, centers, dists, names, sizes = [], [], [], [], [], [], []
@@ -67,14 +75,20 @@ def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, A
             raise JaxposeError("fisheye cameras are not supported.", file=file, key=key)
         k = _array(table["matrix"], (3, 3), file, f"{key}.matrix")
         if abs(k[0, 1]) > 1e-9 or np.any(np.abs(k[2] - [0, 0, 1]) > 1e-9) or abs(k[1, 0]) > 1e-9:
-            raise JaxposeError("matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].",
-                               file=file, key=f"{key}.matrix")
+            raise JaxposeError(
+                "matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].",
+                file=file,
+                key=f"{key}.matrix",
+            )
         if k[0, 0] <= 0 or k[1, 1] <= 0:
             raise JaxposeError("focal lengths must be positive.", file=file, key=f"{key}.matrix")
         d = np.asarray(table["distortions"], dtype=float).ravel()
         if d.size > 5 or d.size == 0:
-            raise JaxposeError(f"needs 1 to 5 distortion terms (k1 k2 p1 p2 k3), got {d.size}.",
-                               file=file, key=f"{key}.distortions")
+            raise JaxposeError(
+                f"needs 1 to 5 distortion terms (k1 k2 p1 p2 k3), got {d.size}.",
+                file=file,
+                key=f"{key}.distortions",
+            )
         d = _array(np.pad(d, (0, 5 - d.size)), (5,), file, f"{key}.distortions")
         size = _array(table["size"], (2,), file, f"{key}.size")
         rvecs.append(_array(table["rotation"], (3,), file, f"{key}.rotation"))

@@ -145,8 +145,12 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
         if key not in _SECTIONS:
             raise unknown_key_error(key, list(_SECTIONS), file, "")
     if "recording" not in data:
-        raise JaxposeError("the [recording] table is missing.", file=file, key="recording",
-                           fix="Add [recording] with cameras = [...].")
+        raise JaxposeError(
+            "the [recording] table is missing.",
+            file=file,
+            key="recording",
+            fix="Add [recording] with cameras = [...].",
+        )
     recording = parse_section(RecordingSpec, data["recording"], file=file, section="recording")
     if not recording.cameras:
         raise JaxposeError("no cameras listed.", file=file, key="recording.cameras")
@@ -156,19 +160,23 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
         if cam not in recording.cameras:
             raise JaxposeError(
                 f"root camera '{cam}' is not one of the cameras {list(recording.cameras)}.",
-                file=file, key="recording.root_cameras",
+                file=file,
+                key="recording.root_cameras",
             )
     board = parse_section(BoardSpec, data.get("board"), file=file, section="board")
     if min(board.inner_corners) < 2 or board.square_mm <= 0:
         raise JaxposeError(
-            f"inner_corners {list(board.inner_corners)} / square_mm {board.square_mm} make no board.",
-            file=file, key="board",
+            f"inner_corners {list(board.inner_corners)} / square_mm {board.square_mm} is no board.",
+            file=file,
+            key="board",
         )
     if board.kind == "charuco" and board.marker_mm is None:
         raise JaxposeError("a charuco board needs marker_mm.", file=file, key="board.marker_mm")
     animal = parse_section(AnimalSpec, data.get("animal"), file=file, section="animal")
     if animal.joints_per_leg < 2:
-        raise JaxposeError("needs at least 2 joints per leg.", file=file, key="animal.joints_per_leg")
+        raise JaxposeError(
+            "needs at least 2 joints per leg.", file=file, key="animal.joints_per_leg"
+        )
     silhouette = data.get("silhouette", {})
     if not isinstance(silhouette, dict):
         raise JaxposeError("must be a table.", file=file, key="silhouette")
@@ -178,16 +186,21 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
         min_likelihood = table.pop("min_likelihood", 0.5)
         for leg in table:
             if leg not in animal.legs:
-                raise unknown_key_error(leg, list(animal.legs) + ["min_likelihood"], file, "keypoints")
+                raise unknown_key_error(
+                    leg, list(animal.legs) + ["min_likelihood"], file, "keypoints"
+                )
         parsed = parse_section(
-            KeypointsSpec, {"parts": table, "min_likelihood": min_likelihood},
-            file=file, section="keypoints",
+            KeypointsSpec,
+            {"parts": table, "min_likelihood": min_likelihood},
+            file=file,
+            section="keypoints",
         )
         for leg, parts in parsed.parts.items():
             if len(parts) != animal.joints_per_leg:
                 raise JaxposeError(
-                    f"lists {len(parts)} body parts, expected joints_per_leg = {animal.joints_per_leg}.",
-                    file=file, key=f"keypoints.{leg}",
+                    f"lists {len(parts)} body parts, expected {animal.joints_per_leg}.",
+                    file=file,
+                    key=f"keypoints.{leg}",
                 )
         keypoints = parsed
     return Session(root, recording, board, animal, dict(silhouette), keypoints, "animal" in data)
@@ -201,7 +214,8 @@ def load_session(root: str | Path) -> Session:
     file = root / "session.toml"
     if not file.is_file():
         raise JaxposeError(
-            "session.toml is missing.", file=file,
+            "session.toml is missing.",
+            file=file,
             fix="Every session folder needs one; see the data-set layout in the README.",
         )
     return parse_session(read_toml(file), root)
@@ -219,7 +233,10 @@ def session_to_dict(session: Session) -> dict[str, Any]:
     if session.silhouette:
         out["silhouette"] = dict(session.silhouette)
     if session.keypoints is not None:
-        out["keypoints"] = {**session.keypoints.parts, "min_likelihood": session.keypoints.min_likelihood}
+        out["keypoints"] = {
+            **session.keypoints.parts,
+            "min_likelihood": session.keypoints.min_likelihood,
+        }
     return out
 
 
