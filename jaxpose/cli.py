@@ -1,10 +1,21 @@
-"""The ``jaxpose`` command line. Every command is a thin shell over one library function."""
+"""The ``jaxpose`` command line. Every command is a thin shell over one library function.
+
+Exit codes: 0 success; 2 bad input (a :class:`~jaxpose.errors.JaxposeError`, or a session that
+``check`` finds unusable); 1 an unexpected error (a bug: the traceback is shown with
+``--debug`` or ``JAXPOSE_DEBUG=1``); 130 interrupted.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import json
+import os
 import sys
+import traceback
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Optional
+from typing import Any
 
 import typer
 
@@ -12,24 +23,133 @@ from jaxpose.errors import JaxposeError
 
 app = typer.Typer(
     name="jaxpose",
-    help="Multi-view 3D pose tracking of small articulated animals, differentiable, in JAX.",
+    help=(
+        "Multi-view 3D pose tracking of small articulated animals, differentiable, in JAX.\n\n"
+        "A typical session: jaxpose synth demo; jaxpose check demo; jaxpose calibrate demo; "
+        "jaxpose annotate demo; jaxpose track demo; jaxpose evaluate demo; jaxpose plot demo."
+    ),
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
 
+_state = {"debug": False, "command": ""}
 
-def _fail(error: JaxposeError) -> None:
-    typer.secho(f"error: {error.message}", err=True, fg=typer.colors.RED)
-    raise typer.Exit(code=2)
+
+def _debug() -> bool:
+    return _state["debug"] or os.environ.get("JAXPOSE_DEBUG", "") not in ("", "0")
+
+
+def _console(stderr: bool = False):
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)
+
+
+@app.callback()
+def _main(
+    debug: bool = typer.Option(
+        False, "--debug", help="Show the full traceback of unexpected errors (or JAXPOSE_DEBUG=1)."
+    ),
+) -> None:
+    """Multi-view 3D pose tracking of small articulated animals, differentiable, in JAX."""
+    _state["debug"] = debug
+
+
+@contextlib.contextmanager
+def _guard(command: str) -> Iterator[None]:
+    """Turn errors into one paragraph and an exit code (see the module docstring)."""
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except JaxposeError as e:
+        _console(stderr=True).print(f"[bold red]error:[/] {_escape(e.message)}")
+        if _debug():
+            traceback.print_exc()
+        raise typer.Exit(code=2) from None
+    except KeyboardInterrupt:
+        _console(stderr=True).print(
+            f"[yellow]interrupted:[/] `jaxpose {command}` stopped. Finished work is kept; "
+            "run the same command again to continue where it stopped."
+        )
+        raise typer.Exit(code=130) from None
+    except Exception as e:  # noqa: BLE001 - the last line of defence: one paragraph, exit 1
+        if _debug():
+            traceback.print_exc()
+            advice = "please report it with the traceback above."
+        else:
+            advice = (
+                "run it again with --debug (or JAXPOSE_DEBUG=1) to see the traceback, "
+                "and please report it."
+            )
+        _console(stderr=True).print(
+            f"[bold red]unexpected error[/] in `jaxpose {command}`: {type(e).__name__}: "
+            f"{_escape(_one_line(str(e)))}. This is most likely a bug in jaxpose, not a "
+            f"problem with your data: {advice}"
+        )
+        raise typer.Exit(code=1) from None
+
+
+def _escape(text: str) -> str:
+    from rich.markup import escape
+
+    return escape(text)
+
+
+def _one_line(text: str, limit: int = 300) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+@contextlib.contextmanager
+def _progress(label: str) -> Iterator[Any]:
+    """A rich progress bar; yields ``advance(done, total)`` for the library's callbacks."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    columns = (
+        f"[progress.description]{label}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=_console(stderr=True), transient=True) as bar:
+        task = bar.add_task(label, total=None)
+
+        def advance(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield advance
+
+
+def _table(title: str, columns: list[str], rows: list[list[Any]]) -> None:
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    for i, col in enumerate(columns):
+        table.add_column(col, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*(_fmt(v) for v in row))
+    _console().print(table)
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.3g}" if abs(value) >= 1000 or abs(value) < 0.01 else f"{value:.3f}"
+    return _escape(str(value))
+
+
+# -- commands -------------------------------------------------------------------------------
 
 
 @app.command()
 def synth(
     out: Path = typer.Argument(..., help="Folder to write the synthetic session into."),
-    frames: int = typer.Option(100, help="Number of video frames."),
+    frames: int = typer.Option(100, min=1, help="Number of video frames."),
     seed: int = typer.Option(0, help="Random seed."),
-    config: Optional[Path] = typer.Option(None, help="Generator config (TOML)."),
+    config: Path | None = typer.Option(None, help="Generator config (TOML)."),
 ) -> None:
     """Write a complete synthetic session with ground truth.
 
@@ -37,37 +157,92 @@ def synth(
     """
     from jaxpose.synth.writer import write_synthetic_session
 
-    try:
-        path = write_synthetic_session(out, frames=frames, seed=seed, config=config)
-    except JaxposeError as e:
-        _fail(e)
-    typer.echo(f"wrote synthetic session {path}")
+    with _guard("synth"):
+        with _console().status(f"writing a {frames}-frame synthetic session to {out} ..."):
+            path = write_synthetic_session(out, frames=frames, seed=seed, config=config)
+        _session_summary(Path(path), "synthetic session written")
+
+
+def _session_summary(path: Path, title: str) -> None:
+    from jaxpose.io.session import load_session
+
+    session = load_session(path)
+    rows = []
+    for cam in session.cameras:
+        source = session.video_source(cam)
+        n = "-"
+        if source is not None and source.is_dir():
+            n = sum(1 for _ in source.iterdir())
+        rows.append([cam, "" if source is None else source.relative_to(path).as_posix(), n])
+    _table(f"{title}: {path}", ["camera", "video", "frames"], rows)
 
 
 @app.command()
 def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
-    """Validate a session folder and list every problem.
+    """Validate a session folder and list every problem (exit 0 only when it is usable).
 
     Example: jaxpose check demo
     """
-    from jaxpose.io.check import check_session
+    from jaxpose.io.check import check_session, errors
 
-    try:
+    with _guard("check"):
         problems = check_session(session)
-    except JaxposeError as e:
-        _fail(e)
-    for p in problems:
-        typer.echo(str(p))
-    if problems:
-        typer.secho(f"{len(problems)} problem(s): {session} is not usable.", err=True, fg="red")
-        raise typer.Exit(code=1)
-    typer.echo(f"{session}: OK")
+        console = _console()
+        for p in problems:
+            style = "red" if p.severity == "error" else "yellow"
+            console.print(f"[{style}]{_escape(str(p))}[/]")
+        bad = errors(problems)
+        if bad:
+            _console(stderr=True).print(
+                f"[bold red]{len(bad)} problem(s):[/] {_escape(str(session))} is not usable; "
+                "fix the files named above and run `jaxpose check` again."
+            )
+            raise typer.Exit(code=2)
+        notes = f" ({len(problems)} warning(s))" if problems else ""
+        console.print(f"[green]{_escape(str(session))}: OK[/]{notes}")
+
+
+# what `jaxpose track` reads: board images and truth/ do not stop it
+_TRACK_AREAS = ("session", "videos", "rig", "init", "keypoints")
+
+
+def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, ...]) -> None:
+    """Check the session first, so that every problem is listed at once and nothing is written.
+
+    Errors in ``areas`` stop the command, as do warnings about the files in ``need`` (not made
+    yet); damaged frames are listed and the command goes on (those views are left out).
+    """
+    from jaxpose.io.check import blocking, check_session
+
+    problems = check_session(session)
+    bad = blocking(problems, areas) + [
+        dataclasses.replace(p, severity="error")
+        for p in problems
+        if p.severity == "warning" and p.file.name in need
+    ]
+    console = _console(stderr=True)
+    damaged = [p for p in problems if p.severity == "defect" and p.area in areas]
+    for p in damaged:
+        console.print(f"[yellow]{_escape(str(p))}[/]")
+    if bad:
+        for p in bad:
+            console.print(f"[red]{_escape(str(p))}[/]")
+        raise JaxposeError(
+            f"{len(bad)} problem(s) listed above; nothing was written.",
+            file=session,
+            fix="Fix them (`jaxpose check` lists them again) and rerun.",
+        )
+    if damaged:
+        console.print(
+            f"[yellow]{len(damaged)} damaged-frame problem(s): tracking goes on without "
+            "those views in those frames (they are flagged in the report).[/]"
+        )
 
 
 @app.command()
 def calibrate(
     session: Path = typer.Argument(..., help="Session folder with calibration/<camera>/ images."),
-    config: Optional[Path] = typer.Option(None, help="Experiment config with a [calibration] table."),
+    config: Path | None = typer.Option(None, help="Experiment config with a [calibration] table."),
 ) -> None:
     """Calibrate the rig from board images; writes SESSION/calibration.toml.
 
@@ -75,28 +250,100 @@ def calibrate(
     """
     from jaxpose.calib.pipeline import calibrate_session
 
-    try:
-        calibrate_session(session, config=config)
-    except JaxposeError as e:
-        _fail(e)
+    with _guard("calibrate"):
+        with _console().status("calibrating (board detection, then bundle adjustment) ..."):
+            result = calibrate_session(session, config=config)
+        _calibration_summary(Path(session), result)
+
+
+def _calibration_summary(session: Path, result: Any) -> None:
+    from jaxpose.io.rigfile import read_rig
+
+    path = session / "calibration.toml"
+    if not path.is_file():
+        return
+    rig, metadata = read_rig(path)
+    columns, per_camera = _per_camera_metadata(metadata, rig.names)
+    rows = [[cam] + [per_camera[c].get(cam) for c in columns] for cam in rig.names]
+    _table(f"calibration written: {path}", ["camera", *columns], rows)
+    scalars = {
+        k: v
+        for k, v in metadata.items()
+        if isinstance(v, (int, float)) and not isinstance(v, bool) or k == "reference_camera"
+    }
+    if scalars:
+        _console().print(", ".join(f"{k} = {_fmt(v)}" for k, v in scalars.items()))
+
+
+def _per_camera_metadata(metadata: dict, cameras: tuple[str, ...]):
+    """Metadata entries that hold one value per camera (a table keyed by camera, or a list)."""
+    columns: list[str] = []
+    values: dict[str, dict[str, Any]] = {}
+    for key, value in metadata.items():
+        if isinstance(value, dict) and set(value) & set(cameras):
+            flat = {c: v for c, v in value.items() if isinstance(v, (int, float, str))}
+            if flat:
+                columns.append(key)
+                values[key] = flat
+        elif (
+            isinstance(value, list)
+            and len(value) == len(cameras)
+            and all(isinstance(v, (int, float)) for v in value)
+        ):
+            columns.append(key)
+            values[key] = dict(zip(cameras, value, strict=True))
+    for cam in cameras:
+        table = metadata.get(cam)
+        if isinstance(table, dict):
+            for key, v in table.items():
+                if isinstance(v, (int, float, str)):
+                    if key not in values:
+                        columns.append(key)
+                        values[key] = {}
+                    values[key][cam] = v
+    return columns, values
 
 
 @app.command()
 def track(
     session: Path = typer.Argument(..., help="Session folder."),
-    config: Optional[Path] = typer.Option(None, help="Experiment config (TOML)."),
+    config: Path | None = typer.Option(None, help="Experiment config (TOML)."),
     run: str = typer.Option("default", help="Run name: output goes to SESSION/runs/RUN/."),
+    force: bool = typer.Option(
+        False, "--force", help="Start afresh even if RUN holds a run made with other settings."
+    ),
 ) -> None:
-    """Track every joint through the recording.
+    """Track every joint through the recording (resumes an interrupted run).
 
     Example: jaxpose track demo --run first
     """
     from jaxpose.track.pipeline import track_session
 
-    try:
-        track_session(session, config=config, run_name=run)
-    except JaxposeError as e:
-        _fail(e)
+    with _guard("track"):
+        _refuse_unusable(session, areas=_TRACK_AREAS, need=("init.toml", "calibration.toml"))
+        run_dir = track_session(session, config=config, run_name=run, force=force)
+        _track_summary(Path(run_dir))
+
+
+def _track_summary(run_dir: Path) -> None:
+    report_file = run_dir / "report.json"
+    if not report_file.is_file():
+        _console().print(f"run folder: {_escape(str(run_dir))}")
+        return
+    report = json.loads(report_file.read_text())
+    ms = report.get("ms_per_frame") or {}
+    convergence = report.get("convergence") or {}
+    rows = [["frames", report.get("n_frames")], ["frames lost", report.get("frames_lost")]]
+    for name, value in ms.items():
+        rows.append([f"ms/frame ({name})", value])
+    for name, c in convergence.items():
+        if isinstance(c, dict) and c.get("total"):
+            rows.append([f"solved legs ({name})", f"{c.get('solved')}/{c.get('total')}"])
+            rows.append([f"mean solver steps ({name})", c.get("mean_steps")])
+    if report.get("resumed"):
+        rows.append(["resumed after chunks", report.get("chunks_finished_before_this_call")])
+    rows.append(["flagged frames", len(report.get("flagged_frames") or [])])
+    _table(f"run written: {run_dir}", ["", "value"], rows)
 
 
 @app.command()
@@ -104,16 +351,14 @@ def evaluate(
     session: Path = typer.Argument(..., help="Session folder with truth/."),
     run: str = typer.Option("default", help="Run name."),
 ) -> None:
-    """Compare a run with the session's ground truth.
+    """Compare a run with the session's ground truth; writes the errors into its report.json.
 
     Example: jaxpose evaluate demo --run first
     """
     from jaxpose.experiment.evaluate import evaluate_run
 
-    try:
+    with _guard("evaluate"):
         evaluate_run(session, run)
-    except JaxposeError as e:
-        _fail(e)
 
 
 @app.command(name="run")
@@ -124,34 +369,60 @@ def run_cmd(config: Path = typer.Argument(..., help="Experiment config (TOML).")
     """
     from jaxpose.experiment.run import run_experiment
 
-    try:
-        run_experiment(config)
-    except JaxposeError as e:
-        _fail(e)
+    with _guard("run"):
+        if not config.is_file():
+            raise JaxposeError("config file not found.", file=config, fix="Check the path.")
+        out = run_experiment(config)
+        _track_summary(Path(out))
+        report = Path(out) / "report.md"
+        if report.is_file():
+            _console().print(f"report: {_escape(str(report))}")
 
 
 @app.command()
 def plot(
     session: Path = typer.Argument(..., help="Session folder."),
     run: str = typer.Option("default", help="Run name."),
+    overlays: bool = typer.Option(True, help="Also draw the reprojected skeletons (overlays/)."),
 ) -> None:
-    """Draw the figures and overlays of a run.
+    """Draw the figures (plots/) and overlays (overlays/) of a run, with gait figures.
 
     Example: jaxpose plot demo --run first
     """
     from jaxpose.report.plots import plot_run
 
-    try:
-        plot_run(session, run)
-    except JaxposeError as e:
-        _fail(e)
+    with _guard("plot"):
+        with _progress("drawing figures and overlays") as advance:
+            paths = plot_run(session, run, overlays=overlays, progress=advance)
+        _plot_summary(Path(session), run, paths)
+
+
+def _plot_summary(session: Path, run: str, paths: list[Path]) -> None:
+    gait_file = session / "runs" / run / "plots" / "gait.json"
+    if gait_file.is_file():
+        gait = json.loads(gait_file.read_text())
+        rows = [
+            [
+                leg,
+                g.get("steps"),
+                g.get("step_frequency_hz"),
+                g.get("stride_length_mm"),
+                g.get("duty_factor"),
+            ]
+            for leg, g in gait.get("legs", {}).items()
+        ]
+        _table(f"gait of {run}", ["leg", "steps", "step freq (Hz)", "stride (mm)", "duty"], rows)
+    folders = sorted({p.parent for p in paths})
+    _console().print(
+        f"wrote {len(paths)} file(s) in " + ", ".join(_escape(str(f)) for f in folders)
+    )
 
 
 @app.command()
 def annotate(
-    session: Path = typer.Argument(..., help="Session folder."),
+    session: Path = typer.Argument(..., help="Session folder (needs calibration.toml)."),
     port: int = typer.Option(0, help="Port on 127.0.0.1 (0 = any free port)."),
-    no_browser: bool = typer.Option(False, help="Do not open a browser."),
+    no_browser: bool = typer.Option(False, "--no-browser", help="Do not open a browser."),
 ) -> None:
     """Click the first frame's joints in a local web page; writes SESSION/init.toml.
 
@@ -159,10 +430,8 @@ def annotate(
     """
     from jaxpose.annotate.server import serve
 
-    try:
+    with _guard("annotate"):
         serve(session, port=port, open_browser=not no_browser)
-    except JaxposeError as e:
-        _fail(e)
 
 
 def main() -> None:  # pragma: no cover

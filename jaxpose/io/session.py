@@ -152,6 +152,10 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
             fix="Add [recording] with cameras = [...].",
         )
     recording = parse_section(RecordingSpec, data["recording"], file=file, section="recording")
+    if not recording.fps > 0:
+        raise JaxposeError(
+            f"must be a positive frame rate, got {recording.fps}.", file=file, key="recording.fps"
+        )
     if not recording.cameras:
         raise JaxposeError("no cameras listed.", file=file, key="recording.cameras")
     if len(set(recording.cameras)) != len(recording.cameras):

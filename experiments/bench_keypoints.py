@@ -1,0 +1,197 @@
+"""Keypoint triangulation: jaxpose's keypoint fit against aniposelib's ``triangulate_optim``.
+
+Both get the same synthetic 2D keypoints (truth joints of a synthetic walk projected through the
+true cameras, 0.5 px noise, 10% missing, 3% outliers of 20–60 px) and the true cameras.
+aniposelib runs with the anipose CLI defaults (n_deriv_smooth=3, scale_smooth=2, scale_length=2,
+reproj_error_threshold=5) and the leg links as length constraints; jaxpose fits frame after frame
+with the keypoint term (robust), link lengths and temporal smoothness. Prints errors against the
+truth (mm), wall times, and the speed ratio as the last line.
+
+    python experiments/bench_keypoints.py [--frames 100] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxpose  # noqa: F401  (float64)
+from jaxpose.fit import FitConfig, FrameFitter, make_frame_data, model_from_joints
+from jaxpose.fit.paper import triangulate_ls
+from jaxpose.geometry import project_rig
+
+
+def synthetic(n_frames: int, seed: int):
+    from jaxpose.synth.animal import simulate_walk
+    from jaxpose.synth.config import load_config
+    from jaxpose.synth.rig import make_rig
+
+    cfg = load_config()
+    rig = make_rig(cfg, seed)
+    truth = simulate_walk(n_frames, seed, cfg).joints  # frames, legs, J, 3
+    rng = np.random.default_rng(seed + 1)
+    uv = np.array(jax.jit(project_rig)(rig, jnp.asarray(truth)))  # cams, frames, legs, J, 2
+    uv += rng.normal(0.0, 0.5, uv.shape)
+    shape = uv.shape[:-1]
+    outlier = rng.random(shape) < 0.03
+    angle = rng.uniform(0, 2 * np.pi, shape)
+    radius = rng.uniform(20.0, 60.0, shape)
+    uv[outlier] += np.stack([np.cos(angle), np.sin(angle)], -1)[outlier] * radius[outlier, None]
+    uv[rng.random(shape) < 0.10] = np.nan
+    return rig, truth, uv
+
+
+_triangulate = jax.jit(triangulate_ls)
+_project = jax.jit(project_rig)
+
+
+def robust_triangulate(rig, uv, threshold=5.0):
+    """Linear triangulation, then again without the views that reproject worse than threshold."""
+    tri = _triangulate
+    pts = tri(rig, jnp.asarray(uv))
+    err = np.linalg.norm(np.asarray(_project(rig, pts)) - uv, axis=-1)
+    weights = np.where(np.isfinite(err) & (err < threshold), 1.0, 0.0)
+    again = np.asarray(tri(rig, jnp.asarray(uv), jnp.asarray(weights)))
+    return np.where(np.isfinite(again), again, np.asarray(pts))
+
+
+def run_jaxpose(rig, uv, legs, config: FitConfig):
+    """Sequential per-frame fit; returns joints (frames, legs, J, 3), fit seconds, compile s."""
+    n_cams, n_frames, n_legs, n_joints, _ = uv.shape
+    robust_triangulate(rig, uv.reshape(n_cams, -1, 2))  # compile
+    t0 = time.perf_counter()
+    init = robust_triangulate(rig, uv.reshape(n_cams, -1, 2)).reshape(n_frames, n_legs, n_joints, 3)
+    lengths = np.nanmedian(np.linalg.norm(np.diff(init, axis=2), axis=-1), axis=0)
+    rest = np.nanmedian(init, axis=0)
+    model = model_from_joints(rest, legs)
+    model = type(model)(jnp.asarray(lengths), model.rest_joints, model.rest_reference, legs)
+    fitter = FrameFitter(model, rig, config)
+    blank = np.zeros((n_cams, 2, 2), np.float32)
+    conf = np.where(np.all(np.isfinite(uv), axis=-1), 1.0, 0.0)
+    t_setup = time.perf_counter() - t0
+
+    def data_for(f, prev):
+        prev = np.where(np.isfinite(prev), prev, rest)
+        return make_frame_data(
+            prev,
+            skeleton_dt=blank,
+            roots=prev[:, 0],
+            keypoints_2d=uv[:, f],
+            keypoint_conf=conf[:, f],
+        )
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fitter.fit(data_for(0, init[0])).joints)  # compile
+    t_compile = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    out = np.zeros((n_frames, n_legs, n_joints, 3))
+    prev = init[0]
+    # the first frame twice: its prior is only the triangulation
+    prev = np.asarray(fitter.fit(data_for(0, prev)).joints)
+    for f in range(n_frames):
+        result = fitter.fit(data_for(f, prev))
+        prev = np.asarray(result.joints)
+        out[f] = prev
+    t_fit = time.perf_counter() - t0
+    print(f"  jaxpose: initial triangulation {t_setup:.2f} s, fits {t_fit:.2f} s")
+    return out, t_fit + t_setup, t_compile
+
+
+def run_anipose(rig, uv):
+    from aniposelib.cameras import Camera, CameraGroup
+
+    cams = []
+    for i in range(rig.n_cams):
+        c = rig[i]
+        k = np.array([[c.focal[0], 0, c.center[0]], [0, c.focal[1], c.center[1]], [0, 0, 1]])
+        cams.append(
+            Camera(
+                matrix=np.asarray(k),
+                dist=np.asarray(c.dist),
+                size=rig.sizes[i],
+                rvec=np.asarray(c.rvec),
+                tvec=np.asarray(c.tvec),
+                name=rig.names[i],
+            )
+        )
+    group = CameraGroup(cams)
+    n_cams, n_frames, n_legs, n_joints, _ = uv.shape
+    pts = uv.reshape(n_cams, n_frames, n_legs * n_joints, 2)
+    constraints = [
+        [leg * n_joints + j, leg * n_joints + j + 1]
+        for leg in range(n_legs)
+        for j in range(n_joints - 1)
+    ]
+    t0 = time.perf_counter()
+    out = group.triangulate_optim(
+        pts,
+        constraints=constraints,
+        n_deriv_smooth=3,
+        scale_smooth=2,
+        scale_length=2,
+        reproj_error_threshold=5,
+        verbose=False,
+    )
+    return out.reshape(n_frames, n_legs, n_joints, 3), time.perf_counter() - t0
+
+
+def errors(est, truth):
+    e = np.linalg.norm(est - truth, axis=-1).ravel()
+    e = e[np.isfinite(e)]
+    return e.mean(), np.median(e), np.percentile(e, 95)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--solver", default="gauss_newton")
+    args = parser.parse_args()
+    rig, truth, uv = synthetic(args.frames, args.seed)
+    legs = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+    config = FitConfig(
+        methods=("joint",),
+        solver=args.solver,
+        max_steps=8,
+        robust="cauchy",
+        robust_scale=2.0,
+        compilation_cache_dir="",
+        terms={
+            "skeleton": 0.0,
+            "silhouette": 0.0,
+            "tip": 0.0,
+            "root": 0.0,
+            "keypoints": 1.0,
+            "length": 10.0,
+            "smooth": 0.5,
+        },
+    )
+    ours, t_ours, t_compile = run_jaxpose(rig, uv, legs, config)
+    print(
+        f"frames {args.frames}, cameras {rig.n_cams}, joints {len(legs) * truth.shape[2]}, "
+        f"2D: 0.5 px noise, 10% missing, 3% outliers 20-60 px"
+    )
+    m, med, p95 = errors(ours, truth)
+    print(
+        f"jaxpose ({args.solver}): mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm, "
+        f"{t_ours:.2f} s ({t_ours / args.frames * 1e3:.2f} ms/frame; compile {t_compile:.1f} s)"
+    )
+    dlt = robust_triangulate(rig, uv.reshape(uv.shape[0], -1, 2)).reshape(truth.shape)
+    m, med, p95 = errors(dlt, truth)
+    print(f"robust DLT (init): mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm")
+    theirs, t_theirs = run_anipose(rig, uv)
+    m, med, p95 = errors(theirs, truth)
+    print(
+        f"aniposelib triangulate_optim: mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm, "
+        f"{t_theirs:.2f} s"
+    )
+    print(f"speed ratio (aniposelib / jaxpose): {t_theirs / t_ours:.1f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""The first-frame annotation web page (`jaxpose annotate`)."""

@@ -1,0 +1,114 @@
+"""Per-camera intrinsics with ``cv2.calibrateCamera`` (full K, the configured distortion terms)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from jaxpose.calib.config import DISTORTION_TERMS, CalibrationConfig
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """One camera's intrinsics and the board poses they imply.
+
+    Attributes:
+        matrix: ``(3, 3)`` K.
+        dist: ``(5,)`` k1 k2 p1 p2 k3.
+        rms: calibrateCamera's RMS (px) over the views it used.
+        views: instant indices of every view with enough corners.
+        rvecs, tvecs: ``(len(views), 3)`` board→camera poses of those views.
+        view_errors: ``(len(views),)`` RMS per view (px) under the final K and distortion.
+        used: ``(len(views),)`` the view took part in the final calibrateCamera.
+    """
+
+    matrix: np.ndarray
+    dist: np.ndarray
+    rms: float
+    views: np.ndarray
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    view_errors: np.ndarray
+    used: np.ndarray
+
+
+def calibration_flags(config: CalibrationConfig) -> int:
+    """calibrateCamera flags fixing the distortion terms the config leaves out."""
+    import cv2
+
+    flags = 0
+    fixed = {"k1": cv2.CALIB_FIX_K1, "k2": cv2.CALIB_FIX_K2, "k3": cv2.CALIB_FIX_K3}
+    for term, flag in fixed.items():
+        if term not in config.distortion:
+            flags |= flag
+    if "p1" not in config.distortion:
+        flags |= cv2.CALIB_ZERO_TANGENT_DIST
+    if config.fix_principal_point:
+        flags |= cv2.CALIB_FIX_PRINCIPAL_POINT
+    return flags
+
+
+def free_distortion_mask(config: CalibrationConfig) -> np.ndarray:
+    """``(5,)`` 1 where a distortion term is free."""
+    return np.array([t in config.distortion for t in DISTORTION_TERMS], dtype=float)
+
+
+def _calibrate(obj, img, size, flags):
+    import cv2
+
+    rms, k, d, rv, tv, _, _, per_view = cv2.calibrateCameraExtended(
+        obj, img, (int(size[0]), int(size[1])), np.eye(3), np.zeros(5), flags=flags
+    )
+    return rms, k, np.asarray(d, float).ravel()[:5], rv, tv, np.asarray(per_view).ravel()
+
+
+def calibrate_intrinsics(
+    corners: np.ndarray,
+    board_points: np.ndarray,
+    image_size: tuple[int, int],
+    config: CalibrationConfig | None = None,
+) -> Intrinsics:
+    """Calibrate one camera from its views.
+
+    Args:
+        corners: ``(instants, n_corners, 2)`` px, NaN where not detected.
+        board_points: ``(n_corners, 3)`` mm.
+        image_size: ``(width, height)``.
+        config: free distortion terms, principal point, view rejection factor.
+
+    Views whose RMS exceeds ``reject_view_factor`` times the median (and
+    ``reject_view_min_px``) are dropped and the calibration repeated once (they are usually
+    mis-detected corners).
+    """
+    config = config or CalibrationConfig()
+    ok = np.all(np.isfinite(corners), axis=-1)
+    views = np.nonzero(ok.sum(1) >= max(config.min_corners, 6))[0]
+    obj = [board_points[ok[v]].astype(np.float32) for v in views]
+    img = [corners[v][ok[v]].astype(np.float32).reshape(-1, 1, 2) for v in views]
+    flags = calibration_flags(config)
+    rms, k, d, rv, tv, per_view = _calibrate(obj, img, image_size, flags)
+    used = np.ones(len(views), bool)
+    if config.reject_view_factor > 0 and len(views) > 6:
+        keep = per_view <= max(
+            config.reject_view_factor * np.median(per_view), config.reject_view_min_px
+        )
+        if not np.all(keep) and keep.sum() >= 4:
+            used = keep
+            sub = np.nonzero(keep)[0]
+            rms, k, d, rv_k, tv_k, _ = _calibrate(
+                [obj[i] for i in sub], [img[i] for i in sub], image_size, flags
+            )
+    # every view's pose and error under the final intrinsics (dropped views stay candidates
+    # for the bundle adjustment, which judges them again)
+    import cv2
+
+    rvecs = np.zeros((len(views), 3))
+    tvecs = np.zeros((len(views), 3))
+    errors = np.zeros(len(views))
+    for i in range(len(views)):
+        _, r, t = cv2.solvePnP(obj[i], img[i], k, d)
+        rvecs[i], tvecs[i] = r.ravel(), t.ravel()
+        proj, _ = cv2.projectPoints(obj[i], r, t, k, d)
+        errors[i] = np.sqrt(np.mean(np.sum((proj - img[i]) ** 2, axis=-1)))
+    return Intrinsics(np.asarray(k, float), d, float(rms), views, rvecs, tvecs, errors, used)

@@ -1,0 +1,1 @@
+"""Experiments: evaluate runs against ground truth, run whole experiments from one config."""

@@ -1,0 +1,202 @@
+"""Compare a tracking run with the session's ground truth (``truth/``).
+
+The run's poses live in the world frame of the session's own calibration; the truth in that of
+``truth/calibration.toml``. The two frames are related by a similarity transform, estimated from
+the camera centres of the two rigs, which maps the run into the true frame before errors are
+measured.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxpose.errors import JaxposeError
+from jaxpose.geometry.align import Similarity, align_rig
+from jaxpose.io.atomic import write_text
+from jaxpose.io.rigfile import read_rig
+from jaxpose.io.session import load_session
+
+
+def apply_similarity(points: np.ndarray, sim: Similarity) -> np.ndarray:
+    """``s R X + t`` over the last axis (NaN stays NaN)."""
+    return sim.apply(np.asarray(points, float))
+
+
+def _stats(values: np.ndarray) -> dict[str, float]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return {
+            "mean": float("nan"),
+            "median": float("nan"),
+            "p95": float("nan"),
+            "max": float("nan"),
+            "n": 0,
+        }
+    return {
+        "mean": float(v.mean()),
+        "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+        "n": int(v.size),
+    }
+
+
+def error_summary(errors: np.ndarray, legs: tuple[str, ...]) -> dict[str, Any]:
+    """Mean, median, p95, max of joint errors (frames, legs, J) overall, per leg, per joint."""
+    out = _stats(errors)
+    out["per_leg"] = {leg: _stats(errors[:, i]) for i, leg in enumerate(legs)}
+    out["per_joint"] = {str(j): _stats(errors[:, :, j]) for j in range(errors.shape[2])}
+    out["frames_lost"] = int(np.sum(~np.all(np.isfinite(errors), axis=(1, 2))))
+    return out
+
+
+def joint_errors(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Euclidean distance per frame, leg and joint (NaN where either side is unknown)."""
+    n = min(len(pred), len(truth))
+    return np.linalg.norm(pred[:n] - truth[:n], axis=-1)
+
+
+def methods_in(poses: dict[str, np.ndarray]) -> list[str]:
+    """The methods of a poses.npz: every ``joints_<method>`` key, then ``joints`` as 'final'."""
+    names = [k[len("joints_") :] for k in poses if k.startswith("joints_")]
+    return names
+
+
+def alignment_to_truth(session_rig, true_rig) -> dict[str, Any]:
+    """Similarity from the session's rig frame to the true one (fitted on the camera centres),
+    with the cameras' residual errors."""
+    if session_rig.names and true_rig.names and session_rig.names != true_rig.names:
+        raise JaxposeError(
+            f"calibration.toml cameras {list(session_rig.names)} differ from truth/ cameras "
+            f"{list(true_rig.names)}.",
+            fix="Re-run `jaxpose calibrate` on this session.",
+        )
+    al = align_rig(session_rig, true_rig, with_scale=True, use_orientations=False)
+    names = session_rig.names or tuple(f"cam{i}" for i in range(session_rig.n_cams))
+    return {
+        "similarity": al.similarity,
+        "scale": float(al.similarity.scale),
+        "summary": al.summary(),
+        "center_error_mm": dict(zip(names, map(float, al.centre_errors_mm), strict=True)),
+        "rotation_error_deg": dict(zip(names, map(float, al.rotation_errors_deg), strict=True)),
+    }
+
+
+def evaluate_poses(
+    poses: dict[str, np.ndarray], truth_joints: np.ndarray, legs: tuple[str, ...], alignment: dict
+) -> dict[str, Any]:
+    """Error summaries of every method in a poses.npz mapping against the true joints."""
+    out: dict[str, Any] = {}
+    for method in methods_in(poses):
+        pred = apply_similarity(poses[f"joints_{method}"], alignment["similarity"])
+        out[method] = error_summary(joint_errors(pred, truth_joints), legs)
+    return out
+
+
+def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False) -> dict:
+    """Compare ``runs/RUN`` with ``truth/``; writes the errors into the run's report.json.
+
+    Returns:
+        The evaluation: per method mean/median/p95/max joint error (mm) overall, per leg and
+        per joint, frames lost; the alignment's camera-centre residuals; reprojection RMS.
+    """
+    session = load_session(session_dir)
+    run_dir = session.run_dir(run_name)
+    poses_file = run_dir / "poses.npz"
+    if not poses_file.is_file():
+        raise JaxposeError(
+            "the run has no poses.npz.",
+            file=run_dir,
+            fix=f"Run `jaxpose track {session.root} --run {run_name}` first.",
+        )
+    truth_file = session.truth_dir / "joints.npz"
+    true_rig_file = session.truth_dir / "calibration.toml"
+    for f in (truth_file, true_rig_file):
+        if not f.is_file():
+            raise JaxposeError(
+                "ground truth is missing.",
+                file=f,
+                fix="Only sessions with truth/ (e.g. synthetic ones) can be evaluated.",
+            )
+    if not session.calibration_toml.is_file():
+        raise JaxposeError(
+            "calibration.toml is missing.",
+            file=session.calibration_toml,
+            fix="Run `jaxpose calibrate` first.",
+        )
+    with np.load(poses_file, allow_pickle=False) as z:
+        poses = {k: z[k] for k in z.files}
+    with np.load(truth_file, allow_pickle=False) as z:
+        truth_joints = np.asarray(z["joints"], float)
+    if truth_joints.shape[1:] != poses["joints"].shape[1:]:
+        raise JaxposeError(
+            f"truth joints have shape {truth_joints.shape[1:]}, "
+            f"the run {poses['joints'].shape[1:]}.",
+            file=truth_file,
+        )
+    alignment = alignment_to_truth(
+        read_rig(session.calibration_toml)[0], read_rig(true_rig_file)[0]
+    )
+    methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
+    status = poses.get("status")
+    report_file = run_dir / "report.json"
+    report = json.loads(report_file.read_text()) if report_file.is_file() else {}
+    evaluation = {
+        "methods": methods,
+        "frames": int(len(truth_joints)),
+        "unsolved_legs": None if status is None else int(np.sum(status != 0)),
+        "alignment": {
+            "scale": alignment["scale"],
+            "summary": alignment["summary"],
+            "center_error_mm": alignment["center_error_mm"],
+            "rotation_error_deg": alignment["rotation_error_deg"],
+        },
+        "reprojection_rms_px": report.get("reprojection_rms_px"),
+        "ms_per_frame": report.get("ms_per_frame"),
+    }
+    report["evaluation"] = evaluation
+    write_text(report_file, json.dumps(_finite(report), indent=1))
+    if not quiet:
+        print_table(
+            evaluation, title=f"{session.root.name} / {run_name}: joint error vs truth (mm)"
+        )
+    return evaluation
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no NaN: write it as null."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, np.generic):
+        return _finite(value.item())
+    if isinstance(value, np.ndarray):
+        return _finite(value.tolist())
+    return value
+
+
+def print_table(evaluation: dict, title: str = "joint error vs truth (mm)") -> None:
+    """Print the per-method error table with rich."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("method", "mean", "median", "p95", "max", "frames lost", "ms/frame"):
+        table.add_column(col, justify="left" if col == "method" else "right")
+    ms = evaluation.get("ms_per_frame") or {}
+    for method, e in evaluation["methods"].items():
+        t = ms.get(method)
+        table.add_row(
+            method,
+            *(f"{e[k]:.3f}" if e[k] is not None else "-" for k in ("mean", "median", "p95", "max")),
+            str(e["frames_lost"]),
+            "-" if t is None else f"{t:.2f}",
+        )
+    Console().print(table)

@@ -1,0 +1,101 @@
+"""The experiment report: report.md tables from an evaluated run's report.json."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _f(v: Any, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def markdown_report(report: dict, title: str) -> str:
+    """Markdown of a run's report: methods against truth, per leg, per joint, reprojection."""
+    lines = [f"# {title}", ""]
+    exp = report.get("experiment", {})
+    if exp:
+        lines += [
+            f"Session `{exp.get('session_name', '')}`, {report.get('n_frames', '?')} frames "
+            f"tracked, calibration: {exp.get('calibration_source', '?')}.",
+            "",
+        ]
+    ev = report.get("evaluation")
+    ms = report.get("ms_per_frame") or {}
+    if ev:
+        methods = ev["methods"]
+        lines += ["## Joint error against truth (mm)", ""]
+        rows = []
+        for m, e in methods.items():
+            rows.append(
+                [
+                    m,
+                    _f(e["mean"]),
+                    _f(e["median"]),
+                    _f(e["p95"]),
+                    _f(e["max"]),
+                    str(e["frames_lost"]),
+                    _f(ms.get(m), 2),
+                ]
+            )
+        lines += _table(["method", "mean", "median", "p95", "max", "frames lost", "ms/frame"], rows)
+        legs = list(next(iter(methods.values()))["per_leg"]) if methods else []
+        lines += ["", "## Mean joint error per leg (mm)", ""]
+        lines += _table(
+            ["method", *legs],
+            [[m, *(_f(e["per_leg"][g]["mean"]) for g in legs)] for m, e in methods.items()],
+        )
+        joints = list(next(iter(methods.values()))["per_joint"]) if methods else []
+        lines += ["", "## Joint error per joint, root→tip (mean / p95, mm)", ""]
+        lines += _table(
+            ["method", *(f"joint {j}" for j in joints)],
+            [
+                [
+                    m,
+                    *(
+                        f"{_f(e['per_joint'][j]['mean'])} / {_f(e['per_joint'][j]['p95'])}"
+                        for j in joints
+                    ),
+                ]
+                for m, e in methods.items()
+            ],
+        )
+        al = ev.get("alignment") or {}
+        if al:
+            cams = list(al["center_error_mm"])
+            lines += ["", "## Calibration against truth (after similarity alignment)", ""]
+            lines += [f"Scale {al['scale']:.6f}.", ""]
+            lines += _table(
+                ["", *cams],
+                [
+                    ["centre error (mm)", *(_f(al["center_error_mm"][c]) for c in cams)],
+                    ["rotation error (deg)", *(_f(al["rotation_error_deg"][c], 4) for c in cams)],
+                ],
+            )
+    rms = report.get("reprojection_rms_px") or {}
+    if rms:
+        lines += ["", "## Reprojection RMS per camera (px)", ""]
+        cams = sorted({c for v in rms.values() for c in v})
+        lines += _table(["", *cams], [[k, *(_f(v.get(c)) for c in cams)] for k, v in rms.items()])
+    conv = report.get("convergence") or {}
+    if conv:
+        lines += ["", "## Convergence", ""]
+        lines += _table(
+            ["fit", "legs solved", "legs total", "mean steps", "max steps"],
+            [
+                [k, str(v["solved"]), str(v["total"]), _f(v["mean_steps"], 1), str(v["max_steps"])]
+                for k, v in conv.items()
+            ],
+        )
+    timings = report.get("timings_s") or {}
+    if timings:
+        lines += ["", "## Timings (s)", ""]
+        lines += _table(list(timings), [[_f(v, 2) for v in timings.values()]])
+    flagged = report.get("flagged_frames") or []
+    lines += ["", f"Frames flagged: {len(flagged)}."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,152 @@
+"""`jaxpose run CONFIG`: synthesize (if asked), calibrate, track, evaluate, report.
+
+Steps whose inputs have not changed are not redone: a synthetic session is kept when a stamp
+beside it (``.<session>.synth.json``) records the same generator settings, a board calibration
+when its stamp records the same calibration settings and the calibration.toml it wrote is still
+there; the tracking run resumes or is reused through its own manifest.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from jaxpose.config import to_dict
+from jaxpose.errors import JaxposeError
+from jaxpose.experiment.config import ExperimentConfig, load_experiment
+from jaxpose.experiment.report import markdown_report
+from jaxpose.io.atomic import write_text
+from jaxpose.track.output import json_ready, read_report, write_report
+from jaxpose.track.store import file_digest
+
+
+def _stamp_path(session: Path, what: str) -> Path:
+    return session.parent / f".{session.name}.{what}.json"
+
+
+def _read_stamp(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def ensure_synthetic(cfg: ExperimentConfig) -> bool:
+    """Write the synthetic session unless an identical one is already there. True if written."""
+    from jaxpose.synth.writer import write_synthetic_session
+
+    spec = cfg.experiment
+    session = spec.session
+    want = json_ready(
+        {
+            "frames": spec.frames,
+            "seed": spec.seed,
+            "config": None if spec.synth_config is None else file_digest(spec.synth_config),
+            "overrides": spec.synth_overrides,
+        }
+    )
+    stamp_file = _stamp_path(session, "synth")
+    if _read_stamp(stamp_file) == want and (session / "session.toml").is_file():
+        return False
+    stamp_file.unlink(missing_ok=True)
+    # the generator overwrites only folders it wrote itself (it refuses any other)
+    write_synthetic_session(
+        session,
+        frames=spec.frames,
+        seed=spec.seed,
+        config=spec.synth_config,
+        overrides=spec.synth_overrides or None,
+    )
+    write_text(stamp_file, json.dumps(want))
+    return True
+
+
+def ensure_calibration(cfg: ExperimentConfig) -> str:
+    """Provide SESSION/calibration.toml as the config asks; returns what was done."""
+    session = cfg.experiment.session
+    target = session / "calibration.toml"
+    source = cfg.experiment.calibration_source
+    if source == "existing":
+        if not target.is_file():
+            raise JaxposeError(
+                "calibration.toml is missing.",
+                file=target,
+                fix='Run `jaxpose calibrate` first, or set calibrate = "board".',
+            )
+        return "existing"
+    if source == "truth":
+        truth = session / "truth" / "calibration.toml"
+        if not truth.is_file():
+            raise JaxposeError(
+                "the session has no true calibration.",
+                file=truth,
+                key="experiment.calibrate",
+                fix='Use calibrate = "board" for recordings without truth/.',
+            )
+        if file_digest(target) != file_digest(truth):
+            write_text(target, truth.read_text())
+        return "truth"
+    stamp_file = _stamp_path(session, "calibration")
+    want = json_ready({"config": to_dict(cfg.calibration)})
+    stamp = _read_stamp(stamp_file)
+    if stamp and stamp.get("want") == want and stamp.get("digest") == file_digest(target):
+        return "board (reused)"
+    from jaxpose.calib.pipeline import calibrate_session
+
+    calibrate_session(session, config=cfg.calibration)
+    write_text(stamp_file, json.dumps({"want": want, "digest": file_digest(target)}))
+    return "board"
+
+
+def run_experiment(config_path: str | Path) -> Path:
+    """Run the experiment of one config file; returns the folder holding report.json/report.md."""
+    from jaxpose.experiment.evaluate import evaluate_run
+    from jaxpose.track.pipeline import track_session
+
+    cfg = load_experiment(config_path)
+    spec = cfg.experiment
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    synthesized = False
+    if spec.synth:
+        synthesized = ensure_synthetic(cfg)
+    elif not (spec.session / "session.toml").is_file():
+        raise JaxposeError(
+            "the session folder has no session.toml.",
+            file=spec.session,
+            key="experiment.session",
+            fix="Fix the path, or set synth = true to generate one.",
+        )
+    timings["synth"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    calibration = ensure_calibration(cfg)
+    timings["calibrate"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_dir = track_session(spec.session, cfg, run_name=spec.run, force=spec.force)
+    timings["track"] = time.perf_counter() - t0
+    if (spec.session / "truth" / "joints.npz").is_file():
+        t0 = time.perf_counter()
+        evaluate_run(spec.session, spec.run)
+        timings["evaluate"] = time.perf_counter() - t0
+    report = read_report(run_dir)
+    report["experiment"] = {
+        "name": spec.name,
+        "config": str(cfg.source),
+        "session": str(spec.session),
+        "session_name": spec.session.name,
+        "run": spec.run,
+        "synthesized": synthesized,
+        "calibration_source": calibration,
+        "methods": list(spec.methods),
+        "variants": [v.name for v in spec.variants],
+        "timings_s": timings,
+    }
+    write_report(run_dir, report)
+    out = spec.output or run_dir
+    md = markdown_report(report, title=f"Experiment {spec.name}")
+    write_text(run_dir / "report.md", md)
+    if out != run_dir:
+        write_report(out, report)
+        write_text(out / "report.md", md)
+    return out

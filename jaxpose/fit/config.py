@@ -1,0 +1,116 @@
+"""``[fit]``: which methods run, which loss terms with which weights, and the solver."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from jaxpose.config import parse_section, unknown_key_error
+from jaxpose.errors import JaxposeError
+
+METHODS = ("fabrik", "paper", "joint")
+
+DEFAULT_TERMS: dict[str, float] = {
+    "skeleton": 1.0,
+    "silhouette": 0.5,
+    "length": 10.0,
+    "tip": 5.0,
+    "root": 5.0,
+    "smooth": 0.1,
+    "keypoints": 0.0,
+    "angle_limits": 0.0,
+}
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Settings of the per-frame fit (the ``[fit]`` table of an experiment config).
+
+    Attributes:
+        methods: what to compute, in order: ``fabrik`` (tip-driven IK), ``paper`` (FABRIK plus
+            the skeleton-snapping correction), ``joint`` (least squares on the loss terms,
+            started from the last method before it).
+        terms: loss-term weights (``[fit.terms]``); missing names keep their default, 0 drops
+            a term. Names: see ``jaxpose.fit.terms.REGISTRY``.
+        robust: robust loss on the image and keypoint residuals.
+        robust_scale: where the robust loss starts to down-weight (px).
+        samples_per_link: points sampled inside each link for the skeleton term.
+        silhouette_samples_per_link: the same for the silhouette term (0 = joints only: it
+            is a guard against leaving the animal, and halving its points halves its cost).
+        interpolation: how the skeleton distance transform is read between pixel centres.
+        max_bend_deg: the largest bend between consecutive links (``angle_limits`` term and
+            the ``cone`` joint limit of FABRIK).
+        solver: ``gauss_newton`` (fixed-budget damped Gauss–Newton, the fast default) or
+            ``optimistix_lm`` (optimistix's Levenberg–Marquardt).
+        mode: ``per_leg`` (legs independent, roots anchored) or ``whole_body`` (all legs as one
+            problem with the roots held rigid to one another rather than anchored).
+        max_steps, rtol, atol: solver budget and convergence tolerances.
+        fabrik_tol, fabrik_max_iter, joint_limit: FABRIK's settings.
+        paper_iterations, paper_max_snap_px: the correction's rounds and the largest snap
+            (px) a view may make before it is ignored for that joint.
+        compilation_cache_dir: JAX's persistent compilation cache ("" = off).
+    """
+
+    methods: tuple[str, ...] = METHODS
+    terms: dict[str, float] = field(default_factory=dict)
+    robust: Literal["huber", "cauchy", "none"] = "huber"
+    robust_scale: float = 3.0
+    samples_per_link: int = 2
+    silhouette_samples_per_link: int = 0
+    interpolation: Literal["linearized", "bilinear"] = "linearized"
+    max_bend_deg: float = 150.0
+    solver: Literal["gauss_newton", "optimistix_lm"] = "gauss_newton"
+    mode: Literal["per_leg", "whole_body"] = "per_leg"
+    max_steps: int = 6
+    rtol: float = 1e-3
+    atol: float = 1e-4
+    fabrik_tol: float = 0.01
+    fabrik_max_iter: int = 30
+    joint_limit: Literal["none", "cone", "plane"] = "none"
+    paper_iterations: int = 3
+    paper_max_snap_px: float = 15.0
+    compilation_cache_dir: str = "~/.cache/jaxpose/jax"
+
+    def term_weights(self) -> dict[str, float]:
+        """Defaults updated by the configured weights."""
+        return {**DEFAULT_TERMS, **self.terms}
+
+    def __hash__(self) -> int:
+        return hash(
+            tuple((k, v) for k, v in vars(self).items() if k != "terms")
+            + tuple(sorted(self.terms.items()))
+        )
+
+
+def parse_fit_config(table: dict | None, *, file=None, section: str = "fit") -> FitConfig:
+    """Parse and check a ``[fit]`` table (unknown keys, term names and methods are errors)."""
+    config = parse_section(FitConfig, table, file=file, section=section)
+    from jaxpose.fit.terms import REGISTRY
+
+    for name, weight in config.terms.items():
+        if name not in REGISTRY:
+            raise unknown_key_error(name, list(REGISTRY), file, f"{section}.terms")
+        if weight < 0:
+            raise JaxposeError(
+                f"weight must be >= 0, got {weight}.", file=file, key=f"{section}.terms.{name}"
+            )
+    for m in config.methods:
+        if m not in METHODS:
+            raise JaxposeError(
+                f"unknown method '{m}'; choose from {', '.join(METHODS)}.",
+                file=file,
+                key=f"{section}.methods",
+            )
+    if not config.methods:
+        raise JaxposeError("lists no method.", file=file, key=f"{section}.methods")
+    if (
+        config.max_steps < 1
+        or min(config.samples_per_link, config.silhouette_samples_per_link) < 0
+        or config.paper_iterations < 0
+    ):
+        raise JaxposeError(
+            "max_steps must be >= 1, samples_per_link and paper_iterations >= 0.",
+            file=file,
+            key=section,
+        )
+    return config

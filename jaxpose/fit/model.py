@@ -1,0 +1,114 @@
+"""The animal model: legs as chains of rigid links, measured on the hand-clicked first frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from jaxpose.errors import JaxposeError
+from jaxpose.geometry.camera import Camera
+from jaxpose.geometry.triangulate import triangulate
+
+
+class AnimalModel(eqx.Module):
+    """Legs of ``J`` joints root→tip with fixed link lengths.
+
+    Attributes:
+        lengths: ``(legs, J - 1)`` link lengths (mm).
+        rest_joints: ``(legs, J, 3)`` the pose the model was measured on (the first frame).
+        rest_reference: ``(n_ref, 3)`` the body's reference points in that pose (may be empty).
+        legs: leg names in leg-axis order (static).
+    """
+
+    lengths: Float[Array, "legs links"]
+    rest_joints: Float[Array, "legs J 3"]
+    rest_reference: Float[Array, "n_ref 3"]
+    legs: tuple[str, ...] = eqx.field(static=True)
+
+    @property
+    def n_legs(self) -> int:
+        return len(self.legs)
+
+    @property
+    def n_joints(self) -> int:
+        return self.rest_joints.shape[1]
+
+    @property
+    def reach(self) -> Float[Array, " legs"]:
+        """Length of each leg stretched straight."""
+        return jnp.sum(self.lengths, axis=-1)
+
+
+def model_from_joints(joints, legs: tuple[str, ...], reference=None) -> AnimalModel:
+    """A model whose link lengths are those of the given pose ``(legs, J, 3)``."""
+    joints = jnp.asarray(joints, dtype=float)
+    if joints.ndim != 3 or joints.shape[0] != len(legs) or joints.shape[2] != 3:
+        raise ValueError(f"joints must be (legs={len(legs)}, J, 3), got {joints.shape}")
+    lengths = jnp.linalg.norm(jnp.diff(joints, axis=1), axis=-1)
+    ref = jnp.zeros((0, 3)) if reference is None else jnp.asarray(reference, dtype=float)
+    return AnimalModel(lengths, joints, ref, tuple(legs))
+
+
+def model_from_clicks(clicks, rig: Camera, legs: tuple[str, ...], file=None) -> AnimalModel:
+    """Triangulate an :class:`~jaxpose.io.init_file.InitClicks` and measure the links.
+
+    Args:
+        clicks: joints_2d ``(cams, legs, J, 2)`` and reference_2d ``(cams, n_ref, 2)``, NaN unseen.
+        rig: the calibrated cameras (order of the session's cameras).
+        legs: leg names.
+        file: the init file (for messages).
+
+    Raises:
+        JaxposeError: a joint that cannot be triangulated, or a link of zero length.
+    """
+    joints_2d = jnp.asarray(clicks.joints_2d, dtype=float)
+    if joints_2d.shape[0] != rig.n_cams:
+        raise JaxposeError(
+            f"has clicks for {joints_2d.shape[0]} cameras but the rig has {rig.n_cams}.",
+            file=file,
+            fix="Use the calibration.toml of this session.",
+        )
+    joints = np.asarray(jax.jit(triangulate)(rig, joints_2d))
+    ref_2d = np.asarray(clicks.reference_2d, dtype=float)
+    reference = None
+    if ref_2d.shape[1]:
+        reference = np.asarray(jax.jit(triangulate)(rig, jnp.asarray(ref_2d)))
+    bad = ~np.all(np.isfinite(joints), axis=-1)
+    if bad.any():
+        leg, j = np.argwhere(bad)[0]
+        raise JaxposeError(
+            f"leg {legs[leg]} joint {j} could not be triangulated.",
+            file=file,
+            key=legs[leg],
+            fix="Click it in at least two views (`jaxpose annotate`).",
+        )
+    lengths = np.linalg.norm(np.diff(joints, axis=1), axis=-1)
+    if np.any(lengths < 1e-6):
+        leg, j = np.argwhere(lengths < 1e-6)[0]
+        raise JaxposeError(
+            f"leg {legs[leg]} joints {j} and {j + 1} triangulate to the same point.",
+            file=file,
+            key=legs[leg],
+            fix="Re-click them (`jaxpose annotate`).",
+        )
+    return model_from_joints(joints, legs, reference)
+
+
+def load_model(session, rig: Camera, init_path: str | Path | None = None) -> AnimalModel:
+    """Read the session's init.toml and build the model from it."""
+    from jaxpose.io.init_file import read_init
+
+    path = Path(init_path) if init_path is not None else session.init_toml
+    if not path.is_file():
+        raise JaxposeError(
+            "init.toml is missing: tracking needs the first frame's joints.",
+            file=path,
+            fix="Click them with `jaxpose annotate SESSION`.",
+        )
+    clicks = read_init(path, session)
+    return model_from_clicks(clicks, rig, tuple(session.animal.legs), file=path)

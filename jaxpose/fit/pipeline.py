@@ -1,0 +1,190 @@
+"""`FrameFitter`: the per-frame fit that the tracking loop calls, jitted once for all frames.
+
+Per leg (vmapped over the legs): FABRIK from the previous pose to the tip target → the paper's
+skeleton-snapping correction → least squares on the configured loss terms. Which of these run
+is ``FitConfig.methods``; every method's joints come back, so runs can compare them.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from jaxpose.fit.config import FitConfig
+from jaxpose.fit.data import FrameData, LegContext, leg_axes, leg_contexts
+from jaxpose.fit.fabrik import JointLimit, fabrik, hinge_normal
+from jaxpose.fit.model import AnimalModel
+from jaxpose.fit.paper import paper_correct
+from jaxpose.fit.solve import SolveResult, enable_compilation_cache, least_squares
+from jaxpose.fit.terms import WeightedSum, build_loss
+from jaxpose.geometry.camera import Camera
+
+
+class FitResult(eqx.Module):
+    """The fit of one frame (or, from ``fit_batch``, of many: a leading frame axis).
+
+    Attributes:
+        joints: ``(legs, J, 3)`` mm, the last configured method's pose (the run's answer).
+        by_method: method name → ``(legs, J, 3)`` pose, for every configured method.
+        status: ``(legs,)`` int, 0 = solved (codes: ``jaxpose.fit.solve.STATUS_NAMES``); from
+            the least-squares solve, or 0 when no ``joint`` method ran.
+        steps: ``(legs,)`` solver steps (FABRIK iterations when no solve ran).
+        cost: ``(legs,)`` final ½|r|² of the loss (evaluated also when no solve ran).
+        fabrik_iterations: ``(legs,)`` iterations of the first FABRIK.
+    """
+
+    joints: Float[Array, "legs J 3"]
+    by_method: dict[str, Float[Array, "legs J 3"]]
+    status: Int[Array, " legs"]
+    steps: Int[Array, " legs"]
+    cost: Float[Array, " legs"]
+    fabrik_iterations: Int[Array, " legs"]
+
+
+def _limit(config: FitConfig, prev: Float[Array, "J 3"]) -> JointLimit:
+    if config.joint_limit == "cone":
+        return JointLimit("cone", jnp.deg2rad(config.max_bend_deg))
+    if config.joint_limit == "plane":
+        return JointLimit("plane", normal=hinge_normal(prev))
+    return JointLimit()
+
+
+def _solve(config: FitConfig, residuals, start, args) -> SolveResult:
+    return least_squares(
+        residuals,
+        start,
+        args,
+        solver=config.solver,
+        max_steps=config.max_steps,
+        rtol=config.rtol,
+        atol=config.atol,
+    )
+
+
+def fit_frame(
+    model: AnimalModel, rig: Camera, loss: WeightedSum, data: FrameData, config: FitConfig
+) -> FitResult:
+    """Fit one frame (pure; :class:`FrameFitter` jits it). See :class:`FrameFitter`."""
+    ctx = leg_contexts(data, rig, model.lengths)
+    nearest = data.skeleton_nearest
+    methods = config.methods
+
+    def per_leg(c: LegContext):
+        prev = c.prev_joints
+        # without a tip observation the tip keeps its place relative to the moving root
+        target = jnp.where(c.tip_weight > 0, c.tip, prev[-1] + (c.root - prev[0]))
+        limit = _limit(config, prev)
+        fab = fabrik(
+            prev,
+            c.lengths,
+            c.root,
+            target,
+            tol=config.fabrik_tol,
+            max_iter=config.fabrik_max_iter,
+            limit=limit,
+        )
+        out = {"fabrik": fab.joints}
+        start = fab.joints
+        if "paper" in methods:
+            start = paper_correct(
+                fab.joints,
+                c,
+                nearest,
+                iterations=config.paper_iterations,
+                max_snap_px=config.paper_max_snap_px,
+                fabrik_tol=config.fabrik_tol,
+                fabrik_max_iter=config.fabrik_max_iter,
+                limit=limit,
+            )
+            out["paper"] = start
+        return out, start, fab.iterations
+
+    poses, start, fab_it = jax.vmap(per_leg, in_axes=(leg_axes(),))(ctx)
+    n_legs = start.shape[0]
+    leg_cost = jax.vmap(lambda j, c: 0.5 * jnp.sum(loss(j, c) ** 2), in_axes=(0, leg_axes()))
+
+    if "joint" in methods and config.mode == "per_leg":
+        sol = jax.vmap(lambda j, c: _solve(config, loss, j, c), in_axes=(0, leg_axes()))(start, ctx)
+        poses["joint"] = sol.params
+        status, steps, cost = sol.status, sol.steps, sol.cost
+    elif "joint" in methods:
+        rest_roots = model.rest_joints[:, 0]
+        pairs = list(itertools.combinations(range(n_legs), 2))
+        ia = jnp.array([a for a, _ in pairs])
+        ib = jnp.array([b for _, b in pairs])
+        rest_d = jnp.linalg.norm(rest_roots[ia] - rest_roots[ib], axis=-1)
+        body_w = jnp.sqrt(config.term_weights().get("length", 1.0))
+
+        def whole(joints, c):
+            legs = jax.vmap(loss, in_axes=(0, leg_axes()))(joints, c).ravel()
+            roots = joints[:, 0]
+            d = jnp.linalg.norm(roots[ia] - roots[ib], axis=-1)
+            return jnp.concatenate([legs, body_w * (d - rest_d)])
+
+        sol = _solve(config, whole, start, ctx)
+        poses["joint"] = sol.params
+        status = jnp.full(n_legs, sol.status)
+        steps = jnp.full(n_legs, sol.steps)
+        cost = leg_cost(sol.params, ctx)
+    else:
+        status = jnp.zeros(n_legs, jnp.int32)
+        steps = fab_it.astype(jnp.int32)
+        cost = leg_cost(start, ctx)
+
+    by_method = {m: poses[m] for m in methods}
+    return FitResult(by_method[methods[-1]], by_method, status, steps, cost, fab_it)
+
+
+class FrameFitter:
+    """Fits frames of one session: FABRIK, the paper's correction, and the joint solve.
+
+    Build once per run and call :meth:`fit` once per frame; the first call compiles (a few
+    seconds, cached on disk in ``config.compilation_cache_dir`` for later processes), the
+    following ones reuse it as long as the FrameData shapes stay the same.
+
+    Args:
+        model: the animal (link lengths) from :func:`jaxpose.fit.model.load_model`.
+        rig: the calibrated cameras, in the session's camera order.
+        config: the ``[fit]`` settings.
+
+    Example::
+
+        fitter = FrameFitter(model, rig, FitConfig())
+        prev = model.rest_joints
+        for obs in observations:
+            result = fitter.fit(from_observations(obs, prev))
+            prev = result.joints
+    """
+
+    def __init__(self, model: AnimalModel, rig: Camera, config: FitConfig | None = None):
+        self.model = model
+        self.rig = rig
+        self.config = FitConfig() if config is None else config
+        self.loss = build_loss(self.config)
+        enable_compilation_cache(self.config.compilation_cache_dir)
+        cfg = self.config
+
+        def one(model, rig, loss, data):
+            return fit_frame(model, rig, loss, data, cfg)
+
+        def many(model, rig, loss, data):
+            return jax.vmap(one, in_axes=(None, None, None, 0))(model, rig, loss, data)
+
+        self._fit = eqx.filter_jit(one)
+        self._fit_batch = eqx.filter_jit(many)
+
+    def fit(self, data: FrameData) -> FitResult:
+        """Fit one frame. ``data.prev_joints`` is the start (the previous frame's result)."""
+        return self._fit(self.model, self.rig, self.loss, data)
+
+    def fit_batch(self, data: FrameData) -> FitResult:
+        """Fit independent frames at once: every FrameData field has a leading frame axis.
+
+        Each frame starts from its own ``prev_joints`` (e.g. a first pass's poses), so this is
+        for re-fitting or for frames whose starts are known, not for sequential tracking.
+        """
+        return self._fit_batch(self.model, self.rig, self.loss, data)

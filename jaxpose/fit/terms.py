@@ -1,0 +1,215 @@
+"""Loss terms: small final Modules with one signature, ``term(joints, ctx) -> residuals``.
+
+``joints`` is one leg's ``(J, 3)`` pose (mm), ``ctx`` its :class:`~jaxpose.fit.data.LegContext`.
+A term returns a flat residual vector whose squared sum is its cost; a :class:`WeightedSum`
+is itself a term. Adding a term = one class here plus one entry in :data:`REGISTRY`.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from jaxpose.fit.data import LegContext
+from jaxpose.fit.sampling import distance_at_points, project_points
+from jaxpose.geometry.camera import depth
+
+Residuals = Float[Array, " n"]
+
+
+class AbstractTerm(eqx.Module):
+    """A residual function of one leg's joints."""
+
+    @abc.abstractmethod
+    def __call__(self, joints: Float[Array, "J 3"], ctx: LegContext) -> Residuals:
+        """Residual vector (its squared sum is the term's cost)."""
+
+
+class Robust(eqx.Module):
+    """A robust loss as a reweighting of residuals, so the problem stays least squares.
+
+    A group of residuals ``r`` (a scalar, or a 2D keypoint error) of squared norm ``z`` becomes
+    ``r * sqrt(rho(z) / z)``, whose squared norm is ``rho(z)``: Huber
+    ``rho = z`` below ``scale^2``, ``2 scale sqrt(z) - scale^2`` above; Cauchy
+    ``rho = scale^2 log(1 + z / scale^2)``.
+    """
+
+    kind: str = eqx.field(static=True, default="none")
+    scale: float = eqx.field(static=True, default=3.0)
+
+    def __call__(self, r: Float[Array, "*n k"]) -> Float[Array, "*n k"]:
+        if self.kind == "none":
+            return r
+        s2 = self.scale**2
+        z = jnp.sum(r * r, axis=-1, keepdims=True)
+        # safe ratio: rho(z)/z -> 1 at z = 0, where the naive form is 0/0
+        zs = jnp.where(z > 1e-12, z, 1.0)
+        if self.kind == "huber":
+            ratio = jnp.where(z <= s2, 1.0, (2.0 * self.scale * jnp.sqrt(zs) - s2) / zs)
+        elif self.kind == "cauchy":
+            ratio = jnp.where(z > 1e-12, s2 * jnp.log1p(zs / s2) / zs, 1.0)
+        else:
+            raise ValueError(f"unknown robust loss {self.kind!r}")
+        return r * jnp.sqrt(ratio)
+
+
+def leg_points(joints: Float[Array, "J 3"], samples_per_link: int) -> Float[Array, "P 3"]:
+    """The joints plus ``samples_per_link`` evenly spaced points inside every link."""
+    if samples_per_link == 0:
+        return joints
+    t = jnp.arange(1, samples_per_link + 1, dtype=joints.dtype) / (samples_per_link + 1)
+    a, b = joints[:-1], joints[1:]
+    inner = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
+    return jnp.concatenate([joints, inner.reshape(-1, 3)], axis=0)
+
+
+def _image_residuals(dts, joints, ctx: LegContext, term) -> Residuals:
+    points = leg_points(joints, term.samples_per_link)
+    d = distance_at_points(ctx.rig, dts, points, term.interpolation)
+    front = jax.vmap(depth, in_axes=(0, None))(ctx.rig, points) > 0
+    weight = jnp.sqrt(jnp.maximum(ctx.view_weight, 0.0))[:, None] * front
+    # the points count as many as the joints, so samples_per_link does not change the weight
+    scale = jnp.sqrt(joints.shape[0] / points.shape[0])
+    return (term.robust(d[..., None])[..., 0] * weight * scale).ravel()
+
+
+class SkeletonTerm(AbstractTerm):
+    """Joints and link samples projected onto each view's skeleton distance transform (px).
+
+    ``interpolation``: ``"linearized"`` (sub-pixel exact on straight skeletons) or
+    ``"bilinear"``; see :mod:`jaxpose.fit.sampling`.
+    """
+
+    samples_per_link: int = eqx.field(static=True, default=3)
+    robust: Robust = Robust()
+    interpolation: str = eqx.field(static=True, default="linearized")
+
+    def __call__(self, joints, ctx):
+        return _image_residuals(ctx.skeleton_dt, joints, ctx, self)
+
+
+class SilhouetteTerm(AbstractTerm):
+    """Joints and link samples inside each view's silhouette (distance to it, px; 0 inside)."""
+
+    samples_per_link: int = eqx.field(static=True, default=3)
+    robust: Robust = Robust()
+    interpolation: str = eqx.field(static=True, default="bilinear")
+
+    def __call__(self, joints, ctx):
+        return _image_residuals(ctx.silhouette_dt, joints, ctx, self)
+
+
+def _safe_norm(v: Float[Array, "*n 3"]) -> Float[Array, "*n"]:
+    # safe norm: the gradient of |v| is NaN at v = 0
+    n2 = jnp.sum(v * v, axis=-1)
+    return jnp.where(n2 > 0, jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
+
+
+class LengthTerm(AbstractTerm):
+    """Link lengths against the model's (mm)."""
+
+    def __call__(self, joints, ctx):
+        return _safe_norm(joints[1:] - joints[:-1]) - ctx.lengths
+
+
+class TipTerm(AbstractTerm):
+    """The last joint on the tip target, scaled by the tip's weight (mm)."""
+
+    def __call__(self, joints, ctx):
+        return jnp.sqrt(jnp.maximum(ctx.tip_weight, 0.0)) * (joints[-1] - ctx.tip)
+
+
+class RootTerm(AbstractTerm):
+    """The first joint on the root (mm)."""
+
+    def __call__(self, joints, ctx):
+        return joints[0] - ctx.root
+
+
+class SmoothTerm(AbstractTerm):
+    """Temporal smoothness: every joint near the previous frame's (mm; NaN there = no prior)."""
+
+    def __call__(self, joints, ctx):
+        ok = jnp.all(jnp.isfinite(ctx.prev_joints), axis=-1, keepdims=True)
+        return jnp.where(ok, joints - jnp.where(ok, ctx.prev_joints, 0.0), 0.0).ravel()
+
+
+class KeypointTerm(AbstractTerm):
+    """Reprojection error of the joints against 2D detections, scaled by their confidence (px)."""
+
+    robust: Robust = Robust()
+
+    def __call__(self, joints, ctx):
+        uv = project_points(ctx.rig, joints)
+        kp = ctx.keypoints_2d
+        ok = jnp.all(jnp.isfinite(kp), axis=-1) & (ctx.keypoint_conf > 0)
+        diff = jnp.where(ok[..., None], uv - jnp.where(ok[..., None], kp, 0.0), 0.0)
+        view = jnp.maximum(ctx.view_weight, 0.0)[:, None]
+        w = jnp.sqrt(jnp.where(ok, ctx.keypoint_conf, 0.0) * view)
+        return (self.robust(diff) * w[..., None]).ravel()
+
+
+class AngleLimitTerm(AbstractTerm):
+    """Penalty on bends between consecutive links beyond ``max_bend_deg`` (cosine units)."""
+
+    max_bend_deg: float = eqx.field(static=True, default=150.0)
+
+    def __call__(self, joints, ctx):
+        d = joints[1:] - joints[:-1]
+        n = _safe_norm(d)
+        u = d / jnp.where(n > 0, n, 1.0)[:, None]
+        cos = jnp.sum(u[1:] * u[:-1], axis=-1)
+        return jnp.maximum(jnp.cos(jnp.deg2rad(self.max_bend_deg)) - cos, 0.0)
+
+
+class WeightedSum(AbstractTerm):
+    """Terms concatenated with their residuals scaled by ``sqrt(weight)``: cost = Σ w_i c_i."""
+
+    terms: tuple[AbstractTerm, ...]
+    weights: Float[Array, " n_terms"]
+    names: tuple[str, ...] = eqx.field(static=True, default=())
+
+    def __call__(self, joints, ctx):
+        return jnp.concatenate(
+            [jnp.sqrt(self.weights[i]) * t(joints, ctx) for i, t in enumerate(self.terms)]
+        )
+
+    def costs(self, joints, ctx) -> dict[str, Float[Array, ""]]:
+        """Each term's weighted cost (for reports)."""
+        name = self.names or tuple(type(t).__name__ for t in self.terms)
+        return {
+            n: self.weights[i] * jnp.sum(t(joints, ctx) ** 2)
+            for i, (n, t) in enumerate(zip(name, self.terms, strict=True))
+        }
+
+
+def _robust(config) -> Robust:
+    return Robust(config.robust, float(config.robust_scale))
+
+
+REGISTRY: dict[str, Callable[..., AbstractTerm]] = {
+    "skeleton": lambda c: SkeletonTerm(c.samples_per_link, _robust(c), c.interpolation),
+    "silhouette": lambda c: SilhouetteTerm(c.silhouette_samples_per_link, _robust(c)),
+    "length": lambda c: LengthTerm(),
+    "tip": lambda c: TipTerm(),
+    "root": lambda c: RootTerm(),
+    "smooth": lambda c: SmoothTerm(),
+    "keypoints": lambda c: KeypointTerm(_robust(c)),
+    "angle_limits": lambda c: AngleLimitTerm(float(c.max_bend_deg)),
+}
+"""Term name (as in ``[fit.terms]``) → constructor taking the FitConfig."""
+
+
+def build_loss(config) -> WeightedSum:
+    """The weighted sum of the configured terms (weight 0 = left out)."""
+    weights = config.term_weights()
+    names = tuple(n for n, w in weights.items() if w > 0)
+    if not names:
+        raise ValueError("every loss term has weight 0")
+    terms = tuple(REGISTRY[n](config) for n in names)
+    return WeightedSum(terms, jnp.array([weights[n] for n in names], dtype=float), names)

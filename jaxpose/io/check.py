@@ -1,0 +1,655 @@
+"""``jaxpose check``: validate a session folder against the data-set layout, listing every problem.
+
+Checks run independently and collect what they find rather than stopping at the first: the
+session.toml, board images per camera (same instants across cameras), the videos (present,
+readable first and last frames, equal frame counts, one image size per camera), init.toml,
+calibration.toml (cameras and sizes), truth/ and keypoints/. Nothing is written.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from jaxpose.errors import JaxposeError
+from jaxpose.io.session import IMAGE_SUFFIXES, Session, load_session
+
+Severity = Literal["error", "defect", "warning"]
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SIGNATURE = b"\xff\xd8\xff"
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a session folder.
+
+    Attributes:
+        file: the file or folder concerned.
+        key: the key, camera, leg or joint concerned (or None).
+        message: what is wrong and what is expected.
+        fix: what to do about it (or None).
+        severity: "error": the session cannot be used as it is; "defect": some frames are
+            damaged (tracking runs, degraded, on the views that have them); "warning": a step
+            still to do (no calibration.toml or init.toml yet).
+        area: what it concerns: "session", "videos", "board", "rig", "init", "truth" or
+            "keypoints" (commands heed only the areas they read).
+    """
+
+    file: Path
+    key: str | None
+    message: str
+    fix: str | None = None
+    severity: Severity = "error"
+    area: str = "session"
+
+    def __str__(self) -> str:
+        where = f"{self.file}" + (f" [{self.key}]" if self.key else "")
+        text = f"{where}: {self.message}"
+        if self.fix:
+            text += f" {self.fix}"
+        prefix = {"error": "", "defect": "damaged frames: ", "warning": "warning: "}[self.severity]
+        return prefix + " ".join(text.split())
+
+    @classmethod
+    def from_error(cls, error: JaxposeError, file: Path, area: str = "session") -> Problem:
+        path = error.file or file
+        fix = error.fix or (
+            f"Correct {'[' + error.key + ']' if error.key else 'it'} in {path.name} and run "
+            "`jaxpose check` again."
+        )
+        return cls(path, error.key, error.problem, fix, "error", area)
+
+
+@dataclass
+class _Report:
+    """What the checks found, plus facts later checks compare against."""
+
+    problems: list[Problem] = field(default_factory=list)
+    # camera -> (width, height) seen in its video frames / board images
+    video_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
+    board_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
+    frame_counts: dict[str, int] = field(default_factory=dict)
+    area: str = "session"
+
+    def add(
+        self,
+        file: Path,
+        key: str | None,
+        message: str,
+        fix: str | None = None,
+        severity: Severity = "error",
+    ) -> None:
+        self.problems.append(Problem(Path(file), key, message, fix, severity, self.area))
+
+    def guard(self, file: Path, fn: Callable[[], object]) -> object | None:
+        """Run ``fn``; a JaxposeError becomes a problem (and None is returned)."""
+        try:
+            return fn()
+        except JaxposeError as e:
+            self.problems.append(Problem.from_error(e, file, self.area))
+            return None
+
+
+def check_session(path: str | Path) -> list[Problem]:
+    """Validate a session folder; returns every problem found (empty = usable).
+
+    Problems of severity "warning" (no init.toml or calibration.toml yet) do not make the
+    session unusable for the command that produces them; :func:`errors` filters the rest.
+    """
+    root = Path(path)
+    report = _Report()
+    try:
+        session = load_session(root)
+    except JaxposeError as e:
+        return [Problem.from_error(e, root / "session.toml")]
+    if session.recording.fps <= 0:
+        report.add(
+            session.toml_path,
+            "recording.fps",
+            f"must be a frame rate > 0, got {session.recording.fps}.",
+            "Set the camera's fps.",
+        )
+    report.area = "videos"
+    _check_videos(session, report)
+    report.area = "board"
+    _check_board_images(session, report)
+    report.area = "rig"
+    rig_ok = _check_calibration(session, report)
+    report.area = "init"
+    _check_init(session, report, rig_ok)
+    report.area = "truth"
+    _check_truth(session, report)
+    report.area = "keypoints"
+    _check_keypoints(session, report)
+    return report.problems
+
+
+def errors(problems: list[Problem]) -> list[Problem]:
+    """The problems that make ``jaxpose check`` fail: errors and damaged frames."""
+    return [p for p in problems if p.severity in ("error", "defect")]
+
+
+def blocking(problems: list[Problem], areas: tuple[str, ...]) -> list[Problem]:
+    """The errors in ``areas`` (a command's inputs) that it cannot run with."""
+    return [p for p in problems if p.severity == "error" and p.area in areas]
+
+
+# -- images ---------------------------------------------------------------------------------
+
+
+def image_header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header without decoding; None if not recognised."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(32)
+            if head.startswith(_PNG_SIGNATURE) and len(head) >= 24 and head[12:16] == b"IHDR":
+                width, height = struct.unpack(">II", head[16:24])
+                return int(width), int(height)
+            if head.startswith(_JPEG_SIGNATURE):
+                return _jpeg_size(f)
+    except OSError:
+        return None
+    return None
+
+
+def _jpeg_size(f) -> tuple[int, int] | None:
+    f.seek(2)
+    while True:
+        marker = f.read(2)
+        if len(marker) < 2 or marker[0] != 0xFF:
+            return None
+        code = marker[1]
+        if code in (0xD8, 0x01) or 0xD0 <= code <= 0xD7:
+            continue
+        length_bytes = f.read(2)
+        if len(length_bytes) < 2:
+            return None
+        length = struct.unpack(">H", length_bytes)[0]
+        if code in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
+            data = f.read(5)
+            if len(data) < 5:
+                return None
+            height, width = struct.unpack(">HH", data[1:5])
+            return int(width), int(height)
+        f.seek(length - 2, 1)
+
+
+def _decode_size(path: Path) -> tuple[int, int] | None:
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None or image.size == 0:
+        return None
+    return int(image.shape[1]), int(image.shape[0])
+
+
+def _check_image_files(
+    files: list[Path], report: _Report, camera: str, what: str
+) -> tuple[int, int] | None:
+    """Header-check every file, decode the first and last; returns the camera's image size."""
+    sizes: dict[tuple[int, int], list[Path]] = {}
+    bad: list[Path] = []
+    for p in files:
+        size = image_header_size(p) if p.suffix.lower() in (".png", ".jpg", ".jpeg") else (0, 0)
+        if size is None or (size != (0, 0) and min(size) <= 0):
+            bad.append(p)
+        elif size != (0, 0):
+            sizes.setdefault(size, []).append(p)
+    for p in {files[0], files[-1]} - set(bad):
+        decoded = _decode_size(p)
+        if decoded is None:
+            bad.append(p)
+        else:
+            sizes.setdefault(decoded, [])
+            if p not in sizes[decoded]:
+                sizes[decoded].append(p)
+    for p in sorted(bad)[:5]:
+        report.add(
+            p,
+            camera,
+            f"this {what} image cannot be read (empty, truncated or no image).",
+            "Replace or re-export it.",
+            "defect",
+        )
+    if len(bad) > 5:
+        report.add(
+            files[0].parent,
+            camera,
+            f"{len(bad) - 5} more unreadable {what} images.",
+            "Replace or re-export them.",
+            "defect",
+        )
+    if len(sizes) > 1:
+        ranked = sorted(sizes.items(), key=lambda kv: -len(kv[1]))
+        main = ranked[0][0]
+        for size, paths in ranked[1:]:
+            report.add(
+                paths[0] if paths else files[0].parent,
+                camera,
+                f"image is {size[0]}x{size[1]} px but the other {what} images of "
+                f"this camera are {main[0]}x{main[1]} px.",
+                "All images of one camera must have one size.",
+                "defect",
+            )
+        return main
+    return next(iter(sizes)) if sizes else None
+
+
+# -- videos ---------------------------------------------------------------------------------
+
+
+def _frame_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def _check_frame_folder(folder: Path, camera: str, report: _Report) -> int | None:
+    files = _frame_files(folder)
+    if not files:
+        report.add(
+            folder,
+            camera,
+            "the frame folder holds no images (png or jpg).",
+            "Put one image per frame here, named 000000.png, 000001.png, ...",
+        )
+        return None
+    names = [p.stem for p in files]
+    not_numbers = [p for p, n in zip(files, names, strict=True) if not n.isdigit()]
+    if not_numbers:
+        report.add(
+            not_numbers[0],
+            camera,
+            f"frame images must be named by frame number (NNNNNN.png); "
+            f"{len(not_numbers)} file(s) are not, e.g. '{not_numbers[0].name}'.",
+            "Rename them.",
+        )
+    else:
+        numbers = sorted(int(n) for n in names)
+        expected = set(range(numbers[0], numbers[0] + len(numbers)))
+        if set(numbers) != expected or len(set(numbers)) != len(numbers):
+            missing = sorted(set(range(numbers[0], numbers[-1] + 1)) - set(numbers))
+            report.add(
+                folder,
+                camera,
+                f"frame numbers are not contiguous: missing {_few(missing)}.",
+                "Every frame must have an image; re-export the frames.",
+                "defect",
+            )
+    size = _check_image_files(files, report, camera, "frame")
+    if size is not None:
+        report.video_sizes[camera] = size
+    return len(files)
+
+
+def _check_video_file(
+    path: Path, camera: str, report: _Report, sizes: dict[str, tuple[int, int]]
+) -> int | None:
+    import cv2
+
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            report.add(
+                path,
+                camera,
+                "the video cannot be opened (truncated or not a video).",
+                "Re-export it (mp4, H.264 or mp4v), or give a folder of frame images.",
+            )
+            return None
+        count = int(round(capture.get(cv2.CAP_PROP_FRAME_COUNT)))
+        ok, first = capture.read()
+        if not ok or first is None:
+            report.add(
+                path, camera, "the video's first frame cannot be decoded.", "Re-export the video."
+            )
+            return None
+        sizes[camera] = (int(first.shape[1]), int(first.shape[0]))
+        if count <= 0:
+            report.add(path, camera, "the video reports no frame count.", "Re-export the video.")
+            return None
+        if count > 1:
+            capture.set(cv2.CAP_PROP_POS_FRAMES, count - 1)
+            ok, last = capture.read()
+            if not ok or last is None:
+                report.add(
+                    path,
+                    camera,
+                    f"the video claims {count} frames but its last frame cannot be decoded "
+                    "(truncated?).",
+                    "Re-export or re-copy the video.",
+                    "defect",
+                )
+        return count
+    finally:
+        capture.release()
+
+
+def _check_videos(session: Session, report: _Report) -> None:
+    videos = session.root / "videos"
+    if not videos.is_dir():
+        report.add(
+            videos,
+            None,
+            "the videos/ folder is missing.",
+            "Put videos/<camera>.mp4 or videos/<camera>/NNNNNN.png there for every camera.",
+        )
+        return
+    for cam in session.cameras:
+        source = session.video_source(cam)
+        if source is None:
+            others = sorted(p.name for p in videos.iterdir())
+            report.add(
+                videos,
+                cam,
+                f"no video for camera '{cam}': expected videos/{cam}.mp4 or videos/{cam}/ "
+                f"(found: {_few(others) or 'nothing'}).",
+                "Add it, or fix the camera name in session.toml [recording] cameras.",
+            )
+            continue
+        count = (
+            _check_frame_folder(source, cam, report)
+            if source.is_dir()
+            else _check_video_file(source, cam, report, report.video_sizes)
+        )
+        if count is not None:
+            report.frame_counts[cam] = count
+    counts = report.frame_counts
+    if len(set(counts.values())) > 1:
+        listing = ", ".join(f"{c}: {n}" for c, n in counts.items())
+        report.add(
+            videos,
+            None,
+            f"cameras have different frame counts ({listing}); the videos must be "
+            "frame-synchronized.",
+            "Trim them to the same frames.",
+            "defect",
+        )
+
+
+# -- calibration images ---------------------------------------------------------------------
+
+
+def _check_board_images(session: Session, report: _Report) -> None:
+    folder = session.root / "calibration"
+    has_rig = session.calibration_toml.is_file()
+    if not folder.is_dir():
+        if not has_rig:
+            report.add(
+                folder,
+                None,
+                "neither calibration/ (board images) nor calibration.toml is present.",
+                "Add board images per camera (calibration/<camera>/NNNN.png) or a "
+                "calibration.toml.",
+            )
+        return
+    instants: dict[str, set[str]] = {}
+    for cam in session.cameras:
+        images = session.calibration_images(cam)
+        video = session.calibration_video(cam)
+        if images:
+            instants[cam] = {p.stem for p in images}
+            size = _check_image_files(images, report, cam, "board")
+            if size is not None:
+                report.board_sizes[cam] = size
+        elif video is not None:
+            _check_video_file(video, cam, report, report.board_sizes)
+        else:
+            present = sorted(p.name for p in folder.iterdir())
+            report.add(
+                folder,
+                cam,
+                f"no board images for camera '{cam}': expected calibration/{cam}/ with "
+                f"images or calibration/{cam}.mp4 (found: {_few(present) or 'nothing'}).",
+                "Add them, or fix the camera name in session.toml.",
+                "error" if not has_rig else "warning",
+            )
+    if len(instants) > 1:
+        union = set().union(*instants.values())
+        for cam, names in instants.items():
+            missing = sorted(union - names)
+            if missing:
+                report.add(
+                    folder / cam,
+                    cam,
+                    f"board images of instants {_few(missing)} exist for other cameras but "
+                    "not this one; a file name is one instant shared by all cameras.",
+                    "Name the images of one instant the same in every camera folder.",
+                )
+    for cam, size in report.board_sizes.items():
+        video = report.video_sizes.get(cam)
+        if video is not None and video != size:
+            report.add(
+                folder / cam,
+                cam,
+                f"board images are {size[0]}x{size[1]} px but the videos are "
+                f"{video[0]}x{video[1]} px.",
+                "Calibrate with the camera at the recording's resolution.",
+            )
+
+
+# -- calibration.toml, init.toml, truth, keypoints ------------------------------------------
+
+
+def _check_rig_file(path: Path, session: Session, report: _Report) -> bool:
+    from jaxpose.io.rigfile import read_rig
+
+    before = len(report.problems)
+    result = report.guard(path, lambda: read_rig(path))
+    if result is None:
+        return False
+    rig, _ = result
+    names = list(rig.names)
+    missing = [c for c in session.cameras if c not in names]
+    extra = [c for c in names if c not in session.cameras]
+    if missing:
+        report.add(
+            path,
+            None,
+            f"has no camera named {missing} (it has {names}).",
+            "Re-run `jaxpose calibrate`, or rename the cameras to match session.toml.",
+        )
+    if extra:
+        report.add(
+            path,
+            None,
+            f"has camera(s) {extra} that session.toml does not list.",
+            "Remove them or add them to [recording] cameras.",
+            "warning",
+        )
+    for name, size in zip(names, rig.sizes, strict=False):
+        seen = report.video_sizes.get(name)
+        if seen is not None and tuple(size) != seen:
+            report.add(
+                path,
+                f"{name}.size",
+                f"says {size[0]}x{size[1]} px but the camera's images are {seen[0]}x{seen[1]} px.",
+                "Re-calibrate at the recording's resolution.",
+            )
+    return len(report.problems) == before and not missing
+
+
+def _check_calibration(session: Session, report: _Report) -> bool:
+    path = session.calibration_toml
+    if not path.is_file():
+        report.add(
+            path,
+            None,
+            "no calibration.toml yet.",
+            "Run `jaxpose calibrate` (needed before annotate and track).",
+            "warning",
+        )
+        return False
+    return _check_rig_file(path, session, report)
+
+
+def _check_init(session: Session, report: _Report, rig_ok: bool) -> None:
+    from jaxpose.io.init_file import read_init
+
+    path = session.init_toml
+    if not path.is_file():
+        report.add(
+            path,
+            None,
+            "no init.toml yet (the first frame's joints, clicked by hand).",
+            "Run `jaxpose annotate` (needed before track).",
+            "warning",
+        )
+        return
+    clicks = report.guard(path, lambda: read_init(path, session))
+    if clicks is None:
+        return
+    counts = set(report.frame_counts.values())
+    if counts and clicks.frame >= min(counts):
+        report.add(
+            path,
+            "frame",
+            f"frame {clicks.frame} is past the videos' {min(counts)} frames.",
+            "Set frame to the annotated frame's index.",
+        )
+    for c, cam in enumerate(session.cameras):
+        size = report.video_sizes.get(cam)
+        if size is None:
+            continue
+        pts = np.concatenate([clicks.joints_2d[c].reshape(-1, 2), clicks.reference_2d[c]])
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        outside = (
+            (pts[:, 0] < -0.5)
+            | (pts[:, 1] < -0.5)
+            | (pts[:, 0] > size[0] - 0.5)
+            | (pts[:, 1] > size[1] - 0.5)
+        )
+        if np.any(outside):
+            report.add(
+                path,
+                cam,
+                f"{int(outside.sum())} clicked point(s) lie outside the {size[0]}x{size[1]} "
+                "px image.",
+                "Re-click them (`jaxpose annotate`).",
+            )
+
+
+def _check_truth(session: Session, report: _Report) -> None:
+    truth = session.truth_dir
+    if not truth.is_dir():
+        return
+    rig_path = truth / "calibration.toml"
+    if rig_path.is_file():
+        _check_rig_file(rig_path, session, report)
+    joints_path = truth / "joints.npz"
+    if not joints_path.is_file():
+        report.add(
+            joints_path,
+            None,
+            "truth/ has no joints.npz.",
+            "Add it (joints (frames, legs, joints_per_leg, 3) mm) or remove truth/.",
+        )
+        return
+    try:
+        with np.load(joints_path) as data:
+            arrays = {k: data[k] for k in data.files}
+    except Exception as e:  # noqa: BLE001 - any decoding failure is the user's file
+        report.add(
+            joints_path,
+            None,
+            f"cannot be read as an npz archive ({type(e).__name__}).",
+            "Re-write it with numpy.savez.",
+        )
+        return
+    n_legs, n_joints = len(session.animal.legs), session.animal.joints_per_leg
+    joints = arrays.get("joints")
+    frames = max(report.frame_counts.values(), default=None)
+    if joints is None:
+        report.add(
+            joints_path,
+            "joints",
+            "the array 'joints' is missing.",
+            "Re-write the truth (the generator writes it) or remove truth/.",
+        )
+    elif joints.ndim != 4 or joints.shape[1:] != (n_legs, n_joints, 3):
+        report.add(
+            joints_path,
+            "joints",
+            f"has shape {list(joints.shape)}, expected [frames, {n_legs}, {n_joints}, 3].",
+            "Re-write the truth (the generator writes it) or remove truth/.",
+        )
+    elif frames is not None and joints.shape[0] != frames:
+        report.add(
+            joints_path,
+            "joints",
+            f"holds {joints.shape[0]} frames but the videos have {frames}.",
+            "Re-write the truth (the generator writes it) or remove truth/.",
+        )
+    reference = arrays.get("reference")
+    n_ref = session.animal.reference_points
+    if reference is not None and (reference.ndim != 3 or reference.shape[1:] != (n_ref, 3)):
+        report.add(
+            joints_path,
+            "reference",
+            f"has shape {list(reference.shape)}, expected [frames, {n_ref}, 3].",
+            "Re-write the truth (the generator writes it) or remove truth/.",
+        )
+    contacts = arrays.get("contacts")
+    if contacts is not None and joints is not None and contacts.shape != joints.shape[:2]:
+        report.add(
+            joints_path,
+            "contacts",
+            f"has shape {list(contacts.shape)}, expected [frames, legs] = "
+            f"{list(joints.shape[:2])}.",
+            "Re-write the truth (the generator writes it) or remove truth/.",
+        )
+
+
+def _check_keypoints(session: Session, report: _Report) -> None:
+    """Each camera's DeepLabCut/SLEAP file: readable, the named body parts, one row a frame."""
+    if session.keypoints is None:
+        return
+    from jaxpose.io.keypoints import keypoint_file, read_part_table, to_joints
+
+    legs, n_joints = tuple(session.animal.legs), session.animal.joints_per_leg
+    frames = max(report.frame_counts.values(), default=None)
+    found = 0
+    for cam in session.cameras:
+        path = keypoint_file(session, cam)
+        if path is None:
+            report.add(
+                session.root / "keypoints",
+                cam,
+                f"no keypoints file for camera '{cam}' (keypoints/{cam}.csv, .h5 or "
+                ".analysis.h5); that view gets no 2D keypoint term.",
+                None,
+                "warning",
+            )
+            continue
+        found += 1
+        table = report.guard(path, lambda p=path: read_part_table(p))
+        if table is None:
+            continue
+        report.guard(
+            path, lambda t=table, p=path: to_joints(t, session.keypoints, legs, n_joints, file=p)
+        )
+        rows = table.values.shape[0]
+        if frames is not None and rows != frames:
+            report.add(
+                path,
+                cam,
+                f"has {rows} frames of detections but the videos have {frames}.",
+                "Export the detections for every frame of the video.",
+            )
+    if found == 0:
+        report.add(
+            session.root / "keypoints",
+            None,
+            "session.toml has [keypoints] but no camera has a keypoints file.",
+            "Add keypoints/<camera>.csv (DeepLabCut) or remove [keypoints].",
+        )
+
+
+def _few(items: list, n: int = 5) -> str:
+    items = list(items)
+    text = ", ".join(str(i) for i in items[:n])
+    return text + (f" (+{len(items) - n} more)" if len(items) > n else "")

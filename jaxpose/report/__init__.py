@@ -1,0 +1,1 @@
+"""Figures, overlays and gait analysis of a tracking run."""

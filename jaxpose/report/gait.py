@@ -1,0 +1,281 @@
+"""Gait analysis from tracked leg tips (pure numpy): ground plane, contacts, steps, strides.
+
+A tip is in stance when it is near the ground and nearly still: height above the ground plane
+below a threshold and speed below another. The ground plane is fitted to the tips themselves
+(lowest tips, several passes), so the analysis works in any world frame, calibrated or true.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GroundPlane:
+    """The plane ``normal · x = offset`` (unit normal pointing from the ground to the body)."""
+
+    normal: np.ndarray
+    offset: float
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of points (..., 3) above the plane (NaN stays NaN)."""
+        return points @ self.normal - self.offset
+
+
+@dataclass(frozen=True)
+class GaitThresholds:
+    """Contact thresholds; None = chosen from the data (see :func:`detect_contacts`)."""
+
+    height_mm: float | None = None
+    speed_mm_s: float | None = None
+    min_frames: int = 3
+    smooth_frames: int = 5
+
+
+def fit_ground_plane(
+    tips: np.ndarray, body: np.ndarray | None = None, passes: int = 4, low_fraction: float = 0.4
+) -> GroundPlane:
+    """Fit the ground to tip positions.
+
+    Args:
+        tips: ``(frames, legs, 3)`` tip positions (NaN allowed).
+        body: points known to be above the ground (e.g. the leg roots) to orient the normal.
+        passes: refits on the lowest tips.
+        low_fraction: share of the lowest tips used in each refit (the stance tips).
+    """
+    points = tips.reshape(-1, 3)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if len(points) < 3:
+        raise ValueError("need at least three finite tip positions to fit a ground plane")
+    normal, offset = _plane(points)
+    normal, offset = _orient(normal, offset, points, body)
+    for _ in range(passes):
+        h = points @ normal - offset
+        low = points[h <= np.quantile(h, low_fraction)]
+        if len(low) < 3:
+            break
+        new_normal, new_offset = _plane(low)
+        if new_normal @ normal < 0:
+            new_normal, new_offset = -new_normal, -new_offset
+        normal, offset = new_normal, new_offset
+    # the stance tips lie on the ground: put the plane through the lowest of them
+    h = points @ normal - offset
+    offset += float(np.quantile(h, 0.05))
+    return GroundPlane(normal, float(offset))
+
+
+def _plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    center = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - center, full_matrices=False)
+    normal = vt[-1] / np.linalg.norm(vt[-1])
+    return normal, float(normal @ center)
+
+
+def _orient(normal, offset, points, body):
+    if body is not None:
+        b = body.reshape(-1, 3)
+        b = b[np.all(np.isfinite(b), axis=1)]
+        if len(b):
+            side = np.median(b @ normal - offset)
+            return (normal, offset) if side >= 0 else (-normal, -offset)
+    # without the body: swing tips lift off, so heights are skewed upwards from the ground
+    h = points @ normal - offset
+    skew = np.mean(h) - np.median(h)
+    return (normal, offset) if skew >= 0 else (-normal, -offset)
+
+
+def tip_speed(tips: np.ndarray, fps: float, smooth_frames: int = 5) -> np.ndarray:
+    """Speed (mm/s) of each tip ``(frames, legs, 3) -> (frames, legs)``, moving-average smoothed."""
+    pos = _smooth(tips, smooth_frames)
+    velocity = np.gradient(pos, axis=0) * fps if len(pos) > 1 else np.zeros_like(pos)
+    return np.linalg.norm(velocity, axis=-1)
+
+
+def _smooth(x: np.ndarray, width: int) -> np.ndarray:
+    """Centered moving average along axis 0, NaN-aware, window shrinking at the ends."""
+    if width <= 1 or len(x) < 2:
+        return x.copy()
+    half = width // 2
+    finite = np.isfinite(x)
+    values = np.where(finite, x, 0.0)
+    csum = np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(values, axis=0)])
+    ccount = np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(finite, axis=0)])
+    idx = np.arange(len(x))
+    lo, hi = np.clip(idx - half, 0, len(x)), np.clip(idx + half + 1, 0, len(x))
+    total = csum[hi] - csum[lo]
+    count = ccount[hi] - ccount[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = total / count
+    return np.where(finite, out, np.nan)
+
+
+def detect_contacts(
+    tips: np.ndarray,
+    fps: float,
+    plane: GroundPlane | None = None,
+    thresholds: GaitThresholds = GaitThresholds(),
+    body: np.ndarray | None = None,
+) -> np.ndarray:
+    """Stance (True) or swing per frame and leg from tip positions ``(frames, legs, 3)``.
+
+    Default thresholds adapt to the data: height 20% of each leg's lift (5th–95th percentile),
+    at least 0.5 mm; speed 25% of the leg's 95th-percentile speed, at least 5 mm/s. Runs of
+    stance or swing shorter than ``min_frames`` are merged into their neighbours. Frames with
+    an unknown tip are False.
+    """
+    if plane is None:
+        plane = fit_ground_plane(tips, body)
+    height = plane.height(_smooth(tips, thresholds.smooth_frames))
+    speed = tip_speed(tips, fps, thresholds.smooth_frames)
+    contacts = np.zeros(height.shape, bool)
+    for leg in range(height.shape[1]):
+        h, v = height[:, leg], speed[:, leg]
+        ok = np.isfinite(h) & np.isfinite(v)
+        if ok.sum() < 2:
+            continue
+        h_thr = thresholds.height_mm
+        if h_thr is None:
+            lo, hi = np.percentile(h[ok], [5, 95])
+            h_thr = max(0.5, lo + 0.2 * (hi - lo))
+        v_thr = thresholds.speed_mm_s
+        if v_thr is None:
+            v_thr = max(5.0, 0.25 * float(np.percentile(v[ok], 95)))
+        leg_contact = ok & (h < h_thr) & (v < v_thr)
+        contacts[:, leg] = _merge_short_runs(leg_contact, thresholds.min_frames)
+    return contacts
+
+
+def _runs(x: np.ndarray) -> list[tuple[int, int, bool]]:
+    """(start, stop, value) runs of a boolean vector."""
+    if len(x) == 0:
+        return []
+    edges = np.flatnonzero(np.diff(x.astype(np.int8))) + 1
+    starts = np.concatenate([[0], edges])
+    stops = np.concatenate([edges, [len(x)]])
+    return [(int(a), int(b), bool(x[a])) for a, b in zip(starts, stops, strict=True)]
+
+
+def _merge_short_runs(x: np.ndarray, min_frames: int) -> np.ndarray:
+    x = x.copy()
+    if min_frames <= 1:
+        return x
+    changed = True
+    while changed:
+        changed = False
+        runs = _runs(x)
+        if len(runs) <= 1:
+            break
+        # flip the shortest interior run below the limit, then look again
+        interior = [(b - a, a, b, v) for i, (a, b, v) in enumerate(runs) if 0 < i < len(runs) - 1]
+        short = [r for r in interior if r[0] < min_frames]
+        if short:
+            _, a, b, v = min(short)
+            x[a:b] = not v
+            changed = True
+    return x
+
+
+@dataclass(frozen=True)
+class LegGait:
+    """Step statistics of one leg."""
+
+    steps: int
+    step_frequency_hz: float
+    stride_length_mm: float
+    duty_factor: float
+    stance_onsets: tuple[int, ...]
+
+
+def leg_gait(contact: np.ndarray, tip: np.ndarray, fps: float) -> LegGait:
+    """Steps of one leg from its contacts ``(frames,)`` and tip ``(frames, 3)``.
+
+    Step frequency = 1 / median time between stance onsets; stride length = median distance
+    between consecutive footholds (mean tip position of a stance phase); duty factor = stance
+    share of the complete cycles (onset to onset).
+    """
+    runs = _runs(contact)
+    onsets = [a for i, (a, _, v) in enumerate(runs) if v and i > 0]
+    stances = [(a, b) for a, b, v in runs if v]
+    footholds = [np.nanmean(tip[a:b], axis=0) for a, b in stances]
+    if len(onsets) >= 2:
+        periods = np.diff(onsets) / fps
+        frequency = float(1.0 / np.median(periods))
+        in_cycles = contact[onsets[0] : onsets[-1]]
+        duty = float(in_cycles.mean())
+    else:
+        frequency, duty = float("nan"), float(contact.mean()) if len(contact) else float("nan")
+    # footholds of complete stance phases only (a phase cut by the recording's ends is partial)
+    complete = [
+        f for (a, b), f in zip(stances, footholds, strict=True) if a > 0 and b < len(contact)
+    ]
+    if len(complete) >= 2:
+        stride = float(np.nanmedian(np.linalg.norm(np.diff(np.array(complete), axis=0), axis=-1)))
+    else:
+        stride = float("nan")
+    return LegGait(len(onsets), frequency, stride, duty, tuple(onsets))
+
+
+def gait_summary(
+    joints: np.ndarray,
+    fps: float,
+    legs: tuple[str, ...],
+    thresholds: GaitThresholds = GaitThresholds(),
+) -> dict:
+    """Contacts and per-leg step figures from joints ``(frames, legs, J, 3)``.
+
+    Returns:
+        ``{"contacts": bool (frames, legs), "plane": GroundPlane, "tip_height": (frames, legs),
+        "legs": {leg: LegGait}}``.
+    """
+    tips = joints[:, :, -1]
+    plane = fit_ground_plane(tips, body=joints[:, :, 0])
+    contacts = detect_contacts(tips, fps, plane, thresholds)
+    per_leg = {leg: leg_gait(contacts[:, i], tips[:, i], fps) for i, leg in enumerate(legs)}
+    return {
+        "contacts": contacts,
+        "plane": plane,
+        "tip_height": plane.height(tips),
+        "legs": per_leg,
+    }
+
+
+def gait_json(summary: dict) -> dict:
+    """The JSON-able part of :func:`gait_summary` (NaN as None)."""
+
+    def num(v: float) -> float | None:
+        return None if not np.isfinite(v) else round(float(v), 4)
+
+    legs = {
+        leg: {
+            "steps": g.steps,
+            "step_frequency_hz": num(g.step_frequency_hz),
+            "stride_length_mm": num(g.stride_length_mm),
+            "duty_factor": num(g.duty_factor),
+            "stance_onsets": list(g.stance_onsets),
+        }
+        for leg, g in summary["legs"].items()
+    }
+    freq = [g.step_frequency_hz for g in summary["legs"].values()]
+    stride = [g.stride_length_mm for g in summary["legs"].values()]
+    return {
+        "legs": legs,
+        "mean_step_frequency_hz": num(np.nanmean(freq)) if np.any(np.isfinite(freq)) else None,
+        "mean_stride_length_mm": num(np.nanmean(stride)) if np.any(np.isfinite(stride)) else None,
+        "ground_normal": [round(float(v), 6) for v in summary["plane"].normal],
+        "ground_offset_mm": round(summary["plane"].offset, 4),
+    }
+
+
+def joint_angles(joints: np.ndarray) -> np.ndarray:
+    """Interior angle (deg) at each middle joint: ``(frames, legs, J, 3) -> (frames, legs, J-2)``.
+
+    180° = straight; NaN where a neighbouring joint is unknown.
+    """
+    a = joints[:, :, :-2] - joints[:, :, 1:-1]
+    b = joints[:, :, 2:] - joints[:, :, 1:-1]
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.sum(a * b, axis=-1) / (na * nb)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))

@@ -1,0 +1,269 @@
+"""Settings of the synthetic-session generator: frozen dataclasses parsed from TOML.
+
+The defaults live in the packaged ``default.toml`` (identical to
+``configs/synthetic_tarantula.toml``); every key of a user config or of ``overrides`` must be
+one of the fields below, or parsing fails with an error naming the key.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from jaxpose.config import parse_section, read_toml
+from jaxpose.errors import JaxposeError
+
+LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The six cameras: two below the transparent floor, four around the box."""
+
+    image_size: tuple[int, int] = (659, 494)
+    floor_cameras: int = 2
+    lateral_cameras: int = 4
+    floor_distance_mm: float = 290.0
+    floor_offset_mm: float = 45.0
+    lateral_distance_mm: float = 250.0
+    lateral_elevation_deg: float = 28.0
+    lateral_azimuth_deg: tuple[float, ...] = (35.0, 125.0, 215.0, 305.0)
+    target_mm: tuple[float, float, float] = (0.0, 0.0, 10.0)
+    pose_jitter_deg: float = 3.0
+    focal_px: tuple[float, float] = (700.0, 900.0)
+    aspect_jitter: float = 0.005
+    center_offset_px: float = 8.0
+    k1: tuple[float, float] = (-0.25, -0.1)
+    k2: tuple[float, float] = (0.05, 0.15)
+    tangential: float = 0.0005
+
+
+@dataclass(frozen=True)
+class AnimalConfig:
+    """Body and leg geometry (mm), in the body frame: x forward, y left, z up."""
+
+    body_height_mm: float = 12.0
+    cephalothorax_center_mm: tuple[float, float, float] = (9.0, 0.0, 0.0)
+    cephalothorax_axes_mm: tuple[float, float, float] = (12.0, 10.5, 5.0)
+    abdomen_center_mm: tuple[float, float, float] = (-15.0, 0.0, 1.5)
+    abdomen_axes_mm: tuple[float, float, float] = (14.0, 11.0, 9.0)
+    abdomen_pitch_deg: float = 8.0
+    root_radius_mm: float = 7.5
+    root_angles_deg: tuple[float, float, float, float] = (38.0, 72.0, 105.0, 140.0)
+    foot_angles_deg: tuple[float, float, float, float] = (32.0, 72.0, 112.0, 152.0)
+    foot_reach_mm: tuple[float, float, float, float] = (49.0, 43.0, 41.0, 50.0)
+    link_lengths_mm: tuple[
+        tuple[float, float, float, float],
+        tuple[float, float, float, float],
+        tuple[float, float, float, float],
+        tuple[float, float, float, float],
+    ] = (
+        (5.5, 17.0, 18.0, 16.0),
+        (5.0, 15.5, 16.0, 14.0),
+        (5.0, 14.5, 15.0, 14.0),
+        (5.5, 17.5, 18.5, 17.0),
+    )
+    coxa_elevation_deg: float = 15.0
+    metatarsus_angle_deg: float = 62.0
+    thickness_root_mm: float = 4.0
+    thickness_tip_mm: float = 1.5
+    reference_mm: tuple[tuple[float, float], tuple[float, float]] = ((13.0, 0.0), (4.0, 0.0))
+    reference_radius_mm: float = 1.6
+    pedipalps: bool = True
+    pedipalp_lengths_mm: tuple[float, float, float] = (6.0, 6.0, 5.0)
+
+
+@dataclass(frozen=True)
+class HideSpec:
+    """A stretch of frames in which one leg is not rendered in any view (truth stays)."""
+
+    leg: str
+    start: int
+    stop: int
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    """Alternating tetrapod gait; the body walks a slow circle around the origin."""
+
+    fps: float = 70.0
+    speed_mm_s: float = 10.0
+    path_radius_mm: float = 20.0
+    stride_period_s: float = 0.9
+    duty_factor: float = 0.6
+    swing_height_mm: float = 6.0
+    body_bob_mm: float = 0.4
+    start_angle_deg: float = -90.0
+    hide: tuple[HideSpec, ...] = ()
+
+
+@dataclass(frozen=True)
+class BoardConfig:
+    """The calibration board and the instants it is shown."""
+
+    inner_corners: tuple[int, int] = (9, 6)
+    square_mm: float = 12.0
+    margin_squares: float = 0.8
+    instants: int = 110
+    max_tilt_deg: float = 40.0
+    region_mm: tuple[float, float, float] = (90.0, 90.0, 80.0)
+    both_sides: bool = True
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Colours (BGR, 0..255), lighting and anti-aliasing."""
+
+    supersample: int = 2
+    workers: int = 2
+    background_bgr: tuple[float, float, float] = (185.0, 95.0, 25.0)
+    background_gradient: float = 0.12
+    vignetting: float = 0.35
+    body_bgr: tuple[float, float, float] = (30.0, 40.0, 56.0)
+    leg_bgr: tuple[float, float, float] = (27.0, 35.0, 48.0)
+    band_bgr: tuple[float, float, float] = (90.0, 125.0, 160.0)
+    reference_bgr: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+        (240.0, 240.0, 240.0),
+        (165.0, 200.0, 215.0),
+    )
+    texture: float = 0.45
+    ambient: float = 0.35
+    specular: float = 0.08
+    blur_px: float = 0.5
+
+
+@dataclass(frozen=True)
+class BadFrames:
+    """A defect of one view for a stretch of frames: ``black`` images or ``missing`` files."""
+
+    camera: str
+    start: int
+    stop: int
+    kind: Literal["black", "missing"] = "black"
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Sensor noise, outline noise for silhouette tests, and the hand clicks of init.toml."""
+
+    sensor_sigma: float = 2.0
+    boundary_px: float = 0.0
+    hairs: int = 0
+    hair_length_px: tuple[float, float] = (3.0, 9.0)
+    click_px: float = 1.0
+    bad_frames: tuple[BadFrames, ...] = ()
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Everything the generator needs."""
+
+    rig: RigConfig = RigConfig()
+    animal: AnimalConfig = AnimalConfig()
+    gait: GaitConfig = GaitConfig()
+    board: BoardConfig = BoardConfig()
+    render: RenderConfig = RenderConfig()
+    noise: NoiseConfig = NoiseConfig()
+
+
+def default_toml_text() -> str:
+    """The text of the packaged default config."""
+    return resources.files("jaxpose.synth").joinpath("default.toml").read_text(encoding="utf-8")
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_config(
+    config: str | Path | dict[str, Any] | SynthConfig | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> SynthConfig:
+    """The generator config: packaged defaults, then ``config`` (file or dict), then overrides."""
+    import tomllib
+
+    data = tomllib.loads(default_toml_text())
+    file: Path | None = None
+    if isinstance(config, SynthConfig):
+        if overrides:
+            from jaxpose.config import to_dict
+
+            data = to_dict(config)
+        else:
+            return config
+    elif isinstance(config, (str, Path)):
+        file = Path(config)
+        data = _merge(data, read_toml(file))
+    elif isinstance(config, dict):
+        data = _merge(data, config)
+    elif config is not None:
+        raise JaxposeError(f"config must be a path, a dict or a SynthConfig, got {type(config)}.")
+    if overrides:
+        if not isinstance(overrides, dict):
+            raise JaxposeError("overrides must be a nested dict, e.g. {'noise': {'hairs': 300}}.")
+        data = _merge(data, overrides)
+    cfg = parse_section(SynthConfig, data, file=file, section="")
+    _validate(cfg, file)
+    return cfg
+
+
+def _validate(cfg: SynthConfig, file: Path | None) -> None:
+    def bad(key: str, problem: str) -> JaxposeError:
+        return JaxposeError(problem, file=file, key=key, fix="Correct the generator config.")
+
+    if cfg.rig.floor_cameras + cfg.rig.lateral_cameras < 2:
+        raise bad("rig", "needs at least two cameras.")
+    if len(cfg.rig.lateral_azimuth_deg) != cfg.rig.lateral_cameras:
+        raise bad("rig.lateral_azimuth_deg", "needs one azimuth per lateral camera.")
+    if min(cfg.rig.image_size) < 16:
+        raise bad("rig.image_size", "is too small.")
+    if not 0.0 < cfg.gait.duty_factor < 1.0:
+        raise bad("gait.duty_factor", "must lie strictly between 0 and 1.")
+    if cfg.gait.fps <= 0 or cfg.gait.stride_period_s <= 0:
+        raise bad("gait", "fps and stride_period_s must be positive.")
+    for i, h in enumerate(cfg.gait.hide):
+        if h.leg not in LEGS:
+            raise bad(f"gait.hide[{i}].leg", f"'{h.leg}' is not one of {list(LEGS)}.")
+        if h.stop < h.start:
+            raise bad(f"gait.hide[{i}]", "stop must not be before start.")
+    if cfg.board.instants < 1 or min(cfg.board.inner_corners) < 2 or cfg.board.square_mm <= 0:
+        raise bad("board", "needs instants >= 1, inner_corners >= 2 and square_mm > 0.")
+    if cfg.render.supersample < 1 or cfg.render.workers < 1:
+        raise bad("render", "supersample and workers must be >= 1.")
+    cams = camera_names(cfg)
+    for i, b in enumerate(cfg.noise.bad_frames):
+        if b.camera not in cams:
+            raise bad(f"noise.bad_frames[{i}].camera", f"'{b.camera}' is not one of {list(cams)}.")
+    if cfg.noise.boundary_px < 0 or cfg.noise.hairs < 0 or cfg.noise.sensor_sigma < 0:
+        raise bad("noise", "noise settings must not be negative.")
+
+
+def camera_names(cfg: SynthConfig) -> tuple[str, ...]:
+    """``cam0 .. camN``: floor cameras first."""
+    return tuple(f"cam{i}" for i in range(cfg.rig.floor_cameras + cfg.rig.lateral_cameras))
+
+
+__all__ = [
+    "AnimalConfig",
+    "BadFrames",
+    "BoardConfig",
+    "GaitConfig",
+    "HideSpec",
+    "LEGS",
+    "NoiseConfig",
+    "RenderConfig",
+    "RigConfig",
+    "SynthConfig",
+    "camera_names",
+    "default_toml_text",
+    "load_config",
+]

@@ -1,0 +1,1 @@
+"""The tracking loop: frame after frame, chunked and resumable, into ``runs/NAME/``."""

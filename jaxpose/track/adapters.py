@@ -1,0 +1,153 @@
+"""The tracking loop's seams to the other subsystems, in one place.
+
+Model (jaxpose.fit.model), frame reader (jaxpose.vision.frames), front end
+(jaxpose.vision.frontend), fitter (jaxpose.fit.pipeline). Each function here is the one call
+the loop makes into that subsystem; what comes back is normalized to plain numpy.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def load_model(session, rig):
+    """The animal model measured on init.toml, and the clicks (``clicks.frame`` = its frame)."""
+    from jaxpose.fit.model import load_model as _load_model
+    from jaxpose.io.init_file import read_init
+
+    model = _load_model(session, rig)  # a missing init.toml is its JaxposeError
+    return model, read_init(session.init_toml, session)
+
+
+class Frames:
+    """The session's synchronized frames: ``n_frames``, ``read(t)`` -> (images, problems)."""
+
+    def __init__(self, session):
+        from jaxpose.vision.frames import FrameReader
+
+        self._reader = FrameReader(session)
+        self.n_frames = len(self._reader)
+
+    def read(self, t: int) -> tuple[list, list[str]]:
+        images = self._reader[t]
+        return images, list(self._reader.problems.pop(t, []))
+
+    def close(self) -> None:
+        self._reader.close()
+
+
+def open_frames(session) -> Frames:
+    return Frames(session)
+
+
+def make_frontend(session, rig, clicks, config, frames: Frames):
+    """The image front end, started from the init clicks."""
+    from jaxpose.vision.frontend import FrontEnd
+
+    frontend = FrontEnd(session, rig, config, init_clicks=clicks)
+    if frontend.sil_config.method == "background":
+        frontend.fit_backgrounds(frames._reader)
+    return frontend
+
+
+def make_fitter(model, rig, config):
+    from jaxpose.fit.pipeline import FrameFitter
+
+    return FrameFitter(model, rig, config)
+
+
+def frame_data(obs, prev_joints, keypoints=None):
+    """The fit's FrameData of one frame's observations, starting from ``prev_joints``.
+
+    ``keypoints``: this frame's 2D detections ``(points (cams, legs, J, 2), conf (cams, legs,
+    J))`` or None.
+    """
+    import jax
+
+    from jaxpose.fit.data import from_observations
+
+    if keypoints is None:
+        data = from_observations(obs, prev_joints)
+    else:
+        data = from_observations(obs, prev_joints, keypoints[0], keypoints[1])
+    # finish the copies now, so the fits' timings hold only the fits
+    return jax.block_until_ready(data)
+
+
+def load_keypoints(session, n_frames: int):
+    """The session's DeepLabCut/SLEAP detections (``keypoints/``), or None."""
+    from jaxpose.io.keypoints import read_keypoints
+
+    return read_keypoints(session, n_frames)
+
+
+def with_prev(data, prev_joints):
+    """The same FrameData with another start pose (the big image arrays are shared)."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    return eqx.tree_at(lambda d: d.prev_joints, data, jnp.asarray(prev_joints, float))
+
+
+def fit_data(fitter, data) -> dict[str, np.ndarray]:
+    """Fit one frame. Returns numpy arrays (so the call has finished when it returns):
+    ``joints`` (the final pose), ``joints_<method>`` for each method the fitter computed,
+    ``status`` (legs,) int (0 = solved), ``steps`` (legs,) int, ``cost`` (legs,) float."""
+    return normalize_result(fitter.fit(data))
+
+
+def fit_frame(fitter, obs, prev_joints) -> dict[str, np.ndarray]:
+    """:func:`frame_data` then :func:`fit_data`."""
+    return fit_data(fitter, frame_data(obs, prev_joints))
+
+
+def timing_fitters(model, rig, config) -> dict[str, Any]:
+    """Fitters that stop after FABRIK and after the paper's correction, to time each method."""
+    import dataclasses
+
+    methods = tuple(config.methods)
+    out = {}
+    for i, m in enumerate(methods[:-1]):
+        out[m] = make_fitter(model, rig, dataclasses.replace(config, methods=methods[: i + 1]))
+    return out
+
+
+def normalize_result(res: Any) -> dict[str, np.ndarray]:
+    """A jaxpose.fit.pipeline.FitResult as numpy arrays."""
+    out = {f"joints_{m}": np.asarray(v, float) for m, v in res.by_method.items()}
+    out["joints"] = np.asarray(res.joints, float)
+    legs = out["joints"].shape[0]
+    out["status"] = np.asarray(getattr(res, "status", np.zeros(legs)), np.int64).reshape(legs)
+    out["steps"] = np.asarray(getattr(res, "steps", np.zeros(legs)), np.int64).reshape(legs)
+    out["cost"] = np.asarray(getattr(res, "cost", np.full(legs, np.nan)), float).reshape(legs)
+    return out
+
+
+def frontend_state(frontend) -> dict[str, np.ndarray]:
+    """What the front end carries from frame to frame (arrays), saved with each chunk."""
+    get = getattr(frontend, "state_dict", None)
+    return {} if get is None else {k: np.asarray(v) for k, v in get().items()}
+
+
+def restore_frontend(
+    frontend, state: dict[str, np.ndarray], first_frame: int, last_frame: int, reader
+) -> None:
+    """Bring a fresh front end to where it was after ``last_frame``.
+
+    With a ``load_state_dict`` the saved state is loaded; otherwise the front end is replayed
+    over the finished frames (it does not depend on the fits, so the replay is exact).
+    """
+    load = getattr(frontend, "load_state_dict", None)
+    if load is not None and state:
+        load(state)
+        return
+    for t in range(first_frame, last_frame + 1):
+        frontend.process(t, reader.read(t)[0])
+
+
+def close_frontend(frontend) -> None:
+    close = getattr(frontend, "close", None)
+    if close is not None:
+        close()

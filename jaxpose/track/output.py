@@ -1,0 +1,100 @@
+"""What a finished run writes: poses.npz, poses.csv (the chunks joined) and the run report."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxpose.io.atomic import save_npz, write_text
+
+# poses.npz: these keys per DATASET.md, plus joints_<variant> for each fit variant of the run
+POSE_KEYS = ("joints", "joints_fabrik", "joints_paper", "joints_joint", "status", "steps", "cost")
+NOT_TRACKED = -1  # status of a frame outside the tracked range
+
+
+def empty_poses(
+    n_frames: int, n_legs: int, n_joints: int, methods: list[str]
+) -> dict[str, np.ndarray]:
+    """poses.npz arrays for a whole recording before anything is tracked (NaN, not tracked)."""
+    out = {f"joints_{m}": np.full((n_frames, n_legs, n_joints, 3), np.nan) for m in methods}
+    out["joints"] = np.full((n_frames, n_legs, n_joints, 3), np.nan)
+    out["status"] = np.full((n_frames, n_legs), NOT_TRACKED, dtype=np.int64)
+    out["steps"] = np.zeros((n_frames, n_legs), dtype=np.int64)
+    out["cost"] = np.full((n_frames, n_legs), np.nan)
+    return out
+
+
+def write_poses(run_dir: Path, poses: dict[str, np.ndarray]) -> Path:
+    """poses.npz, atomically."""
+    return save_npz(run_dir / "poses.npz", **poses)
+
+
+def poses_csv_text(poses: dict[str, np.ndarray], legs: tuple[str, ...], methods: list[str]) -> str:
+    """One row per frame and joint: frame, leg, joint, x, y, z, status, steps, cost, then
+    x_<method>, y_<method>, z_<method> for each method (empty cell = NaN)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    header = ["frame", "leg", "joint", "x", "y", "z", "status", "steps", "cost"]
+    for m in methods:
+        header += [f"x_{m}", f"y_{m}", f"z_{m}"]
+    w.writerow(header)
+    joints = poses["joints"]
+    n_frames, n_legs, n_joints, _ = joints.shape
+    per_method = [poses[f"joints_{m}"] for m in methods]
+
+    def fmt(v: float) -> str:
+        return "" if not np.isfinite(v) else f"{v:.6f}"
+
+    for t in range(n_frames):
+        for li in range(n_legs):
+            st, sp, co = poses["status"][t, li], poses["steps"][t, li], poses["cost"][t, li]
+            for j in range(n_joints):
+                row = [
+                    t,
+                    legs[li],
+                    j,
+                    *(fmt(v) for v in joints[t, li, j]),
+                    int(st),
+                    int(sp),
+                    fmt(co),
+                ]
+                for arr in per_method:
+                    row += [fmt(v) for v in arr[t, li, j]]
+                w.writerow(row)
+    return buf.getvalue()
+
+
+def write_poses_csv(run_dir: Path, poses, legs, methods) -> Path:
+    return write_text(run_dir / "poses.csv", poses_csv_text(poses, legs, methods))
+
+
+def json_ready(value: Any) -> Any:
+    """Plain JSON values (NaN/inf as null, numpy as Python)."""
+    if isinstance(value, dict):
+        return {str(k): json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_ready(value.tolist())
+    if isinstance(value, np.generic):
+        return json_ready(value.item())
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def write_report(run_dir: Path, report: dict) -> Path:
+    """report.json, atomically."""
+    return write_text(run_dir / "report.json", json.dumps(json_ready(report), indent=1))
+
+
+def read_report(run_dir: Path) -> dict:
+    f = run_dir / "report.json"
+    return json.loads(f.read_text()) if f.is_file() else {}

@@ -1,0 +1,356 @@
+"""`jaxpose track`: the tracking loop over a session, chunked and resumable.
+
+Frame ``t`` is fitted starting from frame ``t-1``'s pose (the first frame from the triangulated
+init.toml clicks). The front end runs once per frame; every fit of the run (the main ``[fit]``
+and each ``[[experiment.variants]]``) fits that same front-end output, each carrying its own
+previous pose. Frames are processed in chunks of ``[track] chunk_size``; each finished chunk is
+saved atomically under ``runs/NAME/chunks/``, so the run may be killed at any instant and a
+re-run resumes after the last finished chunk. A re-run whose config or inputs differ from the
+folder's manifest is refused unless ``force`` (``--force``) starts it afresh.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+import jaxpose
+from jaxpose.errors import JaxposeError
+from jaxpose.experiment.config import (
+    ExperimentConfig,
+    default_config,
+    experiment_from_dict,
+    load_raw,
+)
+from jaxpose.io.atomic import write_text
+from jaxpose.io.rigfile import read_rig
+from jaxpose.io.session import Session, load_session
+from jaxpose.track import adapters
+from jaxpose.track.output import (
+    empty_poses,
+    write_poses,
+    write_poses_csv,
+    write_report,
+)
+from jaxpose.track.reprojection import SkeletonReprojection
+from jaxpose.track.store import (
+    file_digest,
+    finished_chunks,
+    load_chunk,
+    prepare_run,
+    save_chunk,
+)
+
+MAIN_METHODS = ("fabrik", "paper", "joint")
+
+
+def resolve_config(config: Any, session_dir: Path) -> ExperimentConfig:
+    """An ExperimentConfig from None (defaults), a config file path, or one already parsed."""
+    if config is None:
+        return default_config(session_dir)
+    if isinstance(config, ExperimentConfig):
+        return config
+    if isinstance(config, (str, Path)):
+        # a config for `jaxpose track SESSION --config C` need not name the session
+        path = Path(config).resolve()
+        data = load_raw(path)
+        experiment = data.setdefault("experiment", {})
+        if isinstance(experiment, dict):
+            experiment.setdefault("session", str(Path(session_dir).resolve()))
+        return experiment_from_dict(data, path)
+    raise TypeError(f"config must be a path or an ExperimentConfig, got {type(config).__name__}")
+
+
+def load_rig_for(session: Session):
+    """The session's calibration.toml, checked against its cameras."""
+    path = session.calibration_toml
+    if not path.is_file():
+        raise JaxposeError(
+            "calibration.toml is missing: the cameras are not calibrated.",
+            file=path,
+            fix=f"Run `jaxpose calibrate {session.root}` first (or copy a calibration.toml there).",
+        )
+    rig, metadata = read_rig(path)
+    if tuple(rig.names) != tuple(session.cameras):
+        raise JaxposeError(
+            f"calibration.toml cameras {list(rig.names)} differ from session.toml cameras "
+            f"{list(session.cameras)}.",
+            file=path,
+            fix=f"Re-run `jaxpose calibrate {session.root}`.",
+        )
+    return rig, metadata
+
+
+@dataclass
+class _FitSlot:
+    """One fit of the run: its name, its fitter, the pose it starts the next frame from."""
+
+    name: str
+    fitter: Any
+    prev: np.ndarray
+    timers: dict[str, Any]
+
+    @property
+    def tag(self) -> str:
+        return self.name or "main"
+
+
+def _manifest(
+    cfg: ExperimentConfig, session: Session, frames: tuple[int, int], n_total: int
+) -> dict:
+    track = {k: v for k, v in cfg.to_dict()["track"].items() if k != "progress"}
+    variants = [{"name": v.name, "fit": v.fit} for v in cfg.experiment.variants]
+    return {
+        "version": 1,
+        "jaxpose": jaxpose.__version__,
+        "config": {
+            "frontend": cfg.to_dict()["frontend"],
+            "fit": cfg.to_dict()["fit"],
+            "track": track,
+            "variants": variants,
+        },
+        "inputs": {
+            name: file_digest(session.root / name)
+            for name in ("session.toml", "calibration.toml", "init.toml", *_keypoint_files(session))
+        },
+        "frames": list(frames),
+        "recording_frames": n_total,
+    }
+
+
+def _keypoint_files(session: Session) -> list[str]:
+    folder = session.root / "keypoints"
+    if session.keypoints is None or not folder.is_dir():
+        return []
+    return sorted(str(p.relative_to(session.root)) for p in folder.iterdir() if p.is_file())
+
+
+def _frame_range(cfg: ExperimentConfig, init_frame: int, n_total: int, session: Session):
+    start = cfg.track.start_frame if cfg.track.start_frame is not None else init_frame
+    end = cfg.track.end_frame if cfg.track.end_frame is not None else n_total
+    end = min(end, n_total)
+    if not 0 <= start < end:
+        raise JaxposeError(
+            f"no frames to track: start {start}, end {end}, the recording has {n_total}.",
+            file=session.toml_path,
+            key="track.start_frame",
+            fix="Check [track] start_frame / end_frame.",
+        )
+    return start, end
+
+
+def track_session(
+    session_dir: str | Path,
+    config: Any = None,
+    run_name: str = "default",
+    *,
+    force: bool = False,
+    max_chunks: int | None = None,
+    progress: bool | None = None,
+) -> Path:
+    """Track every joint through a session; writes ``SESSION/runs/RUN/``.
+
+    Args:
+        session_dir: the session folder (read only; output goes under its ``runs/``).
+        config: an experiment config file, an ExperimentConfig, or None for the defaults; its
+            ``[frontend]``, ``[fit]``, ``[track]`` and ``[[experiment.variants]]`` are used.
+        run_name: the run folder's name.
+        force: start afresh even if the run folder holds a run of another config.
+        max_chunks: stop after finishing this many chunks in this call (the run stays
+            resumable; poses.npz is written only once every chunk is done).
+        progress: show the progress bar (default: ``[track] progress``).
+
+    Returns:
+        The run folder.
+    """
+    t_start = time.perf_counter()
+    session_dir = Path(session_dir)
+    session = load_session(session_dir)
+    cfg = resolve_config(config, session_dir)
+    run_dir = session.run_dir(run_name)
+    rig, rig_meta = load_rig_for(session)
+    model, clicks = adapters.load_model(session, rig)
+    init_frame = int(clicks.frame)
+    reader = adapters.open_frames(session)
+    n_total = reader.n_frames
+    start, end = _frame_range(cfg, init_frame, n_total, session)
+    chunk = cfg.track.chunk_size
+    bounds = [(a, min(a + chunk, end)) for a in range(start, end, chunk)]
+    resumed = prepare_run(run_dir, _manifest(cfg, session, (start, end), n_total), force=force)
+    write_text(run_dir / "config.toml", tomli_w.dumps(_toml_ready(cfg.to_dict())))
+    done = finished_chunks(run_dir, len(bounds))
+    t_setup = time.perf_counter() - t_start
+
+    fits = []
+    for name, fit_cfg in cfg.fit_configs().items():
+        timers = {}
+        if cfg.track.time_methods and not name:
+            timers = adapters.timing_fitters(model, rig, fit_cfg)
+        fitter = adapters.make_fitter(model, rig, fit_cfg)
+        fits.append(_FitSlot(name, fitter, np.asarray(model.rest_joints, float), timers))
+    if done < len(bounds):
+        frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader)
+        try:
+            if done > 0:
+                _restore(run_dir, done - 1, fits, frontend, reader, start)
+            reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
+            show = cfg.track.progress if progress is None else progress
+            todo = bounds[done:] if max_chunks is None else bounds[done : done + max_chunks]
+            keypoints = adapters.load_keypoints(session, n_total)
+            _loop(run_dir, todo, done, fits, frontend, reader, reproj, keypoints, show)
+        finally:
+            adapters.close_frontend(frontend)
+            getattr(reader, "close", lambda: None)()
+        if max_chunks is not None and done + len(todo) < len(bounds):
+            return run_dir
+    _finish(
+        run_dir,
+        session,
+        cfg,
+        bounds,
+        n_total,
+        fits,
+        rig_meta,
+        {"setup": t_setup, "resumed": resumed, "chunks_before": done},
+    )
+    return run_dir
+
+
+def _toml_ready(data: Any) -> Any:
+    if isinstance(data, dict):
+        return {k: _toml_ready(v) for k, v in data.items() if v is not None}
+    if isinstance(data, (list, tuple)):
+        return [_toml_ready(v) for v in data]
+    return data
+
+
+def _restore(run_dir: Path, index: int, fits, frontend, reader, start: int) -> None:
+    """Continue from the end of chunk ``index``: each fit's last pose, the front end's state."""
+    arrays, meta = load_chunk(run_dir, index)
+    for f in fits:
+        f.prev = arrays[f"carry_{f.tag}"]
+    state = {k[len("frontend_") :]: v for k, v in arrays.items() if k.startswith("frontend_")}
+    adapters.restore_frontend(frontend, state, start, int(meta["last_frame"]), reader)
+
+
+def _loop(run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints, show) -> None:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    total = sum(b - a for a, b in todo)
+    columns = (
+        TextColumn("tracking"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, disable=not show, transient=False) as bar:
+        task = bar.add_task("frames", total=total)
+        for k, (a, b) in enumerate(todo, start=first_index):
+            arrays, meta = _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task)
+            save_chunk(run_dir, k, arrays, meta)
+
+
+def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
+    n = b - a
+    out: dict[str, list] = {}
+    flags: dict[str, list[str]] = {}
+    times = {k: np.zeros(n) for k in ("read", "frontend", "prepare")}
+    for f in fits:
+        times[f"fit_{f.tag}"] = np.zeros(n)
+        for m in f.timers:
+            times[f"fit_{f.tag}_{m}_only"] = np.zeros(n)
+
+    def put(key, value):
+        out.setdefault(key, []).append(np.asarray(value))
+
+    for i, t in enumerate(range(a, b)):
+        t0 = time.perf_counter()
+        images, problems = reader.read(t)
+        t1 = time.perf_counter()
+        obs = frontend.process(t, images)
+        t2 = time.perf_counter()
+        kp = None if keypoints is None else (keypoints.points[t], keypoints.confidence[t])
+        data = adapters.frame_data(obs, fits[0].prev, kp)
+        times["read"][i], times["frontend"][i] = t1 - t0, t2 - t1
+        times["prepare"][i] = time.perf_counter() - t2
+        frame_flags = [*problems, *(str(s) for s in (getattr(obs, "flags", None) or []))]
+        if frame_flags:
+            flags[str(t)] = frame_flags
+        for f in fits:
+            d = data if f is fits[0] else adapters.with_prev(data, f.prev)
+            for m, timer in f.timers.items():  # the same frame, stopping after method m
+                t3 = time.perf_counter()
+                adapters.fit_data(timer, d)
+                times[f"fit_{f.tag}_{m}_only"][i] = time.perf_counter() - t3
+            t3 = time.perf_counter()
+            res = adapters.fit_data(f.fitter, d)
+            times[f"fit_{f.tag}"][i] = time.perf_counter() - t3
+            final = res["joints"]
+            # the next frame starts from this one; a leg without a pose keeps its last one
+            ok = np.all(np.isfinite(final), axis=(-1, -2))
+            f.prev = np.where(ok[:, None, None], final, f.prev)
+            for key in ("status", "steps", "cost"):
+                put(f"{key}_{f.tag}", res[key])
+            if f.name:
+                put(f"joints_{f.name}", final)
+                scored = {f.name: final}
+            else:
+                put("joints", final)
+                nan = np.full_like(final, np.nan)
+                scored = {m: res.get(f"joints_{m}", nan) for m in MAIN_METHODS}
+                for m, joints in scored.items():
+                    put(f"joints_{m}", joints)
+                scored["final"] = final
+            for m, joints in scored.items():
+                sq, cnt = reproj.residuals(joints, obs)
+                put(f"rsq_{m}", sq)
+                put(f"rcnt_{m}", cnt)
+        bar.advance(task)
+    arrays = {k: np.stack(v) for k, v in out.items()}
+    arrays["frames"] = np.arange(a, b)
+    for k, v in times.items():
+        arrays[f"time_{k}"] = v
+    for f in fits:
+        arrays[f"carry_{f.tag}"] = f.prev
+    for k, v in adapters.frontend_state(frontend).items():
+        arrays[f"frontend_{k}"] = v
+    meta = {"first_frame": a, "last_frame": b - 1, "flags": flags}
+    return arrays, meta
+
+
+def _finish(run_dir, session, cfg, bounds, n_total, fits, rig_meta, info) -> None:
+    from jaxpose.track.summary import assemble, run_report
+
+    t0 = time.perf_counter()
+    chunks = [load_chunk(run_dir, k) for k in range(len(bounds))]
+    variant_names = [f.name for f in fits if f.name]
+    poses, extra = assemble(
+        chunks,
+        n_total,
+        fits[0].prev.shape[0],
+        fits[0].prev.shape[1],
+        list(MAIN_METHODS),
+        variant_names,
+    )
+    methods = [*MAIN_METHODS, *variant_names]
+    write_poses(run_dir, poses)
+    write_poses_csv(run_dir, poses, session.animal.legs, methods)
+    report = run_report(chunks, extra, poses, session, cfg, rig_meta, info)
+    report["timings_s"]["write"] = time.perf_counter() - t0
+    write_report(run_dir, report)
+
+
+__all__ = ["resolve_config", "track_session", "empty_poses"]

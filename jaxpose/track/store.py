@@ -1,0 +1,131 @@
+"""The run folder of a tracking run: a manifest, finished chunks, resume.
+
+``runs/NAME/chunks/manifest.json`` records what the run was made from (the resolved config and
+a hash of the input files); ``chunks/chunk_NNNNNN.npz`` holds the frames of one finished chunk.
+Every file is written atomically, so a run killed at any instant leaves only whole chunks; a
+re-run with the same manifest resumes after the last contiguous finished chunk. A re-run whose
+config or inputs differ is refused (naming what changed) unless ``force`` starts it afresh.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxpose.errors import JaxposeError
+from jaxpose.io.atomic import save_npz, write_text
+
+MANIFEST_VERSION = 1
+# Files of a run that a fresh (--force) start removes; nothing else in the folder is touched.
+RUN_OUTPUTS = ("poses.npz", "poses.csv", "config.toml", "report.json", "report.md")
+
+
+def file_digest(path: Path) -> str | None:
+    """SHA-256 of a file (None when it does not exist)."""
+    if not path.is_file():
+        return None
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(data, dict):
+        out: dict[str, Any] = {}
+        for k, v in data.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: data}
+
+
+def manifest_differences(old: dict, new: dict) -> list[str]:
+    """Dotted keys whose values differ between two manifests."""
+    a, b = _flatten(old), _flatten(new)
+    return sorted(k for k in set(a) | set(b) if a.get(k, "<missing>") != b.get(k, "<missing>"))
+
+
+def chunk_path(run_dir: Path, index: int) -> Path:
+    return run_dir / "chunks" / f"chunk_{index:06d}.npz"
+
+
+def _clean_temporaries(folder: Path) -> None:
+    # a kill between mkstemp and rename leaves '.NAME.XXXX.tmp' files of our own atomic writes
+    if folder.is_dir():
+        for p in folder.glob(".*.tmp"):
+            p.unlink(missing_ok=True)
+
+
+def prepare_run(run_dir: Path, manifest: dict, force: bool = False) -> bool:
+    """Open (or create) a run folder for ``manifest``.
+
+    Returns:
+        True if an earlier run with the same manifest is resumed, False for a fresh start.
+
+    Raises:
+        JaxposeError: the folder holds a run made from another config or other inputs and
+            ``force`` is False.
+    """
+    chunks = run_dir / "chunks"
+    manifest_file = chunks / "manifest.json"
+    manifest = json.loads(json.dumps(manifest))  # normalize tuples, paths were stringified
+    _clean_temporaries(chunks)
+    _clean_temporaries(run_dir)
+    resumed = False
+    if manifest_file.is_file():
+        try:
+            old = json.loads(manifest_file.read_text())
+        except (OSError, json.JSONDecodeError):
+            old = None
+        if old == manifest:
+            resumed = True
+        elif not force:
+            diff = manifest_differences(old or {}, manifest)
+            shown = ", ".join(diff[:8]) + (" ..." if len(diff) > 8 else "")
+            raise JaxposeError(
+                f"this run folder was made with a different config or inputs (changed: {shown}); "
+                "resuming it would mix two runs.",
+                file=run_dir,
+                fix="Pass --force to start this run afresh, or choose another run name (--run).",
+            )
+    if not resumed:
+        for p in chunks.glob("chunk_*.npz") if chunks.is_dir() else []:
+            p.unlink()
+        for name in RUN_OUTPUTS:
+            (run_dir / name).unlink(missing_ok=True)
+        write_text(manifest_file, json.dumps(manifest, indent=1, sort_keys=True))
+    return resumed
+
+
+def finished_chunks(run_dir: Path, n_chunks: int) -> int:
+    """How many chunks from the first on are finished and readable (the resume point)."""
+    for k in range(n_chunks):
+        path = chunk_path(run_dir, k)
+        if not path.is_file():
+            return k
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                z.files  # noqa: B018  (opens the archive's directory)
+        except (OSError, ValueError, zipfile.BadZipFile):
+            path.unlink(missing_ok=True)
+            return k
+    return n_chunks
+
+
+def save_chunk(run_dir: Path, index: int, arrays: dict[str, np.ndarray], meta: dict) -> Path:
+    """Write one finished chunk atomically; ``meta`` (JSON-able) rides along as a string."""
+    return save_npz(chunk_path(run_dir, index), **arrays, _meta=np.array(json.dumps(meta)))
+
+
+def load_chunk(run_dir: Path, index: int) -> tuple[dict[str, np.ndarray], dict]:
+    """Read one chunk back: its arrays and its metadata."""
+    with np.load(chunk_path(run_dir, index), allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "_meta"}
+        meta = json.loads(str(z["_meta"])) if "_meta" in z.files else {}
+    return arrays, meta

@@ -1,0 +1,184 @@
+"""A finished run's chunks joined into poses.npz arrays and the run's report."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from jaxpose.track.output import empty_poses
+
+
+def assemble(
+    chunks, n_total: int, n_legs: int, n_joints: int, methods: list[str], variants: list[str]
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """poses.npz arrays over the whole recording, and the per-frame extras of the report.
+
+    Frames outside the tracked range stay NaN with status -1 (not tracked).
+    """
+    poses = empty_poses(n_total, n_legs, n_joints, [*methods, *variants])
+    extra: dict[str, list] = {}
+    for arrays, _meta in chunks:
+        frames = arrays["frames"]
+        poses["joints"][frames] = arrays["joints"]
+        for m in methods:
+            poses[f"joints_{m}"][frames] = arrays[f"joints_{m}"]
+        for v in variants:
+            poses[f"joints_{v}"][frames] = arrays[f"joints_{v}"]
+        poses["status"][frames] = arrays["status_main"]
+        poses["steps"][frames] = arrays["steps_main"]
+        poses["cost"][frames] = arrays["cost_main"]
+        for k, v in arrays.items():
+            if k.startswith(("time_", "rsq_", "rcnt_", "status_", "steps_", "cost_")):
+                extra.setdefault(k, []).append(v)
+        extra.setdefault("frames", []).append(frames)
+    return poses, {k: np.concatenate(v) for k, v in extra.items()}
+
+
+def _status_name(code: int) -> str:
+    try:
+        from jaxpose.fit.solve import STATUS_NAMES
+    except ImportError:  # pragma: no cover
+        return str(code)
+    if code == -1:
+        return "not_tracked"
+    return STATUS_NAMES[code] if 0 <= code < len(STATUS_NAMES) else str(code)
+
+
+def _max_steps_code() -> int:
+    try:
+        from jaxpose.fit.solve import MAX_STEPS
+    except ImportError:  # pragma: no cover
+        return -2
+    return int(MAX_STEPS)
+
+
+def _timing(seconds: np.ndarray) -> dict[str, float]:
+    ms = 1000.0 * np.asarray(seconds, float)
+    if ms.size == 0:
+        return {}
+    steady = ms[1:] if ms.size > 1 else ms
+    return {
+        "first_ms": float(ms[0]),
+        "median_ms": float(np.median(steady)),
+        "mean_ms": float(np.mean(steady)),
+        "p90_ms": float(np.percentile(steady, 90)),
+    }
+
+
+def calibration_rms(metadata: dict[str, Any], cameras: tuple[str, ...]) -> dict[str, float]:
+    """Per-camera reprojection RMS recorded in calibration.toml's metadata, when present."""
+    for key in ("rms_per_camera_px", "camera_rms_px", "reprojection_rms_px", "rms_px"):
+        value = metadata.get(key)
+        if isinstance(value, dict):
+            return {c: float(value[c]) for c in cameras if c in value}
+        if isinstance(value, list) and len(value) == len(cameras):
+            return {c: float(v) for c, v in zip(cameras, value, strict=True)}
+    out = {}
+    for c in cameras:
+        table = metadata.get(c)
+        if isinstance(table, dict):
+            for key in ("rms_px", "reprojection_rms_px", "rms"):
+                if isinstance(table.get(key), (int, float)):
+                    out[c] = float(table[key])
+    return out
+
+
+def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, Any]:
+    """report.json of a run: timings, reprojection RMS, convergence, flagged frames."""
+    cams = session.cameras
+    frames = extra["frames"]
+    fit_tags = [k[len("status_") :] for k in extra if k.startswith("status_")]
+    timings = {k[len("time_") :]: float(v.sum()) for k, v in extra.items() if k.startswith("time_")}
+    timings["setup"] = info["setup"]
+    per_frame = {k[len("time_") :]: _timing(v) for k, v in extra.items() if k.startswith("time_")}
+    # ms per frame after compile (median over frames): the front end, then each method's fit;
+    # with [track] time_methods the fit stopped after each earlier method is timed too
+    ms_per_frame: dict[str, float] = {
+        "frontend": per_frame["frontend"].get("median_ms", float("nan")),
+        "prepare": per_frame["prepare"].get("median_ms", float("nan")),
+    }
+    for tag in fit_tags:
+        total = per_frame[f"fit_{tag}"].get("median_ms", float("nan"))
+        if tag != "main":
+            ms_per_frame[tag] = total
+            continue
+        ms_per_frame[cfg.fit.methods[-1]] = total
+        for m in cfg.fit.methods[:-1]:
+            key = f"time_fit_main_{m}_only"
+            if key in extra:
+                ms_per_frame[m] = per_frame[f"fit_main_{m}_only"].get("median_ms", float("nan"))
+        last_before = (
+            f"time_fit_main_{cfg.fit.methods[-2]}_only" if len(cfg.fit.methods) > 1 else ""
+        )
+        if last_before in extra:
+            ms_per_frame[f"{cfg.fit.methods[-1]}_refinement"] = float(
+                1000 * np.median((extra["time_fit_main"] - extra[last_before])[1:])
+            )
+
+    rms: dict[str, dict[str, float]] = {}
+    cal = calibration_rms(rig_meta, cams)
+    if cal:
+        rms["calibration"] = cal
+    for k in extra:
+        if not k.startswith("rsq_"):
+            continue
+        name = k[len("rsq_") :]
+        sq, cnt = extra[k].sum(0), extra[f"rcnt_{name}"].sum(0)
+        rms[f"skeleton_{name}"] = {
+            c: float(np.sqrt(sq[i] / cnt[i])) if cnt[i] else float("nan")
+            for i, c in enumerate(cams)
+        }
+
+    convergence = {}
+    for tag in fit_tags:
+        st, sp = extra[f"status_{tag}"], extra[f"steps_{tag}"]
+        codes, counts = np.unique(st, return_counts=True)
+        convergence[tag] = {
+            "solved": int(np.sum(st == 0)),
+            "total": int(st.size),
+            "mean_steps": float(np.mean(sp)) if sp.size else 0.0,
+            "max_steps": int(np.max(sp)) if sp.size else 0,
+            "by_status": {_status_name(int(c)): int(n) for c, n in zip(codes, counts, strict=True)},
+        }
+
+    flagged: dict[int, list[str]] = {}
+    for _arrays, meta in chunks:
+        for t, fl in meta.get("flags", {}).items():
+            flagged.setdefault(int(t), []).extend(fl)
+    # a fixed-budget solve that used its budget is not a failure; anything else is
+    failed = (extra["status_main"] != 0) & (extra["status_main"] != _max_steps_code())
+    for i in np.flatnonzero(np.any(failed, axis=1)):
+        legs = [session.animal.legs[li] for li in np.flatnonzero(failed[i])]
+        codes = sorted({_status_name(int(c)) for c in extra["status_main"][i][failed[i]]})
+        flagged.setdefault(int(frames[i]), []).append(
+            f"fit failed for legs {','.join(legs)} ({', '.join(codes)})"
+        )
+    if "rsq_final" in extra:
+        sq, cnt = extra["rsq_final"].sum(1), extra["rcnt_final"].sum(1)
+        frame_rms = np.sqrt(sq / np.maximum(cnt, 1))
+        # hidden leg points keep every frame's RMS above zero: flag the outliers of this run
+        limit = max(cfg.track.flag_rms_px, 2.0 * float(np.median(frame_rms)))
+        for t, r in zip(frames, frame_rms, strict=True):
+            if r > limit:
+                flagged.setdefault(int(t), []).append(f"skeleton RMS {r:.2f} px")
+    lost = ~np.all(np.isfinite(poses["joints"][frames]), axis=(1, 2, 3))
+    for t in frames[lost]:
+        flagged.setdefault(int(t), []).append("joints not estimated")
+    timings["total_tracking"] = float(
+        sum(v for k, v in timings.items() if k != "setup" and not k.endswith("_only"))
+    )
+    return {
+        "session": session.root.name,
+        "frames": [int(frames.min()), int(frames.max()) + 1],
+        "n_frames": int(frames.size),
+        "frames_lost": int(lost.sum()),
+        "resumed": bool(info["resumed"]),
+        "chunks_finished_before_this_call": int(info["chunks_before"]),
+        "timings_s": timings,
+        "per_frame": per_frame,
+        "ms_per_frame": ms_per_frame,
+        "reprojection_rms_px": rms,
+        "convergence": convergence,
+        "flagged_frames": [{"frame": t, "flags": fl} for t, fl in sorted(flagged.items())],
+    }

@@ -1,0 +1,26 @@
+"""The image front end: frames, silhouettes, DCE-pruned skeletons, distance maps, tips, roots.
+
+``FrontEnd(session, rig, config, init_clicks).process(i, images)`` gives a frame's
+``FrameObservations``; ``FrameReader(session)`` streams the synchronized images.
+"""
+
+from jaxpose.vision.config import (
+    FrontendConfig,
+    SilhouetteConfig,
+    frontend_config,
+    silhouette_config,
+)
+from jaxpose.vision.frames import FrameReader, frame_counts
+from jaxpose.vision.frontend import FrameObservations, FrontEnd, distance_maps
+
+__all__ = [
+    "FrameObservations",
+    "FrameReader",
+    "FrontEnd",
+    "FrontendConfig",
+    "SilhouetteConfig",
+    "distance_maps",
+    "frame_counts",
+    "frontend_config",
+    "silhouette_config",
+]

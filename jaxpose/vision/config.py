@@ -1,0 +1,135 @@
+"""Settings of the image front end: session.toml's ``[silhouette]`` and the ``[frontend]`` table."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from jaxpose.config import parse_section
+from jaxpose.errors import JaxposeError
+
+
+@dataclass(frozen=True)
+class SilhouetteConfig:
+    """How the animal is cut out of each image (session.toml ``[silhouette]``).
+
+    Attributes:
+        method: ``chroma`` (dark animal on a blue box), ``threshold`` (plain grey level) or
+            ``background`` (difference to a per-camera median of sampled frames).
+        chroma_ratio: a pixel is background where ``B / (B + G + R)`` exceeds this ...
+        chroma_margin: ... and blue exceeds both green and red by this many grey levels.
+        threshold: ``threshold`` method: grey level between animal and background.
+        dark_animal: ``threshold`` method: the animal is darker than the background.
+        background_frames: ``background`` method: frames sampled for the median.
+        background_diff: ``background`` method: grey-level difference that makes a pixel animal.
+        open_px: radius of the morphological opening (removes 1-px hairs and speckle).
+        close_px: radius of the closing (fills cracks).
+        min_area_px: a view whose largest component is smaller has no animal.
+        keep_fraction: other components are kept when at least this fraction of the largest.
+        max_hole_px: holes smaller than this are filled.
+    """
+
+    method: Literal["chroma", "threshold", "background"] = "chroma"
+    chroma_ratio: float = 0.45
+    chroma_margin: float = 25.0
+    threshold: float = 90.0
+    dark_animal: bool = True
+    background_frames: int = 15
+    background_diff: float = 40.0
+    open_px: int = 1
+    close_px: int = 1
+    min_area_px: int = 150
+    keep_fraction: float = 0.02
+    max_hole_px: float = 60.0
+
+
+@dataclass(frozen=True)
+class FrontendConfig:
+    """The experiment TOML's ``[frontend]`` table: skeletons, tips, roots, threads.
+
+    Attributes:
+        dce_vertices: DCE stops at this many contour vertices (the key setting of the pruning).
+        dce_max_relevance: or when the least relevance exceeds this.
+        retract_tips: move branch ends back from the contour to the centre of the tip cap.
+        epipolar_px: two endpoints pair up when each is this close to the other's epipolar line.
+        support_px: a view supports a 3D candidate when an endpoint lies this close to its
+            projection.
+        min_views: candidates supported by fewer views are dropped.
+        cluster_mm: candidates closer than this merge.
+        max_motion_mm: largest plausible tip motion between frames (assignment gate).
+        lost_frames: after this many frames without a match a tip's velocity is reset.
+        template_px: side of the reference-mark templates.
+        search_px: side of the window searched around the previous position.
+        min_correlation: below this normalized correlation a mark is lost in that view.
+        refresh_correlation: the template is refreshed when the match is at least this good ...
+        refresh_shift_px: ... and the mark moved this far since the template was taken.
+        refresh_blend: weight of the first frame's template in a refreshed template.
+        refine_marks_px: the clicked marks move to the bright blob's centre within this radius
+            (0 = take the clicks as they are).
+        root_model: how the marks carry the roots: ``rigid`` = the marks' 3D motion (smallest
+            rotation of the mark axis plus translation) moves the first frame's 3D roots;
+            ``similarity`` = per root view the 2-point similarity moves the 2D roots, which are
+            then triangulated (exact only for motion parallel to the image plane).
+        workers: threads for the per-view work (OpenCV releases the GIL).
+    """
+
+    dce_vertices: int = 32
+    dce_max_relevance: float = 1e9
+    retract_tips: bool = True
+    epipolar_px: float = 4.0
+    support_px: float = 4.0
+    min_views: int = 3
+    cluster_mm: float = 2.5
+    max_motion_mm: float = 10.0
+    lost_frames: int = 5
+    template_px: int = 12
+    search_px: int = 28
+    min_correlation: float = 0.5
+    refresh_correlation: float = 0.9
+    refresh_shift_px: float = 2.0
+    refresh_blend: float = 0.5
+    refine_marks_px: int = 6
+    root_model: Literal["rigid", "similarity"] = "rigid"
+    workers: int = 2
+
+
+def silhouette_config(table: dict[str, Any] | None, file: Path | None = None) -> SilhouetteConfig:
+    """Parse session.toml's ``[silhouette]`` table (unknown keys are errors)."""
+    cfg = parse_section(SilhouetteConfig, table, file=file, section="silhouette")
+    if not 0.0 < cfg.chroma_ratio < 1.0:
+        raise JaxposeError(
+            f"must be between 0 and 1, got {cfg.chroma_ratio}.",
+            file=file,
+            key="silhouette.chroma_ratio",
+        )
+    if cfg.open_px < 0 or cfg.close_px < 0 or cfg.background_frames < 1:
+        raise JaxposeError(
+            "open_px and close_px must be >= 0 and background_frames >= 1.",
+            file=file,
+            key="silhouette",
+        )
+    return cfg
+
+
+def frontend_config(table: dict[str, Any] | None, file: Path | None = None) -> FrontendConfig:
+    """Parse the ``[frontend]`` table of an experiment config (unknown keys are errors)."""
+    cfg = parse_section(FrontendConfig, table, file=file, section="frontend")
+    if cfg.dce_vertices < 4:
+        raise JaxposeError(
+            f"must be at least 4, got {cfg.dce_vertices}.", file=file, key="frontend.dce_vertices"
+        )
+    if cfg.min_views < 2:
+        raise JaxposeError(
+            f"must be at least 2, got {cfg.min_views}.", file=file, key="frontend.min_views"
+        )
+    if cfg.template_px < 3 or cfg.search_px <= cfg.template_px:
+        raise JaxposeError(
+            "needs template_px >= 3 and search_px > template_px.", file=file, key="frontend"
+        )
+    if cfg.workers < 1:
+        raise JaxposeError("must be at least 1.", file=file, key="frontend.workers")
+    return cfg
+
+
+__all__ = ["FrontendConfig", "SilhouetteConfig", "frontend_config", "silhouette_config"]

@@ -1,0 +1,135 @@
+"""Silhouettes: the animal cut out of one image (chroma key, threshold or background model).
+
+After the key, a small opening removes speckle and one-pixel hairs, a closing fills cracks,
+small holes are filled, and only the animal's component(s) are kept: the largest, plus any
+other at least ``keep_fraction`` of its area (a leg cut off by the image edge or an occlusion).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import cv2
+import numpy as np
+
+from jaxpose.errors import JaxposeError
+from jaxpose.vision.config import SilhouetteConfig
+
+
+def _disc(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def chroma_key(image: np.ndarray, ratio: float, margin: float) -> np.ndarray:
+    """uint8 mask (1 = animal) of a BGR image on a blue background.
+
+    Background = blue's share of the brightness above ``ratio`` and blue above green and red
+    by ``margin``: the share does not change under vignetting or a brightness change.
+    """
+    if image.ndim != 3 or image.shape[2] < 3:
+        raise JaxposeError(
+            "the chroma key needs colour (BGR) images.",
+            key="silhouette.method",
+            fix='Use method = "threshold" or "background" for grey images.',
+        )
+    b, g, r = cv2.split(np.ascontiguousarray(image[..., :3]))
+    # B / (B + G + R + 1) > ratio  <=>  (1 - ratio) B - ratio (G + R) > ratio
+    weights = np.array([[1.0 - ratio, -ratio, -ratio]], np.float32)
+    share = cv2.transform(image[..., :3].astype(np.float32), weights)
+    blue_over = cv2.subtract(b, cv2.max(g, r))
+    background = (share.reshape(b.shape) > ratio) & (blue_over > margin)
+    return (~background).astype(np.uint8)
+
+
+def threshold_key(image: np.ndarray, threshold: float, dark_animal: bool) -> np.ndarray:
+    """uint8 mask (1 = animal) by a plain grey-level threshold."""
+    gray = _gray(image)
+    mode = cv2.THRESH_BINARY_INV if dark_animal else cv2.THRESH_BINARY
+    _, mask = cv2.threshold(gray, threshold, 1, mode)
+    return mask.astype(np.uint8)
+
+
+def median_background(images: Iterable[np.ndarray]) -> np.ndarray:
+    """Per-pixel median of sampled frames (the animal moves, the box does not)."""
+    stack = np.stack([np.asarray(im) for im in images])
+    if len(stack) == 0:
+        raise JaxposeError("no frames to build the background model from.", key="silhouette")
+    return np.median(stack, axis=0).astype(np.uint8)
+
+
+def background_key(image: np.ndarray, background: np.ndarray, diff: float) -> np.ndarray:
+    """uint8 mask (1 = animal) where the image differs from the background model."""
+    d = cv2.absdiff(image, background)
+    if d.ndim == 3:
+        d = d.max(axis=2)
+    return (d > diff).astype(np.uint8)
+
+
+def clean_mask(mask: np.ndarray, config: SilhouetteConfig) -> np.ndarray:
+    """Opening, closing, small-hole filling and the animal's components (uint8 0/255)."""
+    m = (mask > 0).astype(np.uint8)
+    if config.open_px > 0:
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(config.open_px))
+    if config.close_px > 0:
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(config.close_px))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return np.zeros_like(m)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    largest = int(areas.max())
+    if largest < config.min_area_px:
+        return np.zeros_like(m)
+    keep = np.zeros(n, bool)
+    keep[1:] = (areas >= config.keep_fraction * largest) & (areas >= 10)
+    m = keep[labels].astype(np.uint8)
+    contours, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hierarchy is not None:
+        small = [
+            c
+            for c, h in zip(contours, hierarchy[0], strict=True)
+            if h[3] >= 0 and cv2.contourArea(c) < config.max_hole_px
+        ]
+        if small:
+            cv2.drawContours(m, small, -1, 1, -1)
+    return m * 255
+
+
+def silhouette(
+    image: np.ndarray, config: SilhouetteConfig, background: np.ndarray | None = None
+) -> np.ndarray:
+    """The animal's silhouette in one image: uint8 (H, W), 255 on the animal.
+
+    Args:
+        image: BGR (or grey for ``threshold``/``background``) image.
+        config: the session's silhouette settings.
+        background: the camera's background model (``background`` method only).
+    """
+    if config.method == "chroma":
+        raw = chroma_key(image, config.chroma_ratio, config.chroma_margin)
+    elif config.method == "threshold":
+        raw = threshold_key(image, config.threshold, config.dark_animal)
+    else:
+        if background is None:
+            raise JaxposeError(
+                "the background method needs a background model of the camera.",
+                key="silhouette.method",
+                fix="Build one with median_background() over sampled frames.",
+            )
+        raw = background_key(image, background, config.background_diff)
+    return clean_mask(raw, config)
+
+
+__all__ = [
+    "background_key",
+    "chroma_key",
+    "clean_mask",
+    "median_background",
+    "silhouette",
+    "threshold_key",
+]

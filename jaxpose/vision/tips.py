@@ -1,0 +1,228 @@
+"""Leg tips in 3D from the skeleton endpoints of every view, matched to the previous frame's.
+
+1. Endpoints of every pair of views that lie on each other's epipolar lines are triangulated.
+2. A candidate is kept when at least ``min_views`` views have an endpoint near its projection;
+   it is re-triangulated from all of them.
+3. Candidates closer than ``cluster_mm`` merge (the best-supported ones give the centroid).
+4. Candidates are assigned to the legs' predicted tips (constant velocity) by
+   ``linear_sum_assignment``, gated by the largest plausible motion. Candidates left over
+   (abdomen end, pedipalps, noise) are rejected; legs left over are flagged and predicted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from jaxpose.vision.cameras import RigArrays, epipolar_distances, triangulate_views
+
+
+@dataclass(frozen=True)
+class TipCandidates:
+    """3D candidates of one frame.
+
+    Attributes:
+        points: (n, 3) mm.
+        support: (n,) number of views supporting each.
+        error_px: (n,) mean reprojection error over the supporting views.
+        members: (n, cams) index of the supporting endpoint in each view (-1 = none).
+    """
+
+    points: np.ndarray
+    support: np.ndarray
+    error_px: np.ndarray
+    members: np.ndarray
+
+
+def _empty(n_cams: int) -> TipCandidates:
+    return TipCandidates(
+        np.zeros((0, 3)), np.zeros(0, int), np.zeros(0), np.zeros((0, n_cams), int)
+    )
+
+
+def _supporters(
+    rig: RigArrays,
+    points: np.ndarray,
+    endpoints: list[np.ndarray],
+    usable: np.ndarray,
+    radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each point and view: the nearest endpoint index (or -1) and its distance."""
+    n, n_cams = len(points), rig.n_cams
+    idx = np.full((n, n_cams), -1)
+    dist = np.full((n, n_cams), np.inf)
+    for c in range(n_cams):
+        if not usable[c] or len(endpoints[c]) == 0:
+            continue
+        in_front = rig.depth(c, points) > 0
+        proj = rig.project(c, points)
+        d = np.linalg.norm(proj[:, None, :] - endpoints[c][None, :, :], axis=-1)
+        j = np.argmin(d, axis=1)
+        dj = d[np.arange(n), j]
+        ok = in_front & (dj <= radius)
+        idx[ok, c] = j[ok]
+        dist[ok, c] = dj[ok]
+    return idx, dist
+
+
+def tip_candidates(
+    rig: RigArrays,
+    endpoints: list[np.ndarray | None],
+    view_ok: np.ndarray,
+    epipolar_px: float = 4.0,
+    support_px: float = 4.0,
+    min_views: int = 3,
+    cluster_mm: float = 2.5,
+) -> TipCandidates:
+    """3D tip candidates from per-view endpoints (distorted px).
+
+    Args:
+        rig: the cameras.
+        endpoints: per view a (k, 2) array of endpoints (None or empty = none).
+        view_ok: (cams,) views that may be used.
+        epipolar_px: pairing gate (px, on undistorted points).
+        support_px: a view supports a candidate with an endpoint this near its projection.
+        min_views: fewest supporting views.
+        cluster_mm: merge radius.
+    """
+    n_cams = rig.n_cams
+    eps = [
+        np.zeros((0, 2)) if e is None or not view_ok[c] else np.asarray(e, float).reshape(-1, 2)
+        for c, e in enumerate(endpoints)
+    ]
+    usable = np.array([bool(view_ok[c]) and len(eps[c]) > 0 for c in range(n_cams)])
+    if usable.sum() < max(min_views, 2):
+        return _empty(n_cams)
+    und = [rig.undistort(c, eps[c]) if usable[c] else eps[c] for c in range(n_cams)]
+    seeds = []
+    for a in range(n_cams):
+        for b in range(a + 1, n_cams):
+            if not (usable[a] and usable[b]):
+                continue
+            d_b, d_a = epipolar_distances(rig.fundamental(a, b), und[a], und[b])
+            ia, ib = np.nonzero((d_b <= epipolar_px) & (d_a <= epipolar_px))
+            if len(ia) == 0:
+                continue
+            P = np.broadcast_to(rig.P[[a, b]], (len(ia), 2, 3, 4))
+            x = np.stack([und[a][ia], und[b][ib]], axis=1)
+            seeds.append(triangulate_views(P, x))
+    if not seeds:
+        return _empty(n_cams)
+    points = np.concatenate(seeds)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    idx, _ = _supporters(rig, points, eps, usable, support_px)
+    keep = (idx >= 0).sum(axis=1) >= min_views
+    if not keep.any():
+        return _empty(n_cams)
+    # identical support sets give identical refined points: refine each set once
+    members = np.unique(idx[keep], axis=0)
+    refined = _refine(rig, members, und)
+    # a second pass: the refined point may gain views it missed at first
+    idx2, dist2 = _supporters(rig, refined, eps, usable, support_px)
+    members = np.where(
+        (idx2 >= 0).sum(1, keepdims=True) >= (members >= 0).sum(1, keepdims=True), idx2, members
+    )
+    members = np.unique(members, axis=0)
+    refined = _refine(rig, members, und)
+    _, dist = _supporters(rig, refined, eps, usable, support_px)
+    support = (members >= 0).sum(axis=1)
+    err = np.array(
+        [
+            np.mean(dist[i][members[i] >= 0])
+            if np.isfinite(dist[i][members[i] >= 0]).all()
+            else np.inf
+            for i in range(len(members))
+        ]
+    )
+    good = np.isfinite(refined).all(axis=1) & (support >= min_views) & np.isfinite(err)
+    return _cluster(refined[good], support[good], err[good], members[good], cluster_mm)
+
+
+def _refine(rig: RigArrays, members: np.ndarray, und: list[np.ndarray]) -> np.ndarray:
+    n, n_cams = members.shape
+    x = np.full((n, n_cams, 2), np.nan)
+    for c in range(n_cams):
+        has = members[:, c] >= 0
+        if has.any():
+            x[has, c] = und[c][members[has, c]]
+    P = np.broadcast_to(rig.P, (n, n_cams, 3, 4))
+    return triangulate_views(P, x)
+
+
+def _cluster(
+    points: np.ndarray, support: np.ndarray, err: np.ndarray, members: np.ndarray, radius: float
+) -> TipCandidates:
+    """Greedy merge: best (most views, then smallest error) first; centroid of its best peers."""
+    order = np.lexsort((err, -support))
+    taken = np.zeros(len(points), bool)
+    out_p, out_s, out_e, out_m = [], [], [], []
+    for i in order:
+        if taken[i]:
+            continue
+        near = (~taken) & (np.linalg.norm(points - points[i], axis=1) <= radius)
+        taken |= near
+        best = near & (support == support[i])
+        out_p.append(points[best].mean(axis=0))
+        out_s.append(support[i])
+        out_e.append(err[i])
+        out_m.append(members[i])
+    n_cams = members.shape[1]
+    if not out_p:
+        return _empty(n_cams)
+    return TipCandidates(np.array(out_p), np.array(out_s), np.array(out_e), np.array(out_m))
+
+
+@dataclass
+class TipTracker:
+    """Keeps each leg's tip over frames: last position, velocity, frames since last seen.
+
+    Args:
+        initial: (legs, 3) mm tips of the first frame (from the init clicks).
+        max_motion_mm: gate of the assignment (largest plausible motion per frame).
+        lost_frames: after this many unmatched frames the velocity is reset to zero.
+    """
+
+    initial: np.ndarray
+    max_motion_mm: float = 10.0
+    lost_frames: int = 5
+
+    def __post_init__(self):
+        self.position = np.array(self.initial, float)
+        self.velocity = np.zeros_like(self.position)
+        self.missed = np.zeros(len(self.position), int)
+
+    def predict(self) -> np.ndarray:
+        """Constant-velocity prediction of every tip for the next frame."""
+        return self.position + self.velocity
+
+    def update(self, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Assign this frame's candidates; returns tips (legs, 3), found (legs,), used (n,)."""
+        pred = self.predict()
+        n_legs = len(pred)
+        found = np.zeros(n_legs, bool)
+        used = np.zeros(len(candidates), bool)
+        tips = pred.copy()
+        known = np.all(np.isfinite(pred), axis=1)
+        if len(candidates) and known.any():
+            cost = np.linalg.norm(pred[:, None, :] - candidates[None, :, :], axis=-1)
+            cost = np.where(known[:, None], cost, np.inf)
+            big = 1e6
+            gated = np.where(cost <= self.max_motion_mm, cost, big)
+            rows, cols = linear_sum_assignment(gated)
+            for r, c in zip(rows, cols, strict=True):
+                if gated[r, c] < big:
+                    found[r] = True
+                    used[c] = True
+                    tips[r] = candidates[c]
+        new_velocity = np.where(found[:, None], tips - self.position, self.velocity)
+        # a lost leg keeps moving a little, then stops (prediction = last position)
+        self.missed = np.where(found, 0, self.missed + 1)
+        stale = self.missed >= self.lost_frames
+        self.velocity = np.where(stale[:, None], 0.0, new_velocity)
+        self.position = tips
+        return tips.copy(), found, used
+
+
+__all__ = ["TipCandidates", "TipTracker", "tip_candidates"]

@@ -1,0 +1,91 @@
+"""`jaxpose check`: a valid session checks clean, broken ones name the file and the key."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bad_inputs.build import build_valid_session
+
+from jaxpose.io.check import Problem, check_session, errors, image_header_size
+
+
+@pytest.fixture()
+def valid(tmp_path) -> Path:
+    return build_valid_session(tmp_path / "session")
+
+
+def _text(problems: list[Problem]) -> str:
+    return "\n".join(str(p) for p in problems)
+
+
+def test_valid_session_checks_clean(valid):
+    assert check_session(valid) == []
+
+
+@pytest.fixture()
+def synthetic(request) -> Path:
+    pytest.importorskip("jaxpose.synth.writer", reason="the synthetic generator is not there yet")
+    return request.getfixturevalue("synth_session")
+
+
+def test_synthetic_session_checks_clean(synthetic):
+    problems = errors(check_session(synthetic))
+    assert problems == [], _text(problems)
+
+
+def test_missing_camera_folder_is_named(valid):
+    shutil.rmtree(valid / "videos" / "cam1")
+    problems = errors(check_session(valid))
+    assert len(problems) == 1
+    p = problems[0]
+    assert p.key == "cam1" and p.file == valid / "videos"
+    assert "videos/cam1.mp4" in str(p) and "\n" not in str(p)
+
+
+def test_misspelled_key_is_named_with_suggestion(valid):
+    path = valid / "session.toml"
+    path.write_text(path.read_text().replace("root_cameras", "root_camera"))
+    (p,) = check_session(valid)
+    assert p.file == path and p.key == "recording.root_camera"
+    assert "Did you mean 'root_cameras'" in str(p)
+
+
+def test_all_problems_are_collected(valid):
+    """Three independent faults give (at least) three problems, not just the first."""
+    (valid / "videos" / "cam0" / "000001.png").write_bytes(b"garbage")
+    (valid / "calibration" / "cam2" / "0002.png").unlink()
+    init = valid / "init.toml"
+    init.write_text(init.read_text().replace("[cam1]", "[cam9]"))
+    text = _text(errors(check_session(valid)))
+    assert "000001.png" in text
+    assert "calibration/cam2" in text and "0002" in text
+    assert "cam9" in text
+
+
+def test_missing_init_and_rig_are_warnings(valid):
+    (valid / "init.toml").unlink()
+    (valid / "calibration.toml").unlink()
+    problems = check_session(valid)
+    assert {p.file.name for p in problems} == {"init.toml", "calibration.toml"}
+    assert errors(problems) == []
+
+
+def test_image_header_size_matches_decoder(tmp_path):
+    import cv2
+
+    for suffix in (".png", ".jpg"):
+        p = tmp_path / f"a{suffix}"
+        cv2.imwrite(str(p), np.zeros((37, 53, 3), np.uint8))
+        assert image_header_size(p) == (53, 37)
+    (tmp_path / "b.png").write_bytes(b"\x89PNG\r\n")
+    assert image_header_size(tmp_path / "b.png") is None
+
+
+def test_keypoints_that_match_check_clean(valid):
+    from bad_inputs.build import FRAMES, _keypoints
+
+    _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES)(valid)
+    assert check_session(valid) == []

@@ -1,0 +1,90 @@
+"""The animal model from init clicks, and the per-frame FrameFitter end to end."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_fit_scene import frame, world
+
+from jaxpose.errors import JaxposeError
+from jaxpose.fit import FitConfig, FrameFitter, load_model, make_frame_data, model_from_clicks
+from jaxpose.fit.model import model_from_joints
+from jaxpose.geometry import project_rig
+from jaxpose.io.init_file import InitClicks, write_init
+from jaxpose.io.session import parse_session
+
+LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+
+
+def clicks_of(rig, joints, reference):
+    uv = np.array(project_rig(rig, jnp.asarray(joints)))
+    ref = np.array(project_rig(rig, jnp.asarray(reference)))
+    uv[0, 2, 1] = np.nan  # some joints unseen in some views
+    uv[3, 5, :3] = np.nan
+    return InitClicks(0, uv, ref)
+
+
+def test_model_lengths_from_clicks():
+    rig, motion = world()
+    truth = motion.joints[0]
+    model = model_from_clicks(clicks_of(rig, truth, motion.reference[0]), rig, LEGS)
+    true_lengths = np.linalg.norm(np.diff(truth, axis=1), axis=-1)
+    np.testing.assert_allclose(np.asarray(model.lengths), true_lengths, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(model.rest_joints), truth, atol=1e-6)
+    assert model.legs == LEGS and model.n_joints == 5
+
+
+def test_model_from_session_init_file(tmp_path):
+    rig, motion = world()
+    session = parse_session(
+        {"recording": {"cameras": list(rig.names)}, "animal": {"legs": list(LEGS)}}, tmp_path
+    )
+    write_init(session.init_toml, clicks_of(rig, motion.joints[0], motion.reference[0]), session)
+    model = load_model(session, rig)
+    assert model.lengths.shape == (8, 4)
+    with pytest.raises(JaxposeError, match="init.toml"):
+        load_model(session, rig, init_path=tmp_path / "missing" / "init.toml")
+
+
+def test_untriangulable_joint_is_an_error():
+    rig, motion = world()
+    clicks = clicks_of(rig, motion.joints[0], motion.reference[0])
+    clicks.joints_2d[1:, 6, 3] = np.nan  # only one view left
+    with pytest.raises(JaxposeError, match="R3 joint 3"):
+        model_from_clicks(clicks, rig, LEGS)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rig, truth, _, data = frame(3)
+    model = model_from_joints(world()[1].joints[0], LEGS)
+    rng = np.random.default_rng(7)
+    # the previous pose: right root and tip, knees 1 mm off (FABRIK keeps such knees)
+    prev = truth + rng.normal(0, 1.0, truth.shape) * np.array([0, 1, 1, 1, 0])[None, :, None]
+    data = make_frame_data(
+        prev,
+        skeleton_dt=data.skeleton_dt,
+        silhouette_dt=data.silhouette_dt,
+        tips=truth[:, -1],
+        roots=truth[:, 0],
+    )
+    fitter = FrameFitter(model, rig, FitConfig(compilation_cache_dir="", max_steps=10))
+    return fitter, data, truth, fitter.fit(data)
+
+
+@pytest.mark.slow
+def test_paper_and_joint_move_toward_the_truth(fitted):
+    _, _, truth, result = fitted
+    err = {
+        m: np.linalg.norm(np.asarray(j) - truth, axis=-1).mean()
+        for m, j in result.by_method.items()
+    }
+    assert set(err) == {"fabrik", "paper", "joint"}
+    assert err["paper"] < 0.6 * err["fabrik"], err
+    assert err["joint"] < 0.1, err
+    np.testing.assert_allclose(np.asarray(result.joints), np.asarray(result.by_method["joint"]))
+    # the paper keeps the model's link lengths exactly
+    lengths = np.linalg.norm(np.diff(np.asarray(result.by_method["paper"]), axis=1), axis=-1)
+    np.testing.assert_allclose(lengths, np.asarray(fitted[0].model.lengths), atol=1e-9)
+    assert result.status.shape == (8,) and result.status.dtype == jnp.int32

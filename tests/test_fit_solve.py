@@ -1,0 +1,111 @@
+"""The least-squares wrapper: recovers a leg pose from rendered skeletons, reports status."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_fit_scene import frame, world
+
+from jaxpose.fit.config import FitConfig
+from jaxpose.fit.data import leg_axes, leg_contexts, make_frame_data
+from jaxpose.fit.model import model_from_joints
+from jaxpose.fit.solve import MAX_STEPS, NONFINITE, STATUS_NAMES, least_squares
+from jaxpose.fit.terms import build_loss
+from jaxpose.geometry import project_rig
+
+LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+
+
+@pytest.fixture(scope="module")
+def problem():
+    rig, truth, _, data = frame(3)
+    model = model_from_joints(world()[1].joints[0], LEGS)
+    rng = np.random.default_rng(5)
+    # a perturbed start: middle joints off by ~0.8 mm, root and tip anchored near the truth
+    start = truth + rng.normal(0, 0.8, truth.shape) * np.array([0, 1, 1, 1, 0])[None, :, None]
+    data = make_frame_data(
+        start,
+        skeleton_dt=data.skeleton_dt,
+        silhouette_dt=data.silhouette_dt,
+        tips=truth[:, -1],
+        roots=truth[:, 0],
+    )
+    return rig, truth, jnp.asarray(start), leg_contexts(data, rig, model.lengths)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["gauss_newton", "optimistix_lm"])
+def test_recovers_leg_pose_from_rendered_skeletons(problem, solver):
+    rig, truth, start, ctx = problem
+    loss = build_loss(FitConfig(terms={"smooth": 0.0}))
+    steps = 30 if solver == "optimistix_lm" else 10
+    solve = jax.jit(
+        jax.vmap(
+            lambda j, c: least_squares(
+                loss, j, c, solver=solver, max_steps=steps, rtol=1e-6, atol=1e-6
+            ),
+            in_axes=(0, leg_axes()),
+        )
+    )
+    sol = solve(start, ctx)
+    err0 = np.linalg.norm(np.asarray(start) - truth, axis=-1).mean()
+    err = np.linalg.norm(np.asarray(sol.params) - truth, axis=-1)
+    assert err0 > 0.5
+    assert err.mean() < 0.1, err
+    assert np.all(
+        np.asarray(sol.cost)
+        < np.asarray(
+            jax.vmap(lambda j, c: 0.5 * jnp.sum(loss(j, c) ** 2), in_axes=(0, leg_axes()))(
+                start, ctx
+            )
+        )
+    )
+    assert sol.status.shape == (8,) and sol.steps.shape == (8,)
+
+
+def test_solvers_agree_on_a_smooth_problem():
+    """Keypoint reprojection with exact detections: both land on the same (true) point."""
+    rig, motion = world()
+    truth = jnp.asarray(motion.joints[0, 0])
+    observed = project_rig(rig, truth)
+
+    def residuals(p, obs):
+        return (project_rig(rig, p) - obs).ravel()
+
+    start = truth + 1.5
+    outs = {
+        s: jax.jit(
+            lambda p, o, s=s: least_squares(
+                residuals, p, o, solver=s, max_steps=30, rtol=1e-10, atol=1e-10
+            )
+        )(start, observed)
+        for s in ("gauss_newton", "optimistix_lm")
+    }
+    for sol in outs.values():
+        assert int(sol.status) == 0
+        np.testing.assert_allclose(np.asarray(sol.params), np.asarray(truth), atol=1e-7)
+
+
+def test_status_returned_without_raising_under_vmap():
+    def residuals(x, a):
+        # a = 0: a fine problem; a = 1: NaN residuals; a = 2: a valley too long for 8 steps
+        rosen = jnp.array([100 * (x[1] - x[0] ** 2), 1 - x[0]])
+        nan = jnp.full(2, jnp.nan) * x[0]
+        fine = x - 3.0
+        return jnp.where(a == 0, fine, jnp.where(a == 1, nan, rosen))
+
+    args = jnp.array([0, 1, 2])
+    x0 = jnp.tile(jnp.array([-1.2, 1.0]), (3, 1))
+    for solver in ("gauss_newton", "optimistix_lm"):
+        solve = jax.jit(
+            jax.vmap(lambda x, a, s=solver: least_squares(residuals, x, a, solver=s, max_steps=8))
+        )
+        sol = solve(x0, args)
+        status = np.asarray(sol.status)
+        assert status[0] == 0, solver
+        assert status[1] != 0 and status[2] != 0, (solver, status)
+        assert all(0 <= s < len(STATUS_NAMES) for s in status)
+    gn = jax.jit(jax.vmap(lambda x, a: least_squares(residuals, x, a, max_steps=8)))(x0, args)
+    assert int(gn.status[1]) == NONFINITE and int(gn.status[2]) == MAX_STEPS

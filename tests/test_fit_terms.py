@@ -1,0 +1,164 @@
+"""Loss terms: derivatives against finite differences, zero at the truth, sampling vs scipy."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.ndimage import map_coordinates
+from test_fit_scene import frame, world
+
+from jaxpose.errors import JaxposeError
+from jaxpose.fit.config import FitConfig, parse_fit_config
+from jaxpose.fit.data import leg_contexts, make_frame_data, select_leg
+from jaxpose.fit.model import model_from_joints
+from jaxpose.fit.sampling import bilinear, distance_at_points
+from jaxpose.fit.terms import REGISTRY, Robust, build_loss
+from jaxpose.geometry import project_rig
+
+LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rig, truth, prev, data = frame(3)
+    model = model_from_joints(world()[1].joints[0], LEGS)
+    uv = np.asarray(project_rig(rig, jnp.asarray(truth)))  # cams, legs, J, 2
+    data = make_frame_data(
+        prev,
+        skeleton_dt=data.skeleton_dt,
+        silhouette_dt=data.silhouette_dt,
+        tips=truth[:, -1],
+        roots=truth[:, 0],
+        keypoints_2d=uv,
+        keypoint_conf=np.full(uv.shape[:-1], 0.8),
+    )
+    return rig, truth, data, model
+
+
+def leg_ctx(scene, leg, prev=None):
+    rig, truth, data, model = scene
+    if prev is not None:
+        data = make_frame_data(
+            prev,
+            skeleton_dt=data.skeleton_dt,
+            silhouette_dt=data.silhouette_dt,
+            tips=data.tips,
+            roots=data.roots,
+            keypoints_2d=data.keypoints_2d,
+            keypoint_conf=data.keypoint_conf,
+        )
+    return select_leg(leg_contexts(data, rig, model.lengths), leg)
+
+
+def test_bilinear_matches_scipy():
+    rng = np.random.default_rng(0)
+    image = rng.normal(size=(40, 50))
+    xy = np.stack([rng.uniform(-5, 55, 500), rng.uniform(-5, 45, 500)], axis=-1)
+    ours = np.asarray(jax.jit(bilinear)(jnp.asarray(image), jnp.asarray(xy)))
+    ref = map_coordinates(image, [xy[:, 1], xy[:, 0]], order=1, mode="nearest")
+    np.testing.assert_allclose(ours, ref, atol=1e-12)
+
+
+def test_distance_at_points_forward_equals_reverse(scene):
+    # its custom derivative against finite differences: in the term test below
+    rig, truth, data, _ = scene
+    pts = jnp.asarray(truth[0]) + 0.37
+
+    def f(p):
+        return distance_at_points(rig, data.skeleton_dt, p, "linearized")
+
+    fwd, rev = jax.jit(lambda p: (jax.jacfwd(f)(p), jax.jacrev(f)(p)))(pts)
+    assert np.abs(np.asarray(fwd)).max() > 0
+    np.testing.assert_allclose(np.asarray(fwd), np.asarray(rev), atol=1e-10)
+
+
+def test_every_term_jacobian_matches_finite_differences(scene):
+    config = FitConfig(robust="huber", robust_scale=0.3, max_bend_deg=20.0)
+    terms = {name: make(config) for name, make in REGISTRY.items()}
+    ctx = leg_ctx(scene, 2)
+    # 2 mm off the truth: outside the silhouette, off the skeleton, bends beyond 20 degrees
+    joints = jnp.asarray(scene[1][2]) + jnp.asarray(np.random.default_rng(1).normal(0, 2.0, (5, 3)))
+
+    def all_terms(j):
+        return jnp.concatenate([t(j, ctx) for t in terms.values()])
+
+    jac = np.asarray(jax.jit(jax.jacfwd(all_terms))(joints))
+    h = 1e-6
+    eye = jnp.eye(15).reshape(15, 5, 3) * h
+    fd = jax.jit(jax.vmap(lambda e: (all_terms(joints + e) - all_terms(joints - e)) / (2 * h)))(eye)
+    fd = np.moveaxis(np.asarray(fd), 0, -1).reshape(jac.shape)
+    start = 0
+    for name, t in terms.items():
+        n = jax.eval_shape(t, joints, ctx).shape[0]
+        block = jac[start : start + n]
+        assert np.all(np.isfinite(block)) and np.abs(block).max() > 0, name
+        np.testing.assert_allclose(block, fd[start : start + n], atol=2e-5, rtol=1e-4, err_msg=name)
+        start += n
+
+
+def test_terms_are_zero_at_the_truth(scene):
+    truth = scene[1]
+    config = FitConfig(max_bend_deg=179.0)
+    names = ["length", "tip", "root", "smooth", "keypoints", "angle_limits"]
+    ctx = leg_ctx(scene, 4, prev=truth)
+    out = jax.jit(lambda j: {n: REGISTRY[n](config)(j, ctx) for n in names})(jnp.asarray(truth[4]))
+    for n in names:
+        np.testing.assert_allclose(np.asarray(out[n]), 0.0, atol=1e-9, err_msg=n)
+
+
+def test_image_terms_small_at_truth_large_off_it(scene):
+    truth = scene[1]
+    config = FitConfig(robust="none")
+    ctx = leg_ctx(scene, 5)
+    for name in ("skeleton", "silhouette"):
+        term = jax.jit(lambda j, t=REGISTRY[name](config): t(j, ctx))
+        at = np.asarray(term(jnp.asarray(truth[5])))
+        off = np.asarray(term(jnp.asarray(truth[5]) + jnp.array([0.0, 1.5, 0.0])))
+        assert np.sqrt(np.mean(at**2)) < (0.2 if name == "skeleton" else 1e-6)
+        assert np.sqrt(np.mean(off**2)) > 5 * np.sqrt(np.mean(at**2)) + 0.05
+
+
+def test_linearized_sampling_is_closer_to_zero_on_the_skeleton(scene):
+    rig, truth, data, _ = scene
+    pts = jnp.asarray(truth.reshape(-1, 3))
+    f = jax.jit(distance_at_points, static_argnums=3)
+    lin = np.asarray(f(rig, data.skeleton_dt, pts, "linearized"))
+    bil = np.asarray(f(rig, data.skeleton_dt, pts, "bilinear"))
+    assert lin.mean() < 0.6 * bil.mean()
+
+
+@pytest.mark.parametrize("kind", ["huber", "cauchy"])
+def test_robust_reweighting_gives_rho(kind):
+    r = jnp.asarray(np.random.default_rng(2).normal(0, 4, (50, 2)))
+    s = 1.5
+    out = jax.jit(Robust(kind, s))(r)
+    z = np.sum(np.asarray(r) ** 2, axis=-1)
+    if kind == "huber":
+        rho = np.where(z <= s**2, z, 2 * s * np.sqrt(z) - s**2)
+    else:
+        rho = s**2 * np.log1p(z / s**2)
+    np.testing.assert_allclose(np.sum(np.asarray(out) ** 2, axis=-1), rho, rtol=1e-12)
+    assert np.all(np.isfinite(jax.jacfwd(lambda v: Robust(kind, s)(v))(jnp.zeros((1, 2)))))
+
+
+def test_weighted_sum_is_the_weighted_total(scene):
+    ctx = leg_ctx(scene, 1)
+    config = FitConfig(terms={"keypoints": 2.0, "smooth": 0.5})
+    loss = build_loss(config)
+    joints = jnp.asarray(scene[1][1]) + 0.2
+    total = float(jnp.sum(jax.jit(lambda j: loss(j, ctx))(joints) ** 2))
+    parts = jax.jit(lambda j: loss.costs(j, ctx))(joints)
+    assert set(parts) == {n for n, w in config.term_weights().items() if w > 0}
+    np.testing.assert_allclose(total, sum(float(v) for v in parts.values()), rtol=1e-12)
+    assert "angle_limits" not in loss.names  # weight 0 drops a term
+
+
+def test_config_rejects_unknown_term_and_method():
+    with pytest.raises(JaxposeError, match="skeleton"):
+        parse_fit_config({"terms": {"skeletn": 1.0}}, file="exp.toml")
+    with pytest.raises(JaxposeError, match="method"):
+        parse_fit_config({"methods": ["fabrik", "magic"]})
+    config = parse_fit_config({"terms": {"keypoints": 1.5}, "solver": "optimistix_lm"})
+    assert config.term_weights()["keypoints"] == 1.5 and config.term_weights()["skeleton"] == 1.0

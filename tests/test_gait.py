@@ -1,0 +1,153 @@
+"""Gait analysis: contacts, ground plane, step frequency and stride length against known truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from jaxpose.report.gait import (
+    detect_contacts,
+    fit_ground_plane,
+    gait_json,
+    gait_summary,
+    joint_angles,
+    leg_gait,
+)
+
+FPS = 70.0
+
+
+def _walk(frames=400, period_s=0.9, duty=0.6, stride_mm=10.8, lift_mm=6.0, legs=8, seed=0):
+    """Tips of a straight walk (stance still on z=0, swing a sine arc), true contacts."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / FPS
+    phase_offsets = np.array([0.0, 0.5, 0.0, 0.5, 0.5, 0.0, 0.5, 0.0])[:legs] + rng.uniform(
+        0, 0.05, legs
+    )
+    speed = stride_mm / period_s
+    tips = np.zeros((frames, legs, 3))
+    contacts = np.zeros((frames, legs), bool)
+    for leg in range(legs):
+        phase = (t / period_s + phase_offsets[leg]) % 1.0
+        cycle = np.floor(t / period_s + phase_offsets[leg])
+        stance = phase < duty
+        # foothold k at x = k * stride; the swing carries the tip to the next one
+        swing_frac = np.clip((phase - duty) / (1 - duty), 0, 1)
+        x = (cycle + np.where(stance, 0.0, swing_frac)) * stride_mm
+        x = x - np.sin(2 * np.pi * swing_frac) * stride_mm / (2 * np.pi) * (~stance)
+        z = np.where(stance, 0.0, lift_mm * np.sin(np.pi * swing_frac))
+        y = 30.0 * (1 if leg < legs // 2 else -1) + 5.0 * leg
+        tips[:, leg] = np.stack([x + 3.0 * (leg % 4), np.full(frames, y), z], axis=-1)
+        contacts[:, leg] = stance
+    body = np.stack(
+        [
+            tips[:, :, 0] * 0 + speed * t[:, None],
+            tips[:, :, 1] * 0.2,
+            np.full((frames, legs), 12.0),
+        ],
+        axis=-1,
+    )
+    return tips, contacts, body
+
+
+def _move(points, rot, shift):
+    return points @ rot.T + shift
+
+
+@pytest.fixture(scope="module")
+def walk():
+    tips, contacts, body = _walk()
+    rot = Rotation.from_rotvec([0.4, -0.3, 1.1]).as_matrix()
+    shift = np.array([20.0, -5.0, 140.0])
+    rng = np.random.default_rng(1)
+    noisy = _move(tips, rot, shift) + rng.normal(0, 0.1, tips.shape)
+    return noisy, contacts, _move(body, rot, shift), rot, tips
+
+
+def test_ground_plane_recovers_the_floor(walk):
+    tips, _, body, rot, _ = walk
+    plane = fit_ground_plane(tips, body)
+    true_normal = rot @ np.array([0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(np.clip(plane.normal @ true_normal, -1, 1))) < 1.0
+    # stance tips sit on the plane
+    h = plane.height(tips)
+    assert abs(np.median(h[walk[1]])) < 0.2
+
+
+def test_ground_plane_orientation_without_body(walk):
+    tips, _, _, rot, _ = walk
+    plane = fit_ground_plane(tips)
+    assert plane.normal @ (rot @ np.array([0.0, 0.0, 1.0])) > 0.99
+
+
+def test_contacts_match_truth(walk):
+    tips, contacts, body, _, _ = walk
+    found = detect_contacts(tips, FPS, body=body)
+    agreement = np.mean(found == contacts)
+    assert agreement > 0.93, agreement
+
+
+def test_step_frequency_and_stride(walk):
+    tips, contacts, body, _, clean = walk
+    joints = np.stack([body, (body + tips) / 2, tips], axis=2)
+    summary = gait_summary(joints, FPS, tuple(f"leg{i}" for i in range(tips.shape[1])))
+    for g in summary["legs"].values():
+        assert g.step_frequency_hz == pytest.approx(1 / 0.9, rel=0.04)
+        assert g.stride_length_mm == pytest.approx(10.8, rel=0.05)
+        assert g.duty_factor == pytest.approx(0.6, abs=0.08)
+    # the same figures from the true contacts
+    truth = leg_gait(contacts[:, 0], clean[:, 0], FPS)
+    assert truth.step_frequency_hz == pytest.approx(1 / 0.9, rel=0.02)
+    assert truth.stride_length_mm == pytest.approx(10.8, rel=0.01)
+    out = gait_json(summary)
+    assert out["mean_step_frequency_hz"] == pytest.approx(1 / 0.9, rel=0.04)
+
+
+def test_standing_still_is_all_stance():
+    tips = np.zeros((50, 2, 3)) + np.array([[0.0, 0.0, 0.0], [30.0, 5.0, 0.0]])
+    tips += np.random.default_rng(0).normal(0, 0.05, tips.shape)
+    tips[..., 2] += np.random.default_rng(1).normal(0, 0.05, tips.shape[:2])
+    found = detect_contacts(tips, FPS, body=tips + [0, 0, 10.0])
+    assert found.mean() > 0.95
+
+
+def test_unknown_tips_are_not_contacts(walk):
+    tips = walk[0].copy()
+    tips[100:120, 2] = np.nan
+    found = detect_contacts(tips, FPS, body=walk[2])
+    assert not found[100:120, 2].any()
+
+
+def test_joint_angles_against_numpy():
+    rng = np.random.default_rng(3)
+    joints = rng.normal(size=(4, 2, 5, 3))
+    angles = joint_angles(joints)
+    for f, leg, j in [(0, 0, 0), (3, 1, 2), (2, 0, 1)]:
+        a = joints[f, leg, j] - joints[f, leg, j + 1]
+        b = joints[f, leg, j + 2] - joints[f, leg, j + 1]
+        ref = np.degrees(np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b)))
+        assert angles[f, leg, j] == pytest.approx(ref)
+    straight = np.zeros((1, 1, 3, 3))
+    straight[0, 0, :, 0] = [0, 1, 2]
+    assert joint_angles(straight)[0, 0, 0] == pytest.approx(180.0)
+
+
+def test_against_the_synthetic_walk():
+    """The generator's own stance flags and footholds are the reference (0.3 mm tracking noise)."""
+    animal = pytest.importorskip("jaxpose.synth.animal")
+    from jaxpose.synth.config import LEGS, load_config
+
+    cfg = load_config()
+    motion = animal.simulate_walk(300, 0, cfg)
+    noisy = motion.joints + np.random.default_rng(0).normal(0, 0.3, motion.joints.shape)
+    summary = gait_summary(noisy, cfg.gait.fps, LEGS)
+    agreement = np.mean(summary["contacts"] == motion.contacts, axis=0)
+    assert np.all(agreement > 0.92), agreement
+    for i, leg in enumerate(LEGS):
+        truth = leg_gait(motion.contacts[:, i], motion.joints[:, i, -1], cfg.gait.fps)
+        found = summary["legs"][leg]
+        assert found.step_frequency_hz == pytest.approx(truth.step_frequency_hz, rel=0.04)
+        assert found.stride_length_mm == pytest.approx(truth.stride_length_mm, rel=0.05)
+        # and the stride period is the generator's (±5% seed jitter)
+        assert 1 / found.step_frequency_hz == pytest.approx(cfg.gait.stride_period_s, rel=0.08)

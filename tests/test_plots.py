@@ -1,0 +1,118 @@
+"""`jaxpose plot`: figures, gait.json and overlays of a run, against independent references."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from bad_inputs.build import CAMERAS, _k, _rig_arrays, build_valid_session, truth_points
+from typer.testing import CliRunner
+
+from jaxpose.cli import app
+from jaxpose.errors import JaxposeError
+from jaxpose.io.atomic import save_npz
+from jaxpose.io.rigfile import read_rig
+from jaxpose.report.overlays import draw_skeleton, project_joints
+from jaxpose.report.plots import plot_run
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def run_session(tmp_path_factory) -> Path:
+    """The corpus session with a fake run: the truth plus 0.2 mm noise."""
+    session = build_valid_session(tmp_path_factory.mktemp("plots") / "session")
+    joints, _ = truth_points()
+    noisy = joints + np.random.default_rng(0).normal(0, 0.2, joints.shape)
+    save_npz(
+        session / "runs" / "r1" / "poses.npz",
+        joints=noisy,
+        joints_fabrik=noisy + 0.5,
+        status=np.zeros(joints.shape[:2], int),
+    )
+    return session
+
+
+@pytest.fixture(scope="module")
+def plotted(run_session) -> list[Path]:
+    return plot_run(run_session, "r1")
+
+
+def test_plot_run_writes_figures_and_overlays(run_session, plotted):
+    run = run_session / "runs" / "r1"
+    names = {p.relative_to(run).as_posix() for p in plotted}
+    for fig in (
+        "errors",
+        "errors_over_time",
+        "trajectories",
+        "tip_heights",
+        "gait",
+        "joint_angles",
+    ):
+        assert f"plots/{fig}.png" in names
+        assert (run / "plots" / f"{fig}.png").read_bytes().startswith(PNG)
+    for cam in CAMERAS:
+        assert f"overlays/{cam}.mp4" in names
+        capture = cv2.VideoCapture(str(run / "overlays" / f"{cam}.mp4"))
+        assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 4
+        capture.release()
+        assert any(n.startswith(f"overlays/{cam}_") and n.endswith(".png") for n in names)
+    gait = json.loads((run / "plots" / "gait.json").read_text())
+    assert set(gait["legs"]) == {"L1", "R1"}
+    assert not any(p.name.startswith(".") for p in run.iterdir() if p.name != ".")
+
+
+def test_projection_matches_opencv(run_session):
+    rig, _ = read_rig(run_session / "calibration.toml")
+    joints, _ = truth_points()
+    pixels = project_joints(rig, joints)
+    rvecs, tvecs = _rig_arrays()
+    for c in range(len(CAMERAS)):
+        ref, _ = cv2.projectPoints(joints.reshape(-1, 3), rvecs[c], tvecs[c], _k(), np.zeros(5))
+        np.testing.assert_allclose(pixels[c].reshape(-1, 2), ref.reshape(-1, 2), atol=1e-6)
+    unknown = joints.copy()
+    unknown[1, 0, 2] = np.nan
+    assert np.all(np.isnan(project_joints(rig, unknown)[:, 1, 0, 2]))
+
+
+def test_overlay_draws_at_the_projected_tip():
+    image = np.zeros((60, 80, 3), np.uint8)
+    legs = np.array([[[10.0, 10.0], [30.0, 20.0], [50.2, 40.7]]])
+    drawn = draw_skeleton(image, legs)
+    # the tip's circle (radius 3) passes 3 px right of the tip's centre
+    assert drawn[41, 53].any() or drawn[41, 54].any()
+    assert not drawn[5, 75].any()
+
+
+def test_missing_run_names_the_file_and_writes_nothing(run_session):
+    with pytest.raises(JaxposeError, match="poses.npz") as info:
+        plot_run(run_session, "nope")
+    assert "jaxpose track" in info.value.message
+    assert not (run_session / "runs" / "nope").exists()
+
+
+def test_plot_command_prints_the_gait_table(run_session, plotted):
+    result = CliRunner().invoke(app, ["plot", str(run_session), "--run", "r1", "--no-overlays"])
+    assert result.exit_code == 0, result.output
+    assert "step freq" in result.output and "L1" in result.output
+    # the overlays of the earlier call are still there (only plots/ was redrawn)
+    assert (run_session / "runs" / "r1" / "overlays" / "cam0.mp4").is_file()
+
+
+def test_untracked_frames_are_left_out(run_session):
+    joints, _ = truth_points()
+    gappy = joints.copy()
+    gappy[0] = np.nan  # before the tracked range
+    gappy[2, 1] = np.nan  # one leg lost in one frame
+    save_npz(
+        run_session / "runs" / "gappy" / "poses.npz",
+        joints=gappy,
+        joints_paper=gappy,
+        status=np.zeros(joints.shape[:2], int),
+    )
+    paths = plot_run(run_session, "gappy", overlays=False)
+    assert {p.name for p in paths} >= {"gait.png", "gait.json", "errors.png"}
+    assert not (run_session / "runs" / "gappy" / "overlays").exists()
