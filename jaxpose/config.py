@@ -7,6 +7,7 @@ keys and wrong types are :class:`~jaxpose.errors.JaxposeError`.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import math
@@ -163,6 +164,17 @@ def parse_section(cls: type[T], data: dict[str, Any] | None, *, file=None, secti
         elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
             raise JaxposeError("required key is missing.", file=file, key=where, fix="Add it.")
     return cls(**kwargs)
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` merged onto ``base``: tables merge key by key, everything else replaces."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
 
 
 def to_dict(obj: Any) -> Any:

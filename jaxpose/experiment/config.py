@@ -17,7 +17,6 @@ the file that wrote them, also through ``extends``.
 
 from __future__ import annotations
 
-import copy
 import re
 import types
 import typing
@@ -26,7 +25,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from jaxpose.calib.config import CalibrationConfig, check_config
-from jaxpose.config import parse_section, read_toml, to_dict, unknown_key_error
+from jaxpose.config import deep_merge, parse_section, read_toml, to_dict, unknown_key_error
 from jaxpose.errors import JaxposeError
 from jaxpose.fit.config import METHODS as FIT_METHODS
 from jaxpose.fit.config import FitConfig, parse_fit_config
@@ -158,17 +157,6 @@ PARSERS = {
     "fit": lambda table, file: parse_fit_config(table, file=file, section="fit"),
     "track": _parse_track,
 }
-
-
-def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``over`` merged onto ``base``: tables merge key by key, everything else replaces."""
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
 
 
 def _is_path_type(tp: Any) -> bool:

@@ -7,13 +7,12 @@ one of the fields below, or parsing fails with an error naming the key.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from jaxpose.config import parse_section, read_toml
+from jaxpose.config import deep_merge, parse_section, read_toml
 from jaxpose.errors import JaxposeError
 
 LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
@@ -174,16 +173,6 @@ def default_toml_text() -> str:
     return resources.files("jaxpose.synth").joinpath("default.toml").read_text(encoding="utf-8")
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
-
-
 def load_config(
     config: str | Path | dict[str, Any] | SynthConfig | None = None,
     overrides: dict[str, Any] | None = None,
@@ -202,15 +191,15 @@ def load_config(
             return config
     elif isinstance(config, (str, Path)):
         file = Path(config)
-        data = _merge(data, read_toml(file))
+        data = deep_merge(data, read_toml(file))
     elif isinstance(config, dict):
-        data = _merge(data, config)
+        data = deep_merge(data, config)
     elif config is not None:
         raise JaxposeError(f"config must be a path, a dict or a SynthConfig, got {type(config)}.")
     if overrides:
         if not isinstance(overrides, dict):
             raise JaxposeError("overrides must be a nested dict, e.g. {'noise': {'hairs': 300}}.")
-        data = _merge(data, overrides)
+        data = deep_merge(data, overrides)
     cfg = parse_section(SynthConfig, data, file=file, section="")
     _validate(cfg, file)
     return cfg
