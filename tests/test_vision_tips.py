@@ -150,32 +150,3 @@ def test_tracker_follows_moving_tips_flags_hidden_ones_and_rejects_spurious(rig)
         # the pedipalp candidate was never given to a leg
         far = np.linalg.norm(cands.points - palp, axis=1) < 1.0
         assert not used[far].any()
-
-
-def test_lost_tip_is_reacquired_within_reach_only():
-    from jaxpose.vision.tips import TipTracker
-
-    root = np.array([[0.0, 0.0, 0.0]])
-    tracker = TipTracker(
-        np.array([[50.0, 0.0, 0.0]]),
-        max_motion_mm=5.0,
-        lost_frames=5,
-        reacquire_mm=40.0,
-        reach=np.array([60.0]),
-    )
-    for _ in range(3):  # hidden: nothing near its prediction
-        _, found, _ = tracker.update(np.zeros((0, 3)), root)
-        assert not found[0]
-    # it reappears 20 mm away (beyond the 5 mm gate); a body end near the root is ignored
-    cands = np.array([[8.0, 0.0, 0.0], [45.0, 20.0, 0.0]])
-    tips, found, used = tracker.update(cands, root)
-    assert found[0] and used.tolist() == [False, True]
-    np.testing.assert_allclose(tips[0], cands[1])
-    # and it is tracked from there on, with no velocity from the jump
-    tips, found, _ = tracker.update(np.array([[46.0, 20.5, 0.0]]), root)
-    assert found[0]
-    # without re-acquisition the same leg stays lost
-    plain = TipTracker(np.array([[50.0, 0.0, 0.0]]), max_motion_mm=5.0)
-    for _ in range(3):
-        plain.update(np.zeros((0, 3)), root)
-    assert not plain.update(cands, root)[1][0]

@@ -59,9 +59,6 @@ class FrontendConfig:
         cluster_mm: candidates closer than this merge.
         max_motion_mm: largest plausible tip motion between frames (assignment gate).
         lost_frames: after this many frames without a match a tip's velocity is reset.
-        reacquire_mm: a lost tip takes a leftover candidate up to this far from its prediction,
-            if the candidate lies within the leg's reach of its root (re-acquisition after
-            occlusion; 0 = off).
         template_px: side of the reference-mark templates.
         search_px: side of the window searched around the previous position.
         min_correlation: below this normalized correlation a mark is lost in that view.
@@ -86,7 +83,6 @@ class FrontendConfig:
     cluster_mm: float = 2.5
     max_motion_mm: float = 10.0
     lost_frames: int = 5
-    reacquire_mm: float = 40.0
     template_px: int = 12
     search_px: int = 28
     min_correlation: float = 0.5

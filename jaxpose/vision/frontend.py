@@ -195,13 +195,8 @@ class FrontEnd:
         joints = self._triangulate_all(clicks.joints_2d.reshape(n_cams, -1, 2))
         self.init_joints = joints.reshape(n_legs, n_joints, 3)
         self.init_reference = self._triangulate_all(clicks.reference_2d)
-        reach = np.nansum(np.linalg.norm(np.diff(self.init_joints, axis=1), axis=-1), axis=1)
         self.tracker = TipTracker(
-            self.init_joints[:, -1],
-            self.config.max_motion_mm,
-            self.config.lost_frames,
-            self.config.reacquire_mm,
-            reach,
+            self.init_joints[:, -1], self.config.max_motion_mm, self.config.lost_frames
         )
         self.roots = self.init_joints[:, 0].copy()
         self.reference = self.init_reference.copy()
@@ -397,7 +392,7 @@ class FrontEnd:
             cfg.min_views,
             cfg.cluster_mm,
         )
-        tips, found, _ = self.tracker.update(cands.points, self.roots)
+        tips, found, _ = self.tracker.update(cands.points)
         for li in np.flatnonzero(~found):
             flags.append(f"{self.session.animal.legs[li]}: tip not found, predicted")
         t2 = time.perf_counter()

@@ -182,16 +182,11 @@ class TipTracker:
         initial: (legs, 3) mm tips of the first frame (from the init clicks).
         max_motion_mm: gate of the assignment (largest plausible motion per frame).
         lost_frames: after this many unmatched frames the velocity is reset to zero.
-        reacquire_mm: a tip lost in an earlier frame may take a leftover candidate this far
-            from its prediction (see :meth:`update`).
-        reach: (legs,) mm, each leg's length root→tip (for re-acquisition).
     """
 
     initial: np.ndarray
     max_motion_mm: float = 10.0
     lost_frames: int = 5
-    reacquire_mm: float = 0.0
-    reach: np.ndarray | None = None
 
     def __post_init__(self):
         self.position = np.array(self.initial, float)
@@ -202,28 +197,18 @@ class TipTracker:
         """Constant-velocity prediction of every tip for the next frame."""
         return self.position + self.velocity
 
-    def update(
-        self, candidates: np.ndarray, roots: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Assign this frame's candidates; returns tips (legs, 3), found (legs,), used (n,).
-
-        First every tip takes the candidate nearest its prediction within ``max_motion_mm``
-        (optimal assignment). Then tips already lost in an earlier frame may take a leftover
-        candidate within ``reacquire_mm`` of the prediction that lies between 35% and 105% of
-        the leg's reach from its root (``roots``, (legs, 3)): a leg hidden for a while has
-        moved on, and without this second pass it would never be found again. The reach test
-        keeps the body's own ends (pedipalps, abdomen) from being taken for a tip.
-        """
+    def update(self, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Assign this frame's candidates; returns tips (legs, 3), found (legs,), used (n,)."""
         pred = self.predict()
         n_legs = len(pred)
         found = np.zeros(n_legs, bool)
         used = np.zeros(len(candidates), bool)
         tips = pred.copy()
         known = np.all(np.isfinite(pred), axis=1)
-        big = 1e6
         if len(candidates) and known.any():
             cost = np.linalg.norm(pred[:, None, :] - candidates[None, :, :], axis=-1)
             cost = np.where(known[:, None], cost, np.inf)
+            big = 1e6
             gated = np.where(cost <= self.max_motion_mm, cost, big)
             rows, cols = linear_sum_assignment(gated)
             for r, c in zip(rows, cols, strict=True):
@@ -231,33 +216,6 @@ class TipTracker:
                     found[r] = True
                     used[c] = True
                     tips[r] = candidates[c]
-        lost = ~found & known & (self.missed > 0)
-        if (
-            self.reacquire_mm > 0
-            and roots is not None
-            and self.reach is not None
-            and lost.any()
-            and (~used).any()
-        ):
-            cost = np.linalg.norm(pred[:, None, :] - candidates[None, :, :], axis=-1)
-            from_root = np.linalg.norm(candidates[None, :, :] - roots[:, None, :], axis=-1)
-            reach = np.asarray(self.reach, float)[:, None]
-            ok = (
-                lost[:, None]
-                & ~used[None, :]
-                & (cost <= self.reacquire_mm)
-                & (from_root >= 0.35 * reach)
-                & (from_root <= 1.05 * reach)
-            )
-            gated = np.where(ok, cost, big)
-            rows, cols = linear_sum_assignment(gated)
-            for r, c in zip(rows, cols, strict=True):
-                if gated[r, c] < big:
-                    found[r] = True
-                    used[c] = True
-                    tips[r] = candidates[c]
-                    # the jump is no velocity: the tip was unseen for several frames
-                    self.position[r] = candidates[c]
         new_velocity = np.where(found[:, None], tips - self.position, self.velocity)
         # a lost leg keeps moving a little, then stops (prediction = last position)
         self.missed = np.where(found, 0, self.missed + 1)
