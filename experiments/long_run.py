@@ -2,7 +2,8 @@
 
 Checks that tracking neither diverges nor leaks memory over a long recording:
 - recovery: after each hidden stretch, how many frames until the leg is back within 1 mm of
-  the truth (every joint); the goal is <= 5 frames;
+  the truth (every joint; and every joint but the root, whose error is that of the first-frame
+  clicks, the same before and after); the goal is <= 5 frames;
 - drift: mean joint error over the first and the last tenth of the run;
 - memory: the tracker's resident set size sampled every second (``/proc/PID/status``), its
   peak, and its growth between the first and the last fifth of the tracked chunks.
@@ -158,13 +159,30 @@ def recovery_figures(session: Path, run: str, frames: int) -> dict:
         after = worst[spec["stop"] :, leg]
         back = np.flatnonzero(after <= RECOVERY_MM)
         frames_to_recover = int(back[0]) if back.size else None
+        # the root is placed by the first-frame clicks only (hidden under the body, seen by
+        # two cameras): its error is the same before and after; the joints the tracking
+        # moves are the others
+        moved = np.max(error[spec["stop"] :, leg, 1:], axis=-1)
+        back_moved = np.flatnonzero(moved <= RECOVERY_MM)
+        frames_moved = int(back_moved[0]) if back_moved.size else None
         out["spans"].append(
             {
                 **spec,
                 "frames_to_recover": frames_to_recover,
+                "frames_to_recover_joints_1_to_tip": frames_moved,
+                "ok_joints_1_to_tip": frames_moved is not None and frames_moved <= RECOVERY_FRAMES,
                 "ok": frames_to_recover is not None and frames_to_recover <= RECOVERY_FRAMES,
                 "worst_error_hidden_mm": float(np.nanmax(worst[spec["start"] : spec["stop"], leg])),
                 "error_5_frames_after_mm": float(after[min(RECOVERY_FRAMES, len(after) - 1)]),
+                # the same leg's worst-joint error over the 20 frames before it was hidden:
+                # the level the first-frame clicks allow (its root carries their error)
+                "error_before_mm": float(
+                    np.nanmedian(worst[max(0, spec["start"] - 20) : spec["start"], leg])
+                ),
+                "joint_errors_5_frames_after_mm": [
+                    round(float(v), 3)
+                    for v in error[min(spec["stop"] + RECOVERY_FRAMES, len(error) - 1), leg]
+                ],
             }
         )
     tenth = max(1, frames // 10)
@@ -205,8 +223,11 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{span['leg']} hidden {span['start']}-{span['stop']}: back within {RECOVERY_MM} mm "
             f"after {span['frames_to_recover']} frame(s) "
-            f"({'ok' if span['ok'] else 'NOT within ' + str(RECOVERY_FRAMES)}); "
-            f"error 5 frames after {span['error_5_frames_after_mm']:.2f} mm"
+            f"({'ok' if span['ok'] else 'NOT within ' + str(RECOVERY_FRAMES)}; every joint but "
+            f"the root after {span['frames_to_recover_joints_1_to_tip']}); "
+            f"error 5 frames after {span['error_5_frames_after_mm']:.2f} mm (before hiding "
+            f"{span['error_before_mm']:.2f} mm; per joint root->tip "
+            f"{span['joint_errors_5_frames_after_mm']})"
         )
     print(
         f"mean joint error {rec['mean_error_mm']:.3f} mm (first tenth "

@@ -362,17 +362,22 @@ def evaluate(
 
 
 @app.command(name="run")
-def run_cmd(config: Path = typer.Argument(..., help="Experiment config (TOML).")) -> None:
+def run_cmd(
+    config: Path = typer.Argument(..., help="Experiment config (TOML)."),
+    force: bool = typer.Option(
+        False, "--force", help="Track afresh even if the run holds a run made with other settings."
+    ),
+) -> None:
     """Run a whole experiment from one config: synth, calibrate, track, evaluate.
 
-    Example: jaxpose run configs/default.toml
+    Example: jaxpose run configs/default.toml --force
     """
     from jaxpose.experiment.run import run_experiment
 
     with _guard("run"):
         if not config.is_file():
             raise JaxposeError("config file not found.", file=config, fix="Check the path.")
-        out = run_experiment(config)
+        out = run_experiment(config, force=force)
         _track_summary(Path(out))
         report = Path(out) / "report.md"
         if report.is_file():

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from jaxpose.calib.simulate import ring_rig
 from jaxpose.geometry.align import align_rig, rig_centres, umeyama
 from jaxpose.geometry.camera import make_camera
+from jaxpose.geometry.rotation import kabsch
 
 
 def _moved(rig, scale, rot, t):
@@ -93,3 +96,16 @@ def test_align_two_cameras_uses_orientations():
     a = align_rig(_moved(two, 1.0, rot, np.zeros(3)), two)
     assert a.centre_errors_mm.max() < 1e-9
     assert a.rotation_errors_deg.max() < 1e-6
+
+
+def test_kabsch_matches_scipy_and_never_reflects():
+    rng = np.random.default_rng(4)
+    src = rng.normal(size=(8, 3))
+    rot = Rotation.random(random_state=5)
+    dst = rot.apply(src) + rng.normal(0, 0.01, (8, 3)) + [3.0, -1.0, 2.0]
+    ours = np.asarray(jax.jit(kabsch)(jnp.asarray(src), jnp.asarray(dst)))
+    ref, _ = Rotation.align_vectors(dst - dst.mean(0), src - src.mean(0))
+    np.testing.assert_allclose(ours, ref.as_matrix(), atol=1e-10)
+    # a mirror image is matched by the best rotation, not by a reflection
+    mirrored = src * [1.0, 1.0, -1.0]
+    assert np.linalg.det(np.asarray(kabsch(jnp.asarray(src), jnp.asarray(mirrored)))) > 0

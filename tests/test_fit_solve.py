@@ -32,7 +32,7 @@ def problem():
         tips=truth[:, -1],
         roots=truth[:, 0],
     )
-    return rig, truth, jnp.asarray(start), leg_contexts(data, rig, model.lengths)
+    return rig, truth, jnp.asarray(start), leg_contexts(data, rig, model)
 
 
 @pytest.mark.slow

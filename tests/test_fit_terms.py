@@ -49,7 +49,7 @@ def leg_ctx(scene, leg, prev=None):
             keypoints_2d=data.keypoints_2d,
             keypoint_conf=data.keypoint_conf,
         )
-    return select_leg(leg_contexts(data, rig, model.lengths), leg)
+    return select_leg(leg_contexts(data, rig, model), leg)
 
 
 def test_bilinear_matches_scipy():
@@ -101,11 +101,38 @@ def test_every_term_jacobian_matches_finite_differences(scene):
 def test_terms_are_zero_at_the_truth(scene):
     truth = scene[1]
     config = FitConfig(max_bend_deg=179.0)
-    names = ["length", "tip", "root", "smooth", "keypoints", "angle_limits"]
+    # the synthetic legs are planar and their coxae keep their elevation to the body
+    names = ["length", "tip", "root", "smooth", "keypoints", "angle_limits", "plane", "coxa"]
     ctx = leg_ctx(scene, 4, prev=truth)
     out = jax.jit(lambda j: {n: REGISTRY[n](config)(j, ctx) for n in names})(jnp.asarray(truth[4]))
     for n in names:
         np.testing.assert_allclose(np.asarray(out[n]), 0.0, atol=1e-9, err_msg=n)
+
+
+def test_plane_and_coxa_terms_measure_what_they_say(scene):
+    truth = jnp.asarray(scene[1][6])
+    ctx = leg_ctx(scene, 6)
+    config = FitConfig()
+    plane, coxa = REGISTRY["plane"](config), REGISTRY["coxa"](config)
+    root, mid, tip = np.asarray(truth[0]), np.asarray(truth[2]), np.asarray(truth[4])
+    normal = np.cross(mid - root, tip - root)
+    normal /= np.linalg.norm(normal)
+    # a joint pushed 0.7 mm off the leg's plane: its residual is that distance, the rest 0
+    off = truth.at[3].add(0.7 * normal)
+    r = np.asarray(jax.jit(plane)(off, ctx))
+    np.testing.assert_allclose(np.abs(r), [0, 0, 0, 0.7, 0], atol=1e-9)
+    # the coxa raised by 10 degrees about the horizontal axis across it: residual l0 * d(cos)
+    v = np.asarray(truth[1] - truth[0])
+    up = np.asarray(ctx.body_up)
+    np.testing.assert_allclose(up, [0, 0, 1], atol=1e-9)  # the synthetic body stays level
+    axis = np.cross(v, up)
+    axis /= np.linalg.norm(axis)
+    a = np.radians(10.0)
+    v_new = v * np.cos(a) + np.cross(axis, v) * np.sin(a) + axis * (axis @ v) * (1 - np.cos(a))
+    raised = truth.at[1].set(truth[0] + v_new)
+    expected = np.linalg.norm(v) * (v_new @ up - v @ up) / np.linalg.norm(v)
+    np.testing.assert_allclose(np.asarray(jax.jit(coxa)(raised, ctx)), [expected], rtol=1e-9)
+    assert abs(expected) > 0.5
 
 
 def test_image_terms_small_at_truth_large_off_it(scene):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from jaxpose.vision.frontend import smallest_rotation
+from jaxpose.vision.frontend import level_rotation
 from jaxpose.vision.roots import (
     MarkTracker,
     carry_points,
@@ -110,16 +110,24 @@ def test_clicked_marks_move_to_the_blob_centre():
             assert np.linalg.norm(refine_mark(img, c) - t) < 0.35
 
 
-def test_smallest_rotation_turns_the_axis_and_nothing_else():
+def test_level_rotation_turns_the_axis_and_keeps_the_body_level():
     rng = np.random.default_rng(3)
+    up = np.array([0.0, 0.0, 1.0])
     for _ in range(10):
         a, b = rng.normal(size=3), rng.normal(size=3)
-        R = smallest_rotation(a, b)
+        R = level_rotation(a, b, up)
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         assert np.isclose(np.linalg.det(R), 1.0)
         np.testing.assert_allclose(R @ (a / np.linalg.norm(a)), b / np.linalg.norm(b), atol=1e-12)
-        # the axis normal to both stays put
-        n = np.cross(a, b)
-        np.testing.assert_allclose(R @ n, n, atol=1e-9)
-    a = np.array([1.0, 0.0, 0.0])
-    np.testing.assert_allclose(smallest_rotation(a, -a) @ a, -a, atol=1e-12)
+    # a level body turning about the vertical, by any angle up to a half turn and beyond: the
+    # rotation is that turn (the smallest rotation is undefined at a half turn and rolls the
+    # body when the mark axis is a little tilted)
+    a = np.array([1.0, 0.0, 0.05])
+    for deg in (30.0, 120.0, 179.0, 180.0, 250.0):
+        t = np.radians(deg)
+        yaw = np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0, 0, 1.0]])
+        np.testing.assert_allclose(level_rotation(a, yaw @ a, up), yaw, atol=1e-12)
+    # pitching the axis up tilts the body by that pitch, without roll
+    b = np.array([np.cos(0.2), 0.0, np.sin(0.2)])
+    R = level_rotation(np.array([1.0, 0.0, 0.0]), b, up)
+    assert abs((R @ up)[1]) < 1e-12 and np.isclose((R @ up) @ up, np.cos(0.2))

@@ -150,3 +150,48 @@ def test_tracker_follows_moving_tips_flags_hidden_ones_and_rejects_spurious(rig)
         # the pedipalp candidate was never given to a leg
         far = np.linalg.norm(cands.points - palp, axis=1) < 1.0
         assert not used[far].any()
+
+
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_tracker_finds_a_leg_again_after_an_occlusion_in_its_own_sector(rig):
+    """The body turns and walks while leg 2 is hidden for 15 frames; the leg re-appears 20 mm
+    from where it was last seen (twice the motion gate) and is taken back at once, while an
+    abdomen-like candidate behind the body and a pedipalp-like one near the roots never are."""
+    arrays = RigArrays.from_rig(rig)
+    rng = np.random.default_rng(7)
+    ang = np.radians([40, 75, 105, 140, -40, -75, -105, -140])
+    roots0 = np.stack([8 * np.cos(ang), 8 * np.sin(ang), np.full(8, 10.0)], 1)
+    tips0 = np.stack([45 * np.cos(ang), 45 * np.sin(ang), np.zeros(8)], 1)
+    reach = np.full(8, 55.0)
+    tracker = TipTracker(tips0, max_motion_mm=10.0, roots=roots0, reach=reach)
+    plain = TipTracker(tips0, max_motion_mm=10.0)  # no roots: no re-acquisition
+    hidden, first_back = 2, 21
+    for f in range(1, 30):
+        rot, shift = _rot_z(np.radians(1.2 * f)), np.array([3.0 * f, 1.0 * f, 0.0])
+        roots = roots0 @ rot.T + shift
+        tips = tips0 @ rot.T + shift
+        # the hidden leg stepped while unseen: it comes back 12 degrees further round
+        tips[hidden] = (tips0[hidden] @ _rot_z(np.radians(12)).T) @ rot.T + shift
+        abdomen = np.array([-30.0, 0.0, 8.0]) @ rot.T + shift
+        palp = np.array([14.0, 3.0, 6.0]) @ rot.T + shift
+        shown = tips if f >= first_back or f < 6 else np.delete(tips, hidden, axis=0)
+        if 6 <= f < first_back:
+            tips[hidden] = np.nan
+        eps = _views(arrays, np.concatenate([shown, [abdomen, palp]]), rng)
+        cands = tip_candidates(arrays, eps, np.ones(6, bool))
+        est, found, used = tracker.update(cands.points, roots)
+        _, found_plain, _ = plain.update(cands.points)
+        for leg in range(8):
+            if 6 <= f < first_back and leg == hidden:
+                assert not found[leg]
+            else:
+                assert found[leg], (f, leg)
+                assert np.linalg.norm(est[leg] - tips[leg]) < 0.75, (f, leg)
+        for spurious in (abdomen, palp):
+            assert not used[np.linalg.norm(cands.points - spurious, axis=1) < 1.0].any(), f
+        if f >= first_back:
+            assert not found_plain[hidden]  # the jump is beyond the motion gate

@@ -99,8 +99,12 @@ def ensure_calibration(cfg: ExperimentConfig) -> str:
     return "board"
 
 
-def run_experiment(config_path: str | Path) -> Path:
-    """Run the experiment of one config file; returns the folder holding report.json/report.md."""
+def run_experiment(config_path: str | Path, *, force: bool = False) -> Path:
+    """Run the experiment of one config file; returns the folder holding report.json/report.md.
+
+    ``force`` (or ``[experiment] force``): track afresh even if the run folder holds a run
+    made with other settings.
+    """
     from jaxpose.experiment.evaluate import evaluate_run
     from jaxpose.track.pipeline import track_session
 
@@ -123,7 +127,7 @@ def run_experiment(config_path: str | Path) -> Path:
     calibration = ensure_calibration(cfg)
     timings["calibrate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    run_dir = track_session(spec.session, cfg, run_name=spec.run, force=spec.force)
+    run_dir = track_session(spec.session, cfg, run_name=spec.run, force=force or spec.force)
     timings["track"] = time.perf_counter() - t0
     if (spec.session / "truth" / "joints.npz").is_file():
         t0 = time.perf_counter()

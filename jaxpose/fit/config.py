@@ -14,11 +14,13 @@ DEFAULT_TERMS: dict[str, float] = {
     "skeleton": 1.0,
     "silhouette": 0.5,
     "length": 10.0,
-    "tip": 5.0,
-    "root": 5.0,
+    "tip": 20.0,
+    "root": 100.0,
     "smooth": 0.1,
     "keypoints": 0.0,
     "angle_limits": 0.0,
+    "plane": 10.0,
+    "coxa": 10.0,
 }
 
 
@@ -29,7 +31,7 @@ class FitConfig:
     Attributes:
         methods: what to compute, in order: ``fabrik`` (tip-driven IK), ``paper`` (FABRIK plus
             the skeleton-snapping correction), ``joint`` (least squares on the loss terms,
-            started from the last method before it).
+            started from FABRIK's pose).
         terms: loss-term weights (``[fit.terms]``); missing names keep their default, 0 drops
             a term. Names: see ``jaxpose.fit.terms.REGISTRY``.
         robust: robust loss on the image and keypoint residuals.
@@ -53,15 +55,15 @@ class FitConfig:
 
     methods: tuple[str, ...] = METHODS
     terms: dict[str, float] = field(default_factory=dict)
-    robust: Literal["huber", "cauchy", "none"] = "huber"
-    robust_scale: float = 3.0
+    robust: Literal["huber", "cauchy", "none"] = "cauchy"
+    robust_scale: float = 1.5
     samples_per_link: int = 2
     silhouette_samples_per_link: int = 0
     interpolation: Literal["linearized", "bilinear"] = "linearized"
     max_bend_deg: float = 150.0
     solver: Literal["gauss_newton", "optimistix_lm"] = "gauss_newton"
     mode: Literal["per_leg", "whole_body"] = "per_leg"
-    max_steps: int = 6
+    max_steps: int = 4
     rtol: float = 1e-3
     atol: float = 1e-4
     fabrik_tol: float = 0.01

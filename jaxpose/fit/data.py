@@ -13,7 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from jaxpose.fit.model import AnimalModel
 from jaxpose.geometry.camera import Camera
+from jaxpose.geometry.rotation import kabsch
 
 
 class FrameData(eqx.Module):
@@ -147,13 +149,34 @@ class LegContext(eqx.Module):
     keypoints_2d: Float[Array, "cams J 2"]
     keypoint_conf: Float[Array, "cams J"]
     lengths: Float[Array, " links"]
+    body_up: Float[Array, " 3"]
+    rest_coxa_up: Float[Array, ""]
 
 
-def leg_contexts(data: FrameData, rig: Camera, lengths: Float[Array, "legs links"]) -> LegContext:
+def body_up_axis(rest_joints: Float[Array, "legs J 3"]) -> Float[Array, " 3"]:
+    """The body's up axis in the rest pose: the normal of the plane that best fits the tips
+    (feet on the ground), on the side of the roots. World z with fewer than three legs."""
+    roots, tips = rest_joints[:, 0], rest_joints[:, -1]
+    if tips.shape[0] < 3:
+        return jnp.array([0.0, 0.0, 1.0])
+    _, _, vt = jnp.linalg.svd(tips - jnp.mean(tips, axis=0), full_matrices=False)
+    normal = vt[-1]
+    return jnp.where(jnp.dot(normal, jnp.mean(roots - tips, axis=0)) < 0, -normal, normal)
+
+
+def leg_contexts(data: FrameData, rig: Camera, model: AnimalModel) -> LegContext:
     """All legs' contexts as one LegContext with a leading leg axis on the per-leg fields.
 
-    Use :func:`leg_axes` as the matching ``in_axes`` of ``jax.vmap``.
+    From the model: the link lengths, and from its rest pose the body's up axis this frame
+    (the rest axis turned as the roots turned since the rest pose) and each coxa's rest angle
+    to it. Use :func:`leg_axes` as the matching ``in_axes`` of ``jax.vmap``.
     """
+    rest = model.rest_joints
+    lengths = model.lengths
+    up0 = body_up_axis(rest)
+    coxa = rest[:, 1] - rest[:, 0]
+    rest_up = coxa @ up0 / jnp.linalg.norm(coxa, axis=-1)
+    up = kabsch(rest[:, 0], data.roots) @ up0 if model.n_legs >= 3 else up0
     return LegContext(
         rig,
         data.skeleton_dt,
@@ -166,12 +189,14 @@ def leg_contexts(data: FrameData, rig: Camera, lengths: Float[Array, "legs links
         jnp.moveaxis(data.keypoints_2d, 1, 0),
         jnp.moveaxis(data.keypoint_conf, 1, 0),
         lengths,
+        up,
+        rest_up,
     )
 
 
 def leg_axes() -> LegContext:
     """``in_axes`` for vmapping a LegContext from :func:`leg_contexts` over legs."""
-    return LegContext(None, None, None, None, 0, 0, 0, 0, 0, 0, 0)
+    return LegContext(None, None, None, None, 0, 0, 0, 0, 0, 0, 0, None, 0)
 
 
 def select_leg(ctx: LegContext, leg: int) -> LegContext:
@@ -188,4 +213,6 @@ def select_leg(ctx: LegContext, leg: int) -> LegContext:
         ctx.keypoints_2d[leg],
         ctx.keypoint_conf[leg],
         ctx.lengths[leg],
+        ctx.body_up,
+        ctx.rest_coxa_up[leg],
     )

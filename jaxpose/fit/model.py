@@ -11,6 +11,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from jaxpose.errors import JaxposeError
+from jaxpose.geometry.align import umeyama
 from jaxpose.geometry.camera import Camera
 from jaxpose.geometry.triangulate import triangulate
 
@@ -42,6 +43,16 @@ class AnimalModel(eqx.Module):
     def reach(self) -> Float[Array, " legs"]:
         """Length of each leg stretched straight."""
         return jnp.sum(self.lengths, axis=-1)
+
+
+def rest_pose_at(model: AnimalModel, roots) -> np.ndarray:
+    """The rest pose ``(legs, J, 3)`` moved rigidly onto this frame's ``roots`` ``(legs, 3)``
+    (least squares; with fewer than three legs, translated only)."""
+    rest = np.asarray(model.rest_joints, float)
+    roots = np.asarray(roots, float)
+    if len(roots) < 3:
+        return rest + (roots - rest[:, 0])[:, None, :]
+    return umeyama(rest[:, 0], roots, with_scale=False).apply(rest)
 
 
 def model_from_joints(joints, legs: tuple[str, ...], reference=None) -> AnimalModel:

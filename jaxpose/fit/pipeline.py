@@ -1,8 +1,8 @@
 """`FrameFitter`: the per-frame fit that the tracking loop calls, jitted once for all frames.
 
-Per leg (vmapped over the legs): FABRIK from the previous pose to the tip target → the paper's
-skeleton-snapping correction → least squares on the configured loss terms. Which of these run
-is ``FitConfig.methods``; every method's joints come back, so runs can compare them.
+Per leg (vmapped over the legs): FABRIK from the previous pose to the tip target; from it the
+paper's skeleton-snapping correction and least squares on the configured loss terms. Which of
+these run is ``FitConfig.methods``; every method's joints come back, so runs can compare them.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def fit_frame(
     model: AnimalModel, rig: Camera, loss: WeightedSum, data: FrameData, config: FitConfig
 ) -> FitResult:
     """Fit one frame (pure; :class:`FrameFitter` jits it). See :class:`FrameFitter`."""
-    ctx = leg_contexts(data, rig, model.lengths)
+    ctx = leg_contexts(data, rig, model)
     nearest = data.skeleton_nearest
     methods = config.methods
 
@@ -88,9 +88,8 @@ def fit_frame(
             limit=limit,
         )
         out = {"fabrik": fab.joints}
-        start = fab.joints
         if "paper" in methods:
-            start = paper_correct(
+            out["paper"] = paper_correct(
                 fab.joints,
                 c,
                 nearest,
@@ -100,8 +99,9 @@ def fit_frame(
                 fabrik_max_iter=config.fabrik_max_iter,
                 limit=limit,
             )
-            out["paper"] = start
-        return out, start, fab.iterations
+        # the joint solve starts from FABRIK: the correction's snapping, started far off
+        # (a leg found again after an occlusion), can land on a neighbour's skeleton
+        return out, fab.joints, fab.iterations
 
     poses, start, fab_it = jax.vmap(per_leg, in_axes=(leg_axes(),))(ctx)
     n_legs = start.shape[0]
@@ -133,7 +133,7 @@ def fit_frame(
     else:
         status = jnp.zeros(n_legs, jnp.int32)
         steps = fab_it.astype(jnp.int32)
-        cost = leg_cost(start, ctx)
+        cost = leg_cost(poses[methods[-1]], ctx)
 
     by_method = {m: poses[m] for m in methods}
     return FitResult(by_method[methods[-1]], by_method, status, steps, cost, fab_it)

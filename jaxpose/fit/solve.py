@@ -104,7 +104,8 @@ def _gauss_newton(
 
     Every step solves ``(JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr`` by Cholesky; a step that lowers the cost
     is taken and λ shrinks, otherwise λ grows. Converged once the cost decrease or the step is
-    below tolerance; later iterations then leave the solution unchanged.
+    below tolerance. A while loop: under ``vmap`` it runs until the slowest problem of the
+    batch has converged (or the budget is spent), and converged ones are left unchanged.
     """
     x0, unravel = ravel_pytree(params0)
 
@@ -115,7 +116,7 @@ def _gauss_newton(
         jac, r = jax.jacfwd(lambda v: (fn(v), fn(v)), has_aux=True)(x)
         return r, jac
 
-    def step(state, _):
+    def step(state):
         x, lam, cost, done, steps = state
         r, jac = lin(x)
         g = jac.T @ r
@@ -136,12 +137,16 @@ def _gauss_newton(
         cost = jnp.where(accept, cost_new, cost)
         lam = jnp.where(accept, jnp.maximum(lam / down, 1e-9), jnp.minimum(lam * up, 1e9))
         done = done | small_gain | (ok & small_step)
-        return (x, lam, cost, done, steps), None
+        return x, lam, cost, done, steps
+
+    def more(state):
+        *_, done, steps = state
+        return ~done & (steps < max_steps)
 
     r0 = fn(x0)
     cost0 = 0.5 * jnp.sum(r0 * r0)
     init = (x0, jnp.asarray(lam0, x0.dtype), cost0, jnp.asarray(False), jnp.array(0, jnp.int32))
-    (x, _, cost, done, steps), _ = jax.lax.scan(step, init, None, length=max_steps)
+    x, _, cost, done, steps = jax.lax.while_loop(more, step, init)
     status = jnp.where(done, SUCCESSFUL, MAX_STEPS)
     status = jnp.where(jnp.isfinite(cost) & jnp.all(jnp.isfinite(x)), status, NONFINITE)
     return SolveResult(unravel(x), status.astype(jnp.int32), steps, cost)

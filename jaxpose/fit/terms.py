@@ -167,6 +167,41 @@ class AngleLimitTerm(AbstractTerm):
         return jnp.maximum(jnp.cos(jnp.deg2rad(self.max_bend_deg)) - cos, 0.0)
 
 
+class PlaneTerm(AbstractTerm):
+    """The leg's joints on one plane: distance (mm) of every joint from the plane through the
+    root, the middle joint and the tip.
+
+    An arthropod leg beyond its coxa bends at hinges whose axes are near parallel, so the leg
+    lies close to a plane; the prior fixes the joints that the views see poorly (the first,
+    under the body) by the ones they see well. A straight leg has no plane: its residuals
+    vanish with the plane's area.
+    """
+
+    def __call__(self, joints, ctx):
+        root, mid, tip = joints[0], joints[joints.shape[0] // 2], joints[-1]
+        normal = jnp.cross(mid - root, tip - root)
+        n = _safe_norm(normal)
+        # the normal's length is an area (mm^2); scaled by the leg's span it is a length
+        span = _safe_norm(tip - root) * _safe_norm(mid - root)
+        unit = normal / jnp.maximum(n, 1e-3 * jnp.maximum(span, 1e-9))
+        return (joints - root) @ unit
+
+
+class CoxaTerm(AbstractTerm):
+    """The first link (the coxa) keeps its rest angle to the body's up axis (mm at its end).
+
+    The joint between body and coxa of a spider or insect swings the coxa mostly forward and
+    back about a near-vertical axis; its elevation changes little. The views rarely see the
+    coxa (it starts under the body), and its two ends lie nearly in line with the femur, so
+    link lengths cannot place the coxa–femur joint: this prior does.
+    """
+
+    def __call__(self, joints, ctx):
+        v = joints[1] - joints[0]
+        cos_up = jnp.dot(v, ctx.body_up) / jnp.maximum(_safe_norm(v), 1e-9)
+        return ctx.lengths[:1] * (cos_up - ctx.rest_coxa_up)
+
+
 class WeightedSum(AbstractTerm):
     """Terms concatenated with their residuals scaled by ``sqrt(weight)``: cost = Σ w_i c_i."""
 
@@ -201,6 +236,8 @@ REGISTRY: dict[str, Callable[..., AbstractTerm]] = {
     "smooth": lambda c: SmoothTerm(),
     "keypoints": lambda c: KeypointTerm(_robust(c)),
     "angle_limits": lambda c: AngleLimitTerm(float(c.max_bend_deg)),
+    "plane": lambda c: PlaneTerm(),
+    "coxa": lambda c: CoxaTerm(),
 }
 """Term name (as in ``[fit.terms]``) → constructor taking the FitConfig."""
 

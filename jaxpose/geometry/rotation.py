@@ -124,3 +124,15 @@ def rotation_angle_deg(rot_a: Float[Array, "3 3"], rot_b: Float[Array, "3 3"]) -
     """Angle in degrees of the rotation taking ``rot_b`` to ``rot_a``."""
     cos = (jnp.trace(rot_a @ rot_b.T) - 1.0) / 2.0
     return jnp.degrees(jnp.arccos(jnp.clip(cos, -1.0, 1.0)))
+
+
+def kabsch(source: Float[Array, "n 3"], target: Float[Array, "n 3"]) -> Float[Array, "3 3"]:
+    """The rotation ``R`` minimising ``sum |(target - mean) - R (source - mean)|^2`` (Kabsch).
+
+    Needs three points not on one line; a reflection is never returned.
+    """
+    a = source - jnp.mean(source, axis=0)
+    b = target - jnp.mean(target, axis=0)
+    u, _, vt = jnp.linalg.svd(b.T @ a)
+    d = jnp.sign(jnp.linalg.det(u @ vt))
+    return u @ jnp.diag(jnp.array([1.0, 1.0, 1.0]).at[2].set(d)) @ vt

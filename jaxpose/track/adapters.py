@@ -83,6 +83,20 @@ def load_keypoints(session, n_frames: int):
     return read_keypoints(session, n_frames)
 
 
+def start_pose(fitter, prev_joints, obs) -> np.ndarray:
+    """The pose a fit starts this frame from: its last one, except for the legs whose tip was
+    found again after an occlusion (``obs.tip_reacquired``): their last pose may be far off,
+    so they restart from the model's rest pose carried onto this frame's roots."""
+    again = getattr(obs, "tip_reacquired", None)
+    prev = np.asarray(prev_joints, float)
+    if again is None or not np.any(again):
+        return prev
+    from jaxpose.fit.model import rest_pose_at
+
+    rest = rest_pose_at(fitter.model, obs.roots)
+    return np.where(np.asarray(again, bool)[:, None, None], rest, prev)
+
+
 def with_prev(data, prev_joints):
     """The same FrameData with another start pose (the big image arrays are shared)."""
     import equinox as eqx

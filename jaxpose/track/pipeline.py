@@ -283,14 +283,15 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
         obs = frontend.process(t, images)
         t2 = time.perf_counter()
         kp = None if keypoints is None else (keypoints.points[t], keypoints.confidence[t])
-        data = adapters.frame_data(obs, fits[0].prev, kp)
+        starts = [adapters.start_pose(f.fitter, f.prev, obs) for f in fits]
+        data = adapters.frame_data(obs, starts[0], kp)
         times["read"][i], times["frontend"][i] = t1 - t0, t2 - t1
         times["prepare"][i] = time.perf_counter() - t2
         frame_flags = [*problems, *(str(s) for s in (getattr(obs, "flags", None) or []))]
         if frame_flags:
             flags[str(t)] = frame_flags
-        for f in fits:
-            d = data if f is fits[0] else adapters.with_prev(data, f.prev)
+        for f, start in zip(fits, starts, strict=True):
+            d = data if f is fits[0] else adapters.with_prev(data, start)
             for m, timer in f.timers.items():  # the same frame, stopping after method m
                 t3 = time.perf_counter()
                 adapters.fit_data(timer, d)

@@ -92,7 +92,10 @@ def prepare_run(run_dir: Path, manifest: dict, force: bool = False) -> bool:
                 f"this run folder was made with a different config or inputs (changed: {shown}); "
                 "resuming it would mix two runs.",
                 file=run_dir,
-                fix="Pass --force to start this run afresh, or choose another run name (--run).",
+                fix=(
+                    "Pass --force to start this run afresh (or set [experiment] force = true), "
+                    "or choose another run name (--run, or [experiment] run)."
+                ),
             )
     if not resumed:
         for p in chunks.glob("chunk_*.npz") if chunks.is_dir() else []:

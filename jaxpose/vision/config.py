@@ -59,6 +59,10 @@ class FrontendConfig:
         cluster_mm: candidates closer than this merge.
         max_motion_mm: largest plausible tip motion between frames (assignment gate).
         lost_frames: after this many frames without a match a tip's velocity is reset.
+        reacquire_deg: a leg without a tip takes a left-over candidate within its reach and
+            within this angle (about the body's up axis) of its predicted direction; 0 = off.
+        reacquire_frames: a leg found again after this many frames unseen restarts its fit
+            from the rest pose carried by the body.
         template_px: side of the reference-mark templates.
         search_px: side of the window searched around the previous position.
         min_correlation: below this normalized correlation a mark is lost in that view.
@@ -67,7 +71,7 @@ class FrontendConfig:
         refresh_blend: weight of the first frame's template in a refreshed template.
         refine_marks_px: the clicked marks move to the bright blob's centre within this radius
             (0 = take the clicks as they are).
-        root_model: how the marks carry the roots: ``rigid`` = the marks' 3D motion (smallest
+        root_model: how the marks carry the roots: ``rigid`` = the marks' 3D motion (level
             rotation of the mark axis plus translation) moves the first frame's 3D roots;
             ``similarity`` = per root view the 2-point similarity moves the 2D roots, which are
             then triangulated (exact only for motion parallel to the image plane).
@@ -77,12 +81,15 @@ class FrontendConfig:
     dce_vertices: int = 32
     dce_max_relevance: float = 1e9
     retract_tips: bool = True
+    vertex_open_px: int = 0
     epipolar_px: float = 4.0
     support_px: float = 4.0
     min_views: int = 3
     cluster_mm: float = 2.5
     max_motion_mm: float = 10.0
     lost_frames: int = 5
+    reacquire_deg: float = 18.0
+    reacquire_frames: int = 3
     template_px: int = 12
     search_px: int = 28
     min_correlation: float = 0.5

@@ -26,7 +26,7 @@ except ImportError:  # pragma: no cover
         return lambda f: f
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _relevance(px, py, pv, pn, i, perimeter):
     a, c = pv[i], pn[i]
     ax, ay = px[i] - px[a], py[i] - py[a]
@@ -43,7 +43,7 @@ def _relevance(px, py, pv, pn, i, perimeter):
     return beta * l1 * l2 / (l1 + l2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _blocked(px, py, pv, pn, alive, i, bx0, by0, grid, cell, gw, gh):
     a, c = pv[i], pn[i]
     x0, y0, x1, y1, x2, y2 = px[a], py[a], px[i], py[i], px[c], py[c]
@@ -74,7 +74,7 @@ def _blocked(px, py, pv, pn, alive, i, bx0, by0, grid, cell, gw, gh):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _evolve(px, py, n_keep, max_relevance):
     n = px.shape[0]
     pv = np.empty(n, np.int64)

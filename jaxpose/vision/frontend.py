@@ -27,7 +27,7 @@ from jaxpose.vision.config import FrontendConfig, SilhouetteConfig, silhouette_c
 from jaxpose.vision.roots import MarkTracker, carry_points
 from jaxpose.vision.silhouette import median_background, silhouette
 from jaxpose.vision.skeleton import dce_skeleton
-from jaxpose.vision.tips import TipTracker, tip_candidates
+from jaxpose.vision.tips import TipTracker, tip_candidates, up_axis
 
 
 @dataclass
@@ -44,6 +44,9 @@ class FrameObservations:
         view_ok: bool (cams,) False = view unusable this frame.
         tips: (legs, 3) mm, matched tips (predicted where not found).
         tip_found: bool (legs,).
+        tip_reacquired: bool (legs,), tips found again after ``reacquire_frames`` or more
+            frames unseen: the fit restarts those legs from the rest pose (their last pose
+            may be far off).
         roots: (legs, 3) mm.
         reference: (n_ref, 3) mm, the reference marks.
         flags: what degraded the frame, one line each.
@@ -67,6 +70,7 @@ class FrameObservations:
     silhouettes: np.ndarray | None = None
     roots_2d: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    tip_reacquired: np.ndarray | None = None
 
 
 @dataclass
@@ -102,20 +106,27 @@ def distance_maps(
     return skel_dt, sil_dt, nearest
 
 
-def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation by the smallest angle that turns direction ``a`` into direction ``b``."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if c < -1.0 + 1e-12:  # opposite: any half turn about an axis normal to a
-        n = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(n) < 1e-6:
-            n = np.cross(a, [0.0, 1.0, 0.0])
-        n /= np.linalg.norm(n)
-        return 2.0 * np.outer(n, n) - np.eye(3)
-    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + vx + vx @ vx / (1.0 + c)
+def level_rotation(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The rotation that turns direction ``a`` into ``b`` and keeps ``up`` as upright as it can.
+
+    Two marks fix the body's heading and pitch but not its roll about the line through them;
+    an animal walking on a floor stays level, so the roll is taken as the one that keeps the
+    body's up axis closest to where it was. (The smallest rotation from ``a`` to ``b`` would
+    roll the body instead once it has turned far: at a half turn its axis is undefined.)
+    """
+
+    def frame(axis, hint):
+        x = axis / np.linalg.norm(axis)
+        z = hint - (hint @ x) * x
+        if np.linalg.norm(z) < 1e-9:  # up along the axis: any normal will do
+            z = np.cross(x, [1.0, 0.0, 0.0])
+            if np.linalg.norm(z) < 1e-6:
+                z = np.cross(x, [0.0, 1.0, 0.0])
+        z = z / np.linalg.norm(z)
+        return np.stack([x, np.cross(z, x), z], axis=1)
+
+    up = np.asarray(up, float)
+    return frame(np.asarray(b, float), up) @ frame(np.asarray(a, float), up).T
 
 
 def _pad(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -195,8 +206,14 @@ class FrontEnd:
         joints = self._triangulate_all(clicks.joints_2d.reshape(n_cams, -1, 2))
         self.init_joints = joints.reshape(n_legs, n_joints, 3)
         self.init_reference = self._triangulate_all(clicks.reference_2d)
+        reach = np.linalg.norm(np.diff(self.init_joints, axis=1), axis=-1).sum(axis=1)
         self.tracker = TipTracker(
-            self.init_joints[:, -1], self.config.max_motion_mm, self.config.lost_frames
+            self.init_joints[:, -1],
+            self.config.max_motion_mm,
+            self.config.lost_frames,
+            roots=self.init_joints[:, 0],
+            reach=reach,
+            reacquire_deg=self.config.reacquire_deg,
         )
         self.roots = self.init_joints[:, 0].copy()
         self.reference = self.init_reference.copy()
@@ -205,6 +222,7 @@ class FrontEnd:
         self.roots_2d = np.stack([self.rig.project(c, self.roots) for c in self.root_cams])
         self.roots_2d_init = self.roots_2d.copy()
         self.roots_init = self.roots.copy()
+        self.body_up = up_axis(self.init_joints[:, 0], self.init_joints[:, -1])
         marks = []
         for c in self.root_cams:
             m = clicks.reference_2d[c].copy()
@@ -250,6 +268,7 @@ class FrontEnd:
             cfg.dce_max_relevance,
             retract=cfg.retract_tips,
             max_hole_area=self.sil_config.max_hole_px,
+            vertex_open_px=cfg.vertex_open_px,
         )
         t2 = time.perf_counter()
         if result is None or not result.skeleton.any():
@@ -353,11 +372,11 @@ class FrontEnd:
                     pts[c] = self.roots_2d[k]
             self.roots = self._triangulate_all(pts)
             return
-        # rigid: the marks' 3D motion since the first frame (the smallest rotation turning
+        # rigid: the marks' 3D motion since the first frame (the level rotation turning
         # the mark axis, the first mark's translation) moves the first frame's roots
         a0, b0 = self._triangulate_all(first)[:2]
         a1, b1 = self.reference[:2]
-        rot = smallest_rotation(b0 - a0, b1 - a1)
+        rot = level_rotation(b0 - a0, b1 - a1, self.body_up)
         self.roots = (self.roots_init - a0) @ rot.T + a1
         for k, c in enumerate(self.root_cams):
             self.roots_2d[k] = self.rig.project(c, self.roots)
@@ -392,15 +411,22 @@ class FrontEnd:
             cfg.min_views,
             cfg.cluster_mm,
         )
-        tips, found, _ = self.tracker.update(cands.points)
-        for li in np.flatnonzero(~found):
-            flags.append(f"{self.session.animal.legs[li]}: tip not found, predicted")
-        t2 = time.perf_counter()
         carried = self._update_roots(images, view_ok, flags)
         self._triangulate_roots(carried, flags)
         self._frames_done += 1
+        t2 = time.perf_counter()
+        # the roots first: a tip not seen rides with the body they carry
+        missed_before = self.tracker.missed.copy()
+        tips, found, _ = self.tracker.update(cands.points, self.roots)
+        reacquired = found & (missed_before >= self.config.reacquire_frames)
+        for li in np.flatnonzero(reacquired):
+            flags.append(
+                f"{self.session.animal.legs[li]}: tip found again after {missed_before[li]} frames"
+            )
+        for li in np.flatnonzero(~found):
+            flags.append(f"{self.session.animal.legs[li]}: tip not found, predicted")
         t3 = time.perf_counter()
-        timings = {"views": (t1 - t0) * 1e3, "tips": (t2 - t1) * 1e3, "roots": (t3 - t2) * 1e3}
+        timings = {"views": (t1 - t0) * 1e3, "roots": (t2 - t1) * 1e3, "tips": (t3 - t2) * 1e3}
         for stage in ("silhouette", "skeleton", "distance_maps"):
             timings[stage + "_sum"] = sum(v.timings_ms.get(stage, 0.0) for v, _, _ in results)
         return FrameObservations(
@@ -411,6 +437,7 @@ class FrontEnd:
             view_ok=view_ok,
             tips=tips,
             tip_found=found,
+            tip_reacquired=reacquired,
             roots=self.roots.copy(),
             reference=self.reference.copy(),
             flags=flags,

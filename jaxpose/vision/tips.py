@@ -5,8 +5,10 @@
    it is re-triangulated from all of them.
 3. Candidates closer than ``cluster_mm`` merge (the best-supported ones give the centroid).
 4. Candidates are assigned to the legs' predicted tips (constant velocity) by
-   ``linear_sum_assignment``, gated by the largest plausible motion. Candidates left over
-   (abdomen end, pedipalps, noise) are rejected; legs left over are flagged and predicted.
+   ``linear_sum_assignment``, gated by the largest plausible motion; a leg lost for a while
+   is found again in its own sector around the body (:class:`TipTracker`). Candidates left
+   over (abdomen end, pedipalps, noise) are rejected; legs left over are flagged and
+   predicted.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from jaxpose.geometry.align import umeyama
 from jaxpose.vision.cameras import RigArrays, epipolar_distances, triangulate_views
 
 
@@ -174,32 +177,89 @@ def _cluster(
     return TipCandidates(np.array(out_p), np.array(out_s), np.array(out_e), np.array(out_m))
 
 
+def up_axis(roots: np.ndarray, tips: np.ndarray) -> np.ndarray:
+    """The body's up axis: the normal of the plane that best fits the tips (the feet stand on
+    the ground, the body level above it), on the side of the roots. World z with fewer than
+    three legs.
+
+    (The roots' own plane would do for a body-fixed axis, but the roots are hidden under the
+    body and triangulated from few views: their plane tilts by degrees; the tips' does not.)
+    """
+    if len(tips) < 3:
+        return np.array([0.0, 0.0, 1.0])
+    _, _, vt = np.linalg.svd(tips - tips.mean(axis=0))
+    n = vt[-1]
+    return -n if np.dot(n, np.mean(roots - tips, axis=0)) < 0 else n
+
+
+def _azimuth(v: np.ndarray, up: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Signed angle (rad) of ``v`` (..., 3) about ``up`` from ``ref`` (..., 3)."""
+    v = v - (v @ up)[..., None] * up
+    ref = ref - (ref @ up)[..., None] * up
+    return np.arctan2(np.cross(ref, v) @ up, np.sum(ref * v, axis=-1))
+
+
 @dataclass
 class TipTracker:
     """Keeps each leg's tip over frames: last position, velocity, frames since last seen.
+
+    Each frame the candidates are first assigned to the predicted tips (constant velocity),
+    gated by ``max_motion_mm``. With the legs' roots (``roots``, ``reach``), two more things:
+    a tip not seen rides with the body (it keeps its place relative to the roots, so a leg
+    hidden for a while is looked for where the body took it), and a leg without a tip may
+    take a left-over candidate however far it moved, if that candidate lies within the leg's
+    reach of its root (between ``min_reach`` and 1.05 times the reach) and within
+    ``reacquire_deg`` of the tip's predicted direction about the body's up axis — the legs
+    of an animal fan out around its body and do not cross, so a leg re-appearing after an
+    occlusion is found again while neighbours' tips and the abdomen or pedipalps are not.
 
     Args:
         initial: (legs, 3) mm tips of the first frame (from the init clicks).
         max_motion_mm: gate of the assignment (largest plausible motion per frame).
         lost_frames: after this many unmatched frames the velocity is reset to zero.
+        roots: (legs, 3) mm roots of the first frame (None: no body carry, no re-acquisition).
+        reach: (legs,) mm, each leg stretched straight.
+        reacquire_deg: the re-acquisition gate about the body's up axis (0 = off).
+        min_reach: nearest a re-acquired tip may lie to its root, as a share of the reach.
     """
 
     initial: np.ndarray
     max_motion_mm: float = 10.0
     lost_frames: int = 5
+    roots: np.ndarray | None = None
+    reach: np.ndarray | None = None
+    reacquire_deg: float = 18.0
+    min_reach: float = 0.5
 
     def __post_init__(self):
         self.position = np.array(self.initial, float)
         self.velocity = np.zeros_like(self.position)
         self.missed = np.zeros(len(self.position), int)
+        self._roots = None if self.roots is None else np.array(self.roots, float)
+        self._up = None
+        if self._roots is not None and len(self._roots) >= 3:
+            self._up = up_axis(self._roots, self.position)
 
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of every tip for the next frame."""
         return self.position + self.velocity
 
-    def update(self, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Assign this frame's candidates; returns tips (legs, 3), found (legs,), used (n,)."""
+    def update(
+        self, candidates: np.ndarray, roots: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Assign this frame's candidates; returns tips (legs, 3), found (legs,), used (n,).
+
+        ``roots``: this frame's roots (legs, 3), when the tracker was given the first ones.
+        """
+        candidates = np.asarray(candidates, float).reshape(-1, 3)
         pred = self.predict()
+        body = self._body_step(roots)
+        if body is not None:
+            rot, t = body
+            # a tip not seen last frame rides with the body
+            lost = self.missed > 0
+            pred[lost] = self.position[lost] @ rot.T + t
+            self._up = self._up @ rot.T
         n_legs = len(pred)
         found = np.zeros(n_legs, bool)
         used = np.zeros(len(candidates), bool)
@@ -208,15 +268,14 @@ class TipTracker:
         if len(candidates) and known.any():
             cost = np.linalg.norm(pred[:, None, :] - candidates[None, :, :], axis=-1)
             cost = np.where(known[:, None], cost, np.inf)
-            big = 1e6
-            gated = np.where(cost <= self.max_motion_mm, cost, big)
-            rows, cols = linear_sum_assignment(gated)
-            for r, c in zip(rows, cols, strict=True):
-                if gated[r, c] < big:
-                    found[r] = True
-                    used[c] = True
-                    tips[r] = candidates[c]
+            self._assign(
+                np.where(cost <= self.max_motion_mm, cost, np.inf), candidates, tips, found, used
+            )
+        if body is not None and self.reacquire_deg > 0 and (~found).any() and (~used).any():
+            self._reacquire(pred, candidates, tips, found, used)
         new_velocity = np.where(found[:, None], tips - self.position, self.velocity)
+        # a tip seen again after a gap has no velocity yet
+        new_velocity = np.where((found & (self.missed > 0))[:, None], 0.0, new_velocity)
         # a lost leg keeps moving a little, then stops (prediction = last position)
         self.missed = np.where(found, 0, self.missed + 1)
         stale = self.missed >= self.lost_frames
@@ -224,5 +283,42 @@ class TipTracker:
         self.position = tips
         return tips.copy(), found, used
 
+    def _body_step(self, roots):
+        if roots is None or self._roots is None or self._up is None:
+            return None
+        roots = np.asarray(roots, float)
+        if not np.all(np.isfinite(roots)):
+            return None
+        step = umeyama(self._roots, roots, with_scale=False)
+        self._roots = roots.copy()
+        return step.rotation, step.translation
 
-__all__ = ["TipCandidates", "TipTracker", "tip_candidates"]
+    @staticmethod
+    def _assign(cost, candidates, tips, found, used) -> None:
+        """Optimal assignment of finite-cost pairs (rows = legs not yet found)."""
+        rows_free = np.flatnonzero(~found)
+        cols_free = np.flatnonzero(~used)
+        if not len(rows_free) or not len(cols_free):
+            return
+        sub = cost[np.ix_(rows_free, cols_free)]
+        big = 1e6
+        r, c = linear_sum_assignment(np.where(np.isfinite(sub), sub, big))
+        for i, j in zip(r, c, strict=True):
+            if sub[i, j] < big and np.isfinite(sub[i, j]):
+                found[rows_free[i]] = True
+                used[cols_free[j]] = True
+                tips[rows_free[i]] = candidates[cols_free[j]]
+
+    def _reacquire(self, pred, candidates, tips, found, used) -> None:
+        roots, up = self._roots, self._up
+        reach = np.asarray(self.reach, float)
+        to_cand = candidates[None, :, :] - roots[:, None, :]  # legs, n, 3
+        dist = np.linalg.norm(to_cand, axis=-1)
+        ok = (dist <= 1.05 * reach[:, None]) & (dist >= self.min_reach * reach[:, None])
+        angle = np.abs(_azimuth(to_cand, up, (pred - roots)[:, None, :]))
+        ok &= angle <= np.radians(self.reacquire_deg)
+        ok &= ~found[:, None] & ~used[None, :]
+        self._assign(np.where(ok, angle, np.inf), candidates, tips, found, used)
+
+
+__all__ = ["TipCandidates", "TipTracker", "tip_candidates", "up_axis"]
