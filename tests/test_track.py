@@ -302,3 +302,24 @@ def test_track_config_file_needs_no_experiment_table(fake_session, tmp_path):
     run = track_session(fake_session, config, run_name="cfgfile")
     assert len(list((run / "chunks").glob("chunk_*.npz"))) == 1
     assert "max_steps = 4" in (run / "config.toml").read_text()
+
+
+def test_a_leg_found_again_restarts_from_the_rest_pose_carried_with_the_body():
+    from jaxpose.fit.model import model_from_joints
+
+    rng = np.random.default_rng(3)
+    rest = rng.normal(0, 10, (8, 5, 3))
+    model = model_from_joints(rest, tuple(f"L{i}" for i in range(8)))
+    t = np.radians(70.0)
+    rot = np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+    moved = rest @ rot.T + [5.0, -3.0, 1.0]
+    prev = moved + rng.normal(0, 4.0, moved.shape)  # last poses, far off
+    again = np.zeros(8, bool)
+    again[[2, 6]] = True
+    obs = SimpleNamespace(roots=moved[:, 0], tip_reacquired=again)
+    start = adapters.start_pose(SimpleNamespace(model=model), prev, obs)
+    np.testing.assert_allclose(start[again], moved[again], atol=1e-9)
+    np.testing.assert_array_equal(start[~again], prev[~again])
+    # without the flag (or with none found again) the last pose is the start
+    none = SimpleNamespace(roots=moved[:, 0], tip_reacquired=np.zeros(8, bool))
+    np.testing.assert_array_equal(adapters.start_pose(None, prev, none), prev)

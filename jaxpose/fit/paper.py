@@ -111,7 +111,8 @@ def snap_views(
     inside = (uv[..., 0] >= 0) & (uv[..., 0] <= w - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= h - 1)
     front = jax.vmap(depth, in_axes=(0, None))(ctx.rig, points) > 0
     near = jnp.linalg.norm(snapped - uv, axis=-1) <= max_snap_px
-    ok = inside & front & near & jnp.all(jnp.isfinite(snapped), axis=-1)
+    # a nearest pixel of -1: the view has no skeleton (unusable)
+    ok = inside & front & near & jnp.all(jnp.isfinite(snapped) & (snapped >= 0), axis=-1)
     weight = jnp.where(ok, jnp.maximum(ctx.view_weight, 0.0)[:, None], 0.0)
     return snapped, weight
 

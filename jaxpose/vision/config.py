@@ -75,6 +75,8 @@ class FrontendConfig:
             rotation of the mark axis plus translation) moves the first frame's 3D roots;
             ``similarity`` = per root view the 2-point similarity moves the 2D roots, which are
             then triangulated (exact only for motion parallel to the image plane).
+        vertex_open_px: find the DCE vertices on the silhouette opened by a disc of this
+            radius, so hairs cannot hold a vertex (0 = on the silhouette itself).
         workers: threads for the per-view work (OpenCV releases the GIL).
     """
 
