@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -88,18 +89,45 @@ def run_jaxpose(rig, uv, legs, config: FitConfig):
     jax.block_until_ready(fitter.fit(data_for(0, init[0])).joints)  # compile
     t_compile = time.perf_counter() - t0
 
+    def sequence():
+        # the first frame twice: its prior is only the triangulation
+        order = [0, *range(n_frames)]
+        nan_roots = np.full((n_legs, 3), np.nan)  # each frame's roots follow the last pose
+        one = make_frame_data(init[0], skeleton_dt=blank, roots=nan_roots)
+        batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(order), *x.shape)), one)
+        batch = eqx.tree_at(
+            lambda d: (d.keypoints_2d, d.keypoint_conf),
+            batch,
+            (
+                jnp.asarray(np.moveaxis(uv[:, order], 1, 0)),
+                jnp.asarray(np.moveaxis(conf[:, order], 1, 0)),
+            ),
+        )
+        return np.asarray(fitter.track(batch).joints)[1:]
+
+    t0 = time.perf_counter()
+    sequence()  # compile
+    t_compile += time.perf_counter() - t0
+
+    # frame by frame from Python (how `jaxpose track` runs), then in one compiled loop
     t0 = time.perf_counter()
     out = np.zeros((n_frames, n_legs, n_joints, 3))
     prev = init[0]
-    # the first frame twice: its prior is only the triangulation
     prev = np.asarray(fitter.fit(data_for(0, prev)).joints)
     for f in range(n_frames):
         result = fitter.fit(data_for(f, prev))
         prev = np.asarray(result.joints)
         out[f] = prev
+    t_loop = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    scanned = sequence()
     t_fit = time.perf_counter() - t0
-    print(f"  jaxpose: initial triangulation {t_setup:.2f} s, fits {t_fit:.2f} s")
-    return out, t_fit + t_setup, t_compile
+    gap = np.nanmax(np.abs(scanned - out))
+    print(
+        f"  jaxpose: initial triangulation {t_setup:.2f} s, fits {t_fit:.2f} s in one compiled "
+        f"loop ({t_loop:.2f} s frame by frame; the two differ by at most {gap:.1e} mm)"
+    )
+    return scanned, t_fit + t_setup, t_compile
 
 
 def run_anipose(rig, uv):
@@ -169,9 +197,15 @@ def main() -> None:
             "keypoints": 1.0,
             "length": 10.0,
             "smooth": 0.5,
+            # the leg-shape priors are off: a comparison of the keypoint fits alone
+            "plane": 0.0,
+            "coxa": 0.0,
         },
     )
-    ours, t_ours, t_compile = run_jaxpose(rig, uv, legs, config)
+    # each tool runs twice on the same data; the second run is timed (steady state: JAX's and
+    # numba's one-off compilation out of both), the first is printed too
+    ours, t_first, t_compile = run_jaxpose(rig, uv, legs, config)
+    ours, t_ours, _ = run_jaxpose(rig, uv, legs, config)
     print(
         f"frames {args.frames}, cameras {rig.n_cams}, joints {len(legs) * truth.shape[2]}, "
         f"2D: 0.5 px noise, 10% missing, 3% outliers 20-60 px"
@@ -179,16 +213,18 @@ def main() -> None:
     m, med, p95 = errors(ours, truth)
     print(
         f"jaxpose ({args.solver}): mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm, "
-        f"{t_ours:.2f} s ({t_ours / args.frames * 1e3:.2f} ms/frame; compile {t_compile:.1f} s)"
+        f"{t_ours:.2f} s ({t_ours / args.frames * 1e3:.2f} ms/frame; first run {t_first:.2f} s, "
+        f"compile {t_compile:.1f} s)"
     )
     dlt = robust_triangulate(rig, uv.reshape(uv.shape[0], -1, 2)).reshape(truth.shape)
     m, med, p95 = errors(dlt, truth)
     print(f"robust DLT (init): mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm")
+    _, t_theirs_first = run_anipose(rig, uv)
     theirs, t_theirs = run_anipose(rig, uv)
     m, med, p95 = errors(theirs, truth)
     print(
         f"aniposelib triangulate_optim: mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm, "
-        f"{t_theirs:.2f} s"
+        f"{t_theirs:.2f} s (first run {t_theirs_first:.2f} s)"
     )
     print(f"speed ratio (aniposelib / jaxpose): {t_theirs / t_ours:.1f}x")
 

@@ -88,3 +88,33 @@ def test_paper_and_joint_move_toward_the_truth(fitted):
     lengths = np.linalg.norm(np.diff(np.asarray(result.by_method["paper"]), axis=1), axis=-1)
     np.testing.assert_allclose(lengths, np.asarray(fitted[0].model.lengths), atol=1e-9)
     assert result.status.shape == (8,) and result.status.dtype == jnp.int32
+
+
+def test_track_in_one_compiled_loop_equals_frame_by_frame():
+    """2D keypoints only (no images): the scanned sequence gives the Python loop's poses."""
+    import jax
+
+    rig, motion = world()
+    joints = motion.joints[:4]
+    uv = np.asarray(project_rig(rig, jnp.asarray(joints)))  # cams, frames, legs, J, 2
+    uv = uv + np.random.default_rng(2).normal(0, 0.5, uv.shape)
+    uv[:, :, 3, 2] = np.nan  # one joint unseen in every view
+    model = model_from_joints(joints[0], LEGS)
+    terms = {"skeleton": 0.0, "silhouette": 0.0, "tip": 0.0, "root": 0.0, "keypoints": 1.0}
+    config = FitConfig(methods=("joint",), terms=terms, compilation_cache_dir="")
+    fitter = FrameFitter(model, rig, config)
+    blank = np.zeros((rig.n_cams, 2, 2))
+    start = joints[0] + 0.5
+    nan_roots = np.full((8, 3), np.nan)
+    frames = [
+        make_frame_data(start, skeleton_dt=blank, roots=nan_roots, keypoints_2d=uv[:, f])
+        for f in range(4)
+    ]
+    scanned = np.asarray(fitter.track(jax.tree.map(lambda *x: jnp.stack(x), *frames)).joints)
+    prev, looped = start, []
+    for f in range(4):
+        data = make_frame_data(prev, skeleton_dt=blank, roots=prev[:, 0], keypoints_2d=uv[:, f])
+        prev = np.asarray(fitter.fit(data).joints)
+        looped.append(prev)
+    np.testing.assert_allclose(scanned, np.stack(looped), atol=1e-9)
+    assert np.linalg.norm(scanned - joints, axis=-1).mean() < 0.5  # and it tracks the truth

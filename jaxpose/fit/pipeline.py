@@ -174,8 +174,20 @@ class FrameFitter:
         def many(model, rig, loss, data):
             return jax.vmap(one, in_axes=(None, None, None, 0))(model, rig, loss, data)
 
+        def sequence(model, rig, loss, data):
+            def step(prev, frame):
+                roots = jnp.where(jnp.isfinite(frame.roots), frame.roots, prev[:, 0])
+                frame = eqx.tree_at(lambda d: (d.prev_joints, d.roots), frame, (prev, roots))
+                res = one(model, rig, loss, frame)
+                ok = jnp.all(jnp.isfinite(res.joints), axis=(-1, -2))
+                return jnp.where(ok[:, None, None], res.joints, prev), res
+
+            _, out = jax.lax.scan(step, data.prev_joints[0], data)
+            return out
+
         self._fit = eqx.filter_jit(one)
         self._fit_batch = eqx.filter_jit(many)
+        self._track = eqx.filter_jit(sequence)
 
     def fit(self, data: FrameData) -> FitResult:
         """Fit one frame. ``data.prev_joints`` is the start (the previous frame's result)."""
@@ -188,3 +200,14 @@ class FrameFitter:
         for re-fitting or for frames whose starts are known, not for sequential tracking.
         """
         return self._fit_batch(self.model, self.rig, self.loss, data)
+
+    def track(self, data: FrameData) -> FitResult:
+        """Track a sequence in one compiled loop: every FrameData field has a leading frame
+        axis; frame t starts from frame t-1's result (frame 0 from ``data.prev_joints[0]``; the
+        other frames' ``prev_joints`` are not read), a leg whose fit is not finite keeps its
+        last pose, and NaN ``roots`` follow the previous pose's roots. For sequences held in
+        memory whole, such as 2D keypoints without images (give ``skeleton_dt`` a tiny blank
+        image per camera and no skeleton or silhouette term); the image tracking loop
+        (``jaxpose track``) fits frame by frame instead.
+        """
+        return self._track(self.model, self.rig, self.loss, data)
