@@ -92,8 +92,8 @@ def run_jaxpose(rig, uv, legs, config: FitConfig):
     def sequence():
         # the first frame twice: its prior is only the triangulation
         order = [0, *range(n_frames)]
-        nan_roots = np.full((n_legs, 3), np.nan)  # each frame's roots follow the last pose
-        one = make_frame_data(init[0], skeleton_dt=blank, roots=nan_roots)
+        start = np.where(np.isfinite(init[0]), init[0], rest)  # as data_for does
+        one = make_frame_data(start, skeleton_dt=blank)
         batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(order), *x.shape)), one)
         batch = eqx.tree_at(
             lambda d: (d.keypoints_2d, d.keypoint_conf),
@@ -103,7 +103,8 @@ def run_jaxpose(rig, uv, legs, config: FitConfig):
                 jnp.asarray(np.moveaxis(conf[:, order], 1, 0)),
             ),
         )
-        return np.asarray(fitter.track(batch).joints)[1:]
+        # each frame's roots follow the last pose, as in data_for
+        return np.asarray(fitter.track(batch, follow_roots=True).joints)[1:]
 
     t0 = time.perf_counter()
     sequence()  # compile
@@ -122,6 +123,8 @@ def run_jaxpose(rig, uv, legs, config: FitConfig):
     t0 = time.perf_counter()
     scanned = sequence()
     t_fit = time.perf_counter() - t0
+    if not np.array_equal(np.isfinite(scanned), np.isfinite(out)):
+        raise AssertionError("the compiled loop and the frame-by-frame loop differ in NaNs")
     gap = np.nanmax(np.abs(scanned - out))
     print(
         f"  jaxpose: initial triangulation {t_setup:.2f} s, fits {t_fit:.2f} s in one compiled "

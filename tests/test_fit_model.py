@@ -105,12 +105,9 @@ def test_track_in_one_compiled_loop_equals_frame_by_frame():
     fitter = FrameFitter(model, rig, config)
     blank = np.zeros((rig.n_cams, 2, 2))
     start = joints[0] + 0.5
-    nan_roots = np.full((8, 3), np.nan)
-    frames = [
-        make_frame_data(start, skeleton_dt=blank, roots=nan_roots, keypoints_2d=uv[:, f])
-        for f in range(4)
-    ]
-    scanned = np.asarray(fitter.track(jax.tree.map(lambda *x: jnp.stack(x), *frames)).joints)
+    frames = [make_frame_data(start, skeleton_dt=blank, keypoints_2d=uv[:, f]) for f in range(4)]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *frames)
+    scanned = np.asarray(fitter.track(batch, follow_roots=True).joints)
     prev, looped = start, []
     for f in range(4):
         data = make_frame_data(prev, skeleton_dt=blank, roots=prev[:, 0], keypoints_2d=uv[:, f])

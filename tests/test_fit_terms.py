@@ -189,3 +189,26 @@ def test_config_rejects_unknown_term_and_method():
         parse_fit_config({"methods": ["fabrik", "magic"]})
     config = parse_fit_config({"terms": {"keypoints": 1.5}, "solver": "optimistix_lm"})
     assert config.term_weights()["keypoints"] == 1.5 and config.term_weights()["skeleton"] == 1.0
+
+
+def test_body_up_turns_with_the_roots_and_a_nan_root_spoils_nothing(scene):
+    from scipy.spatial.transform import Rotation
+
+    from jaxpose.fit.data import body_up_axis
+
+    rig, truth, data, model = scene
+    rest = np.asarray(model.rest_joints)
+    up0 = np.asarray(body_up_axis(jnp.asarray(rest)))
+    rot = Rotation.from_euler("xyz", [12.0, -7.0, 40.0], degrees=True).as_matrix()
+    centre = rest[:, 0].mean(axis=0)
+    roots = (rest[:, 0] - centre) @ rot.T + centre + [3.0, 1.0, -2.0]
+    ctx = leg_contexts(
+        make_frame_data(truth, skeleton_dt=data.skeleton_dt, roots=roots), rig, model
+    )
+    np.testing.assert_allclose(np.asarray(ctx.body_up), rot @ up0, atol=1e-9)
+    # an unknown root keeps the previous pose's; the shared body axis stays finite
+    bad = roots.copy()
+    bad[3] = np.nan
+    d = make_frame_data(truth, skeleton_dt=data.skeleton_dt, roots=bad)
+    np.testing.assert_allclose(np.asarray(d.roots[3]), truth[3, 0])
+    assert np.all(np.isfinite(np.asarray(leg_contexts(d, rig, model).body_up)))

@@ -195,3 +195,8 @@ def test_tracker_finds_a_leg_again_after_an_occlusion_in_its_own_sector(rig):
             assert not used[np.linalg.norm(cands.points - spurious, axis=1) < 1.0].any(), f
         if f >= first_back:
             assert not found_plain[hidden]  # the jump is beyond the motion gate
+
+
+def test_tracker_with_roots_needs_the_reach():
+    with pytest.raises(ValueError, match="reach"):
+        TipTracker(np.zeros((8, 3)), roots=np.random.default_rng(0).normal(size=(8, 3)))

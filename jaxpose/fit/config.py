@@ -42,7 +42,7 @@ class FitConfig:
         interpolation: how the skeleton distance transform is read between pixel centres.
         max_bend_deg: the largest bend between consecutive links (``angle_limits`` term and
             the ``cone`` joint limit of FABRIK).
-        solver: ``gauss_newton`` (fixed-budget damped Gauss–Newton, the fast default) or
+        solver: ``gauss_newton`` (damped Gauss–Newton, stops once converged; the default) or
             ``optimistix_lm`` (optimistix's Levenberg–Marquardt).
         mode: ``per_leg`` (legs independent, roots anchored) or ``whole_body`` (all legs as one
             problem with the roots held rigid to one another rather than anchored).

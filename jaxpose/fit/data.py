@@ -74,8 +74,8 @@ def make_frame_data(
 
     Defaults: no silhouette information (zeros), every view weight 1, tips and roots taken
     from ``prev_joints`` with tip weight 0 when ``tips`` is not given (1 otherwise), no keypoints.
-    NaN tips get weight 0 and are replaced by the previous tip, NaN keypoints get confidence 0,
-    so nothing non-finite reaches the solver.
+    NaN tips get weight 0 and are replaced by the previous tip, NaN roots by the previous
+    root, NaN keypoints get confidence 0, so nothing non-finite reaches the solver.
     """
     prev = np.asarray(prev_joints, dtype=float)
     n_legs, n_joints = prev.shape[0], prev.shape[1]
@@ -92,6 +92,9 @@ def make_frame_data(
     tw = np.where(tip_ok, tw, 0.0)
     tips_a = np.where(tip_ok[:, None], tips_a, prev[:, -1])
     roots_a = prev[:, 0] if roots is None else np.asarray(roots, dtype=float)
+    # an unknown root keeps the previous pose's (a NaN one would spoil the body axis, shared
+    # by every leg)
+    roots_a = np.where(np.all(np.isfinite(roots_a), axis=-1, keepdims=True), roots_a, prev[:, 0])
     if keypoints_2d is None:
         kp = np.full((n_cams, n_legs, n_joints, 2), np.nan)
         conf = np.zeros((n_cams, n_legs, n_joints))

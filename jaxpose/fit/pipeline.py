@@ -174,9 +174,9 @@ class FrameFitter:
         def many(model, rig, loss, data):
             return jax.vmap(one, in_axes=(None, None, None, 0))(model, rig, loss, data)
 
-        def sequence(model, rig, loss, data):
+        def sequence(model, rig, loss, data, follow_roots):
             def step(prev, frame):
-                roots = jnp.where(jnp.isfinite(frame.roots), frame.roots, prev[:, 0])
+                roots = prev[:, 0] if follow_roots else frame.roots
                 frame = eqx.tree_at(lambda d: (d.prev_joints, d.roots), frame, (prev, roots))
                 res = one(model, rig, loss, frame)
                 ok = jnp.all(jnp.isfinite(res.joints), axis=(-1, -2))
@@ -201,13 +201,14 @@ class FrameFitter:
         """
         return self._fit_batch(self.model, self.rig, self.loss, data)
 
-    def track(self, data: FrameData) -> FitResult:
+    def track(self, data: FrameData, follow_roots: bool = False) -> FitResult:
         """Track a sequence in one compiled loop: every FrameData field has a leading frame
         axis; frame t starts from frame t-1's result (frame 0 from ``data.prev_joints[0]``; the
         other frames' ``prev_joints`` are not read), a leg whose fit is not finite keeps its
-        last pose, and NaN ``roots`` follow the previous pose's roots. For sequences held in
+        last pose; with ``follow_roots`` each frame's roots are the previous pose's (when no
+        roots are observed, as with keypoints alone). For sequences held in
         memory whole, such as 2D keypoints without images (give ``skeleton_dt`` a tiny blank
         image per camera and no skeleton or silhouette term); the image tracking loop
         (``jaxpose track``) fits frame by frame instead.
         """
-        return self._track(self.model, self.rig, self.loss, data)
+        return self._track(self.model, self.rig, self.loss, data, bool(follow_roots))

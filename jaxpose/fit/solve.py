@@ -1,4 +1,4 @@
-"""One least-squares wrapper: optimistix's Levenberg–Marquardt or a fixed-budget Gauss–Newton.
+"""One least-squares wrapper: optimistix's Levenberg–Marquardt or a damped Gauss–Newton.
 
 Both are unbatched (``vmap`` over legs and frames), never raise, and report a status code per
 problem drawn from :data:`STATUS_NAMES` (the order of ``optimistix.RESULTS``).
@@ -71,9 +71,9 @@ def least_squares(
         residuals: ``(params, args) -> (m,)``.
         params0: the start (any pytree of float arrays).
         args: data passed through to ``residuals``.
-        solver: ``"gauss_newton"`` (fixed budget of damped Gauss–Newton steps, fast under
-            ``vmap``) or ``"optimistix_lm"`` (``optimistix.LevenbergMarquardt`` with a Cholesky
-            solve of the normal equations).
+        solver: ``"gauss_newton"`` (damped Gauss–Newton steps up to ``max_steps``, stopping
+            once converged; fast under ``vmap``) or ``"optimistix_lm"``
+            (``optimistix.LevenbergMarquardt`` with a Cholesky solve of the normal equations).
         max_steps: step budget.
         rtol, atol: convergence tolerances (relative / absolute, on cost decrease and step).
 
@@ -100,7 +100,7 @@ def _optimistix_lm(residuals, params0, args, max_steps, rtol, atol) -> SolveResu
 def _gauss_newton(
     residuals, params0, args, max_steps, rtol, atol, lam0=1.0, up=10.0, down=10.0
 ) -> SolveResult:
-    """Damped Gauss–Newton (Levenberg–Marquardt with Marquardt's diagonal scaling), fixed budget.
+    """Damped Gauss–Newton (Levenberg–Marquardt with Marquardt's diagonal scaling).
 
     Every step solves ``(JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr`` by Cholesky; a step that lowers the cost
     is taken and λ shrinks, otherwise λ grows. Converged once the cost decrease or the step is

@@ -411,6 +411,7 @@ class FrontEnd:
             cfg.min_views,
             cfg.cluster_mm,
         )
+        t_cands = time.perf_counter()
         carried = self._update_roots(images, view_ok, flags)
         self._triangulate_roots(carried, flags)
         self._frames_done += 1
@@ -426,7 +427,11 @@ class FrontEnd:
         for li in np.flatnonzero(~found):
             flags.append(f"{self.session.animal.legs[li]}: tip not found, predicted")
         t3 = time.perf_counter()
-        timings = {"views": (t1 - t0) * 1e3, "roots": (t2 - t1) * 1e3, "tips": (t3 - t2) * 1e3}
+        timings = {
+            "views": (t1 - t0) * 1e3,
+            "roots": (t2 - t_cands) * 1e3,
+            "tips": (t_cands - t1 + t3 - t2) * 1e3,
+        }
         for stage in ("silhouette", "skeleton", "distance_maps"):
             timings[stage + "_sum"] = sum(v.timings_ms.get(stage, 0.0) for v, _, _ in results)
         return FrameObservations(

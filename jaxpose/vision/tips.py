@@ -5,8 +5,9 @@
    it is re-triangulated from all of them.
 3. Candidates closer than ``cluster_mm`` merge (the best-supported ones give the centroid).
 4. Candidates are assigned to the legs' predicted tips (constant velocity) by
-   ``linear_sum_assignment``, gated by the largest plausible motion; a leg lost for a while
-   is found again in its own sector around the body (:class:`TipTracker`). Candidates left
+   ``linear_sum_assignment``, gated by the largest plausible motion; a leg without a tip
+   within that gate may take a left-over one in its own sector around the body
+   (:class:`TipTracker`). Candidates left
    over (abdomen end, pedipalps, noise) are rejected; legs left over are flagged and
    predicted.
 """
@@ -238,7 +239,11 @@ class TipTracker:
         self._roots = None if self.roots is None else np.array(self.roots, float)
         self._up = None
         if self._roots is not None and len(self._roots) >= 3:
-            self._up = up_axis(self._roots, self.position)
+            if self.reach is None:
+                raise ValueError("TipTracker: roots given without the legs' reach")
+            self._roots0 = self._roots.copy()
+            self._up0 = up_axis(self._roots, self.position)
+            self._up = self._up0
 
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of every tip for the next frame."""
@@ -259,7 +264,8 @@ class TipTracker:
             # a tip not seen last frame rides with the body
             lost = self.missed > 0
             pred[lost] = self.position[lost] @ rot.T + t
-            self._up = self._up @ rot.T
+            # the up axis from the first roots straight to these (no drift frame to frame)
+            self._up = self._up0 @ umeyama(self._roots0, self._roots, with_scale=False).rotation.T
         n_legs = len(pred)
         found = np.zeros(n_legs, bool)
         used = np.zeros(len(candidates), bool)
@@ -271,11 +277,13 @@ class TipTracker:
             self._assign(
                 np.where(cost <= self.max_motion_mm, cost, np.inf), candidates, tips, found, used
             )
+        near = found.copy()
         if body is not None and self.reacquire_deg > 0 and (~found).any() and (~used).any():
             self._reacquire(pred, candidates, tips, found, used)
         new_velocity = np.where(found[:, None], tips - self.position, self.velocity)
-        # a tip seen again after a gap has no velocity yet
-        new_velocity = np.where((found & (self.missed > 0))[:, None], 0.0, new_velocity)
+        # a tip seen again after a gap, or taken far from its prediction, has no velocity yet
+        fresh = found & ((self.missed > 0) | ~near)
+        new_velocity = np.where(fresh[:, None], 0.0, new_velocity)
         # a lost leg keeps moving a little, then stops (prediction = last position)
         self.missed = np.where(found, 0, self.missed + 1)
         stale = self.missed >= self.lost_frames
