@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_fit_scene import frame, world
+from test_fit_scene import LEGS, frame, rest_model, start_from, world
 
 from jaxpose.errors import JaxposeError
 from jaxpose.fit import FitConfig, FrameFitter, load_model, make_frame_data, model_from_clicks
@@ -13,8 +13,6 @@ from jaxpose.fit.model import model_from_joints
 from jaxpose.geometry import project_rig
 from jaxpose.io.init_file import InitClicks, write_init
 from jaxpose.io.session import parse_session
-
-LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
 
 
 def clicks_of(rig, joints, reference):
@@ -57,19 +55,12 @@ def test_untriangulable_joint_is_an_error():
 
 @pytest.fixture(scope="module")
 def fitted():
-    rig, truth, _, data = frame(3)
-    model = model_from_joints(world()[1].joints[0], LEGS)
+    rig, truth, _, _ = frame(3)
     rng = np.random.default_rng(7)
     # the previous pose: right root and tip, knees 1 mm off (FABRIK keeps such knees)
     prev = truth + rng.normal(0, 1.0, truth.shape) * np.array([0, 1, 1, 1, 0])[None, :, None]
-    data = make_frame_data(
-        prev,
-        skeleton_dt=data.skeleton_dt,
-        silhouette_dt=data.silhouette_dt,
-        tips=truth[:, -1],
-        roots=truth[:, 0],
-    )
-    fitter = FrameFitter(model, rig, FitConfig(compilation_cache_dir="", max_steps=10))
+    data = start_from(prev)
+    fitter = FrameFitter(rest_model(), rig, FitConfig(compilation_cache_dir="", max_steps=10))
     return fitter, data, truth, fitter.fit(data)
 
 

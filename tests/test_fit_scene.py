@@ -14,8 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpose.fit.data import make_frame_data
+from jaxpose.fit.model import model_from_joints
 from jaxpose.geometry import project_rig
 
+LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
 SUPER = 3  # odd: the centre pixel of each 3x3 block is the small pixel's centre
 
 
@@ -63,3 +65,22 @@ def frame(index: int = 3):
         prev, skeleton_dt=skel, silhouette_dt=sil, tips=truth[:, -1], roots=truth[:, 0]
     )
     return rig, truth, prev, data
+
+
+def rest_model():
+    """The animal measured on the walk's first frame."""
+    return model_from_joints(world()[1].joints[0], LEGS)
+
+
+def start_from(prev, index: int = 3, **extra):
+    """Frame ``index``'s FrameData (its rendered maps, true tips and roots) started from
+    ``prev``; ``extra``: more make_frame_data fields (keypoints)."""
+    _, truth, _, data = frame(index)
+    return make_frame_data(
+        prev,
+        skeleton_dt=data.skeleton_dt,
+        silhouette_dt=data.silhouette_dt,
+        tips=truth[:, -1],
+        roots=truth[:, 0],
+        **extra,
+    )

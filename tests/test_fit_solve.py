@@ -6,33 +6,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_fit_scene import frame, world
+from test_fit_scene import frame, rest_model, start_from, world
 
 from jaxpose.fit.config import FitConfig
-from jaxpose.fit.data import leg_axes, leg_contexts, make_frame_data
-from jaxpose.fit.model import model_from_joints
+from jaxpose.fit.data import leg_axes, leg_contexts
 from jaxpose.fit.solve import MAX_STEPS, NONFINITE, STATUS_NAMES, least_squares
 from jaxpose.fit.terms import build_loss
 from jaxpose.geometry import project_rig
 
-LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
-
 
 @pytest.fixture(scope="module")
 def problem():
-    rig, truth, _, data = frame(3)
-    model = model_from_joints(world()[1].joints[0], LEGS)
+    rig, truth, _, _ = frame(3)
     rng = np.random.default_rng(5)
     # a perturbed start: middle joints off by ~0.8 mm, root and tip anchored near the truth
     start = truth + rng.normal(0, 0.8, truth.shape) * np.array([0, 1, 1, 1, 0])[None, :, None]
-    data = make_frame_data(
-        start,
-        skeleton_dt=data.skeleton_dt,
-        silhouette_dt=data.silhouette_dt,
-        tips=truth[:, -1],
-        roots=truth[:, 0],
-    )
-    return rig, truth, jnp.asarray(start), leg_contexts(data, rig, model)
+    return rig, truth, jnp.asarray(start), leg_contexts(start_from(start), rig, rest_model())
 
 
 @pytest.mark.slow

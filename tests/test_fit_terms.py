@@ -7,48 +7,28 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
-from test_fit_scene import frame, world
+from test_fit_scene import frame, rest_model, start_from
 
 from jaxpose.errors import JaxposeError
 from jaxpose.fit.config import FitConfig, parse_fit_config
 from jaxpose.fit.data import leg_contexts, make_frame_data, select_leg
-from jaxpose.fit.model import model_from_joints
 from jaxpose.fit.sampling import bilinear, distance_at_points
 from jaxpose.fit.terms import REGISTRY, Robust, build_loss
 from jaxpose.geometry import project_rig
 
-LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
-
 
 @pytest.fixture(scope="module")
 def scene():
-    rig, truth, prev, data = frame(3)
-    model = model_from_joints(world()[1].joints[0], LEGS)
+    rig, truth, prev, _ = frame(3)
     uv = np.asarray(project_rig(rig, jnp.asarray(truth)))  # cams, legs, J, 2
-    data = make_frame_data(
-        prev,
-        skeleton_dt=data.skeleton_dt,
-        silhouette_dt=data.silhouette_dt,
-        tips=truth[:, -1],
-        roots=truth[:, 0],
-        keypoints_2d=uv,
-        keypoint_conf=np.full(uv.shape[:-1], 0.8),
-    )
-    return rig, truth, data, model
+    data = start_from(prev, keypoints_2d=uv, keypoint_conf=np.full(uv.shape[:-1], 0.8))
+    return rig, truth, data, rest_model()
 
 
 def leg_ctx(scene, leg, prev=None):
     rig, truth, data, model = scene
     if prev is not None:
-        data = make_frame_data(
-            prev,
-            skeleton_dt=data.skeleton_dt,
-            silhouette_dt=data.silhouette_dt,
-            tips=data.tips,
-            roots=data.roots,
-            keypoints_2d=data.keypoints_2d,
-            keypoint_conf=data.keypoint_conf,
-        )
+        data = start_from(prev, keypoints_2d=data.keypoints_2d, keypoint_conf=data.keypoint_conf)
     return select_leg(leg_contexts(data, rig, model), leg)
 
 
