@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from jaxpose.geometry.align import umeyama
+from jaxpose.geometry.align import Similarity, umeyama
 from jaxpose.vision.cameras import RigArrays, epipolar_distances, triangulate_views
 
 
@@ -236,14 +236,15 @@ class TipTracker:
         self.position = np.array(self.initial, float)
         self.velocity = np.zeros_like(self.position)
         self.missed = np.zeros(len(self.position), int)
-        self._roots = None if self.roots is None else np.array(self.roots, float)
-        self._up = None
-        if self._roots is not None and len(self._roots) >= 3:
+        # with roots: the first ones, the body's up axis then, and the body's motion from the
+        # first roots to the latest ones (the one state every frame's carry derives from)
+        self._roots0 = None
+        if self.roots is not None and len(self.roots) >= 3:
             if self.reach is None:
                 raise ValueError("TipTracker: roots given without the legs' reach")
-            self._roots0 = self._roots.copy()
-            self._up0 = up_axis(self._roots, self.position)
-            self._up = self._up0
+            self._roots0 = np.array(self.roots, float)
+            self._up0 = up_axis(self._roots0, self.position)
+            self._body = Similarity(1.0, np.eye(3), np.zeros(3))
 
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of every tip for the next frame."""
@@ -258,14 +259,14 @@ class TipTracker:
         """
         candidates = np.asarray(candidates, float).reshape(-1, 3)
         pred = self.predict()
-        body = self._body_step(roots)
+        body = self._body_motion(roots)
         if body is not None:
-            rot, t = body
-            # a tip not seen last frame rides with the body
+            last, now = body
+            # a tip not seen last frame rides with the body: back into the first frame's body,
+            # then out with this frame's (no drift frame to frame)
             lost = self.missed > 0
-            pred[lost] = self.position[lost] @ rot.T + t
-            # the up axis from the first roots straight to these (no drift frame to frame)
-            self._up = self._up0 @ umeyama(self._roots0, self._roots, with_scale=False).rotation.T
+            first = (self.position[lost] - last.translation) @ last.rotation
+            pred[lost] = now.apply(first)
         n_legs = len(pred)
         found = np.zeros(n_legs, bool)
         used = np.zeros(len(candidates), bool)
@@ -279,7 +280,8 @@ class TipTracker:
             )
         near = found.copy()
         if body is not None and self.reacquire_deg > 0 and (~found).any() and (~used).any():
-            self._reacquire(pred, candidates, tips, found, used)
+            roots, up = np.asarray(roots, float), self._up0 @ body[1].rotation.T
+            self._reacquire(pred, candidates, roots, up, tips, found, used)
         new_velocity = np.where(found[:, None], tips - self.position, self.velocity)
         # a tip seen again after a gap, or taken far from its prediction, has no velocity yet
         fresh = found & ((self.missed > 0) | ~near)
@@ -291,15 +293,16 @@ class TipTracker:
         self.position = tips
         return tips.copy(), found, used
 
-    def _body_step(self, roots):
-        if roots is None or self._roots is None or self._up is None:
+    def _body_motion(self, roots) -> tuple[Similarity, Similarity] | None:
+        """The body's motion from the first roots to the last frame's and to these, or None
+        (no roots to follow)."""
+        if roots is None or self._roots0 is None:
             return None
         roots = np.asarray(roots, float)
         if not np.all(np.isfinite(roots)):
             return None
-        step = umeyama(self._roots, roots, with_scale=False)
-        self._roots = roots.copy()
-        return step.rotation, step.translation
+        last, self._body = self._body, umeyama(self._roots0, roots, with_scale=False)
+        return last, self._body
 
     @staticmethod
     def _assign(cost, candidates, tips, found, used) -> None:
@@ -317,8 +320,7 @@ class TipTracker:
                 used[cols_free[j]] = True
                 tips[rows_free[i]] = candidates[cols_free[j]]
 
-    def _reacquire(self, pred, candidates, tips, found, used) -> None:
-        roots, up = self._roots, self._up
+    def _reacquire(self, pred, candidates, roots, up, tips, found, used) -> None:
         reach = np.asarray(self.reach, float)
         to_cand = candidates[None, :, :] - roots[:, None, :]  # legs, n, 3
         dist = np.linalg.norm(to_cand, axis=-1)
