@@ -27,6 +27,8 @@ class SilhouetteConfig:
         close_px: radius of the closing (fills cracks).
         min_area_px: a view whose largest component is smaller has no animal.
         keep_fraction: other components are kept when at least this fraction of the largest.
+        attach_px: smaller components within this many px of the kept ones are kept too,
+            bridged to them (leg tips broken off by the key or the opening); 0 drops them.
         max_hole_px: holes smaller than this are filled.
     """
 
@@ -41,6 +43,7 @@ class SilhouetteConfig:
     close_px: int = 1
     min_area_px: int = 150
     keep_fraction: float = 0.02
+    attach_px: int = 4
     max_hole_px: float = 60.0
 
 

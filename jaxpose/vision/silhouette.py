@@ -2,7 +2,9 @@
 
 After the key, a small opening removes speckle and one-pixel hairs, a closing fills cracks,
 small holes are filled, and only the animal's component(s) are kept: the largest, plus any
-other at least ``keep_fraction`` of its area (a leg cut off by the image edge or an occlusion).
+other at least ``keep_fraction`` of its area (a leg cut off by the image edge or an occlusion),
+plus the small pieces within ``attach_px`` of those, bridged to them (a thin leg tip that the
+key or the opening broke off).
 """
 
 from __future__ import annotations
@@ -71,6 +73,39 @@ def background_key(image: np.ndarray, background: np.ndarray, diff: float) -> np
     return (d > diff).astype(np.uint8)
 
 
+def _attach_fragments(
+    m: np.ndarray, labels: np.ndarray, stats: np.ndarray, keep: np.ndarray, reach: int
+) -> np.ndarray:
+    """Keep the small pieces within ``reach`` px of the kept mask, each bridged back to it.
+
+    A thin leg tip that the key or the opening broke off is such a piece: dropped, the leg
+    loses its tip; kept alone, its skeleton ends twice. Pieces that touch an attached piece
+    are taken in the next pass (a tip broken twice).
+    """
+    disc = _disc(reach)
+    for _ in range(3):
+        near = cv2.dilate(m, disc)
+        found = np.unique(labels[(near > 0) & (labels > 0) & ~keep[labels]])
+        if found.size == 0:
+            break
+        h, w = m.shape
+        for k in found:
+            x, y, bw, bh = stats[k, :4]
+            x0, y0 = max(x - reach - 1, 0), max(y - reach - 1, 0)
+            x1, y1 = min(x + bw + reach + 1, w), min(y + bh + reach + 1, h)
+            piece = np.argwhere(labels[y0:y1, x0:x1] == k)
+            body = np.argwhere(m[y0:y1, x0:x1] > 0)
+            if len(body) == 0:
+                continue
+            d = np.linalg.norm(piece[:, None, :] - body[None, :, :], axis=-1)
+            i, j = np.unravel_index(np.argmin(d), d.shape)
+            p, q = piece[i] + (y0, x0), body[j] + (y0, x0)
+            cv2.line(m, (int(p[1]), int(p[0])), (int(q[1]), int(q[0])), 1, 2)
+            m[y0:y1, x0:x1][labels[y0:y1, x0:x1] == k] = 1
+            keep[k] = True
+    return m
+
+
 def clean_mask(mask: np.ndarray, config: SilhouetteConfig) -> np.ndarray:
     """Opening, closing, small-hole filling and the animal's components (uint8 0/255)."""
     m = (mask > 0).astype(np.uint8)
@@ -88,6 +123,8 @@ def clean_mask(mask: np.ndarray, config: SilhouetteConfig) -> np.ndarray:
     keep = np.zeros(n, bool)
     keep[1:] = (areas >= config.keep_fraction * largest) & (areas >= 10)
     m = keep[labels].astype(np.uint8)
+    if config.attach_px > 0:
+        m = _attach_fragments(m, labels, stats, keep, config.attach_px)
     contours, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     if hierarchy is not None:
         small = [
