@@ -198,7 +198,12 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
                 "fix the files named above and run `jaxpose check` again."
             )
             raise typer.Exit(code=2)
-        notes = f" ({len(problems)} warning(s))" if problems else ""
+        counts = [
+            f"{n} {kind}(s)"
+            for kind in ("warning", "advice")
+            if (n := sum(p.severity == kind for p in problems))
+        ]
+        notes = f" ({', '.join(counts)})" if counts else ""
         console.print(f"[green]{_escape(str(session))}: OK[/]{notes}")
 
 
@@ -231,6 +236,12 @@ def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, 
             f"{len(bad)} problem(s) listed above; nothing was written.",
             file=session,
             fix="Fix them (`jaxpose check` lists them again) and rerun.",
+        )
+    advice = [p for p in problems if p.severity == "advice" and p.area in areas]
+    if advice:
+        console.print(
+            f"[yellow]{len(advice)} advice note(s) on the input ({advice[0].message.split(':')[0]}"
+            f"{', ...' if len(advice) > 1 else ''}): `jaxpose check` lists them.[/]"
         )
     if damaged:
         console.print(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 from bad_inputs.build import build_valid_session
 
 from jaxpose.io.check import Problem, check_session, errors, image_header_size
+from jaxpose.synth.config import LEGS
 
 
 @pytest.fixture()
@@ -63,6 +65,20 @@ def test_all_problems_are_collected(valid):
     assert "000001.png" in text
     assert "calibration/cam2" in text and "0002" in text
     assert "cam9" in text
+
+
+def test_narrowly_clicked_joints_get_advice(synthetic, tmp_path):
+    """The roots are clicked in the two floor views only (rays ~18 deg apart): advice on each."""
+    session = tmp_path / "session"
+    shutil.copytree(synthetic, session, copy_function=os.link)
+    shutil.copy(session / "truth" / "calibration.toml", session / "calibration.toml")
+    problems = check_session(session)
+    assert errors(problems) == []
+    advised = [p for p in problems if p.severity == "advice"]
+    assert advised and all(p.file.name == "init.toml" for p in advised)
+    assert all(" joint 0 " in p.message and "cam0, cam1 only" in p.message for p in advised)
+    # every root, one advice each; the joints seen in wider views get none
+    assert sorted(p.key.split(".")[1] for p in advised) == sorted(LEGS)
 
 
 def test_missing_init_and_rig_are_warnings(valid):

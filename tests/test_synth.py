@@ -395,6 +395,12 @@ def test_hidden_leg_and_outline_noise_change_the_silhouette(cfg):
     jc, ja = jitter_outline(color, alpha, 1.0, rng)
     changed = (ja > 0.5) != mask
     assert 0.05 * mask.sum() < changed.sum() < 0.8 * mask.sum()
+    # the outline moves, the texture inside (reference marks included) stays where it was
+    inside = (alpha > 0.999) & (ja > 0.999)
+    assert inside.sum() > 0.5 * mask.sum()
+    np.testing.assert_allclose(jc[inside], color[inside], atol=0.01 * float(color.max()))
+    smooth = jitter_outline(color, alpha, 1.0, np.random.default_rng(0), scale_px=3.0)[1]
+    assert 0.02 * mask.sum() < ((smooth > 0.5) != mask).sum() < changed.sum()
     hc, ha = add_hairs(color, alpha, 200, (4.0, 8.0), cfg.render.leg_bgr, rng)
     added = (ha > 0.5) & ~mask
     assert added.sum() > 200

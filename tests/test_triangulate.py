@@ -1,4 +1,4 @@
-"""Triangulation against OpenCV and noise-free recovery."""
+"""Triangulation against OpenCV, noise-free recovery, and its spread under click noise."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from jaxpose.geometry import (
     projection_matrix,
     stack_cameras,
     triangulate,
+    triangulation_spread,
 )
 
 
@@ -115,3 +116,23 @@ def test_fewer_than_two_views_gives_nan():
     uv = np.array(project_rig(rig, jnp.zeros((1, 3))))
     uv[1:] = np.nan
     assert np.all(np.isnan(np.asarray(triangulate(rig, jnp.asarray(uv)))))
+
+
+def test_triangulation_spread_matches_the_scatter_of_noisy_triangulations():
+    rig = ring_rig(6)
+    point = jnp.array([5.0, -3.0, 10.0])
+    uv = np.asarray(project_rig(rig, point))
+    rng = np.random.default_rng(5)
+    tri = jax.jit(triangulate)
+    for views in ([1, 1, 0, 0, 0, 0], [1, 0, 0, 1, 0, 0], [1] * 6):
+        w = jnp.asarray(views, float)
+        noisy = uv[:, None] + rng.normal(0.0, 1.0, (6, 4000, 2))
+        pts = np.asarray(tri(rig, jnp.asarray(noisy), jnp.broadcast_to(w[:, None], (6, 4000))))
+        eig = np.sqrt(np.linalg.eigvalsh(np.cov(pts.T)))
+        predicted = np.array(triangulation_spread(rig, point, w), float)
+        np.testing.assert_allclose(predicted, [eig[-1], eig[0]], rtol=0.1, err_msg=str(views))
+    # more views narrow it; one view gives no depth at all
+    two = float(triangulation_spread(rig, point, jnp.asarray([1.0, 1, 0, 0, 0, 0]))[0])
+    assert two > 1.5 * float(triangulation_spread(rig, point, jnp.ones(6))[0])
+    one = triangulation_spread(rig, point, jnp.asarray([1.0, 0, 0, 0, 0, 0]))
+    assert np.all(np.isinf(np.asarray(one)))

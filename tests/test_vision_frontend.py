@@ -224,3 +224,57 @@ def test_config_tables_reject_unknown_keys():
         frontend_config({"dce_vertex": 20})
     with pytest.raises(JaxposeError, match="min_views"):
         frontend_config({"min_views": 1})
+
+
+@pytest.fixture(scope="module", params=["boundary", "hairs"])
+def noisy_run(request, tmp_path_factory):
+    """A 6-frame session rendered with the generator's outline noise, through the front end."""
+    from jaxpose.synth.writer import write_synthetic_session
+
+    noise = (
+        {"boundary_px": 1.0, "boundary_scale_px": 3.0}
+        if request.param == "boundary"
+        else {"hairs": 300}
+    )
+    root = write_synthetic_session(
+        tmp_path_factory.mktemp(f"noisy_{request.param}") / "session",
+        frames=6,
+        seed=0,
+        overrides={"board": {"instants": 2}, "noise": noise},
+    )
+    session = load_session(root)
+    rig, _ = read_rig(session.truth_dir / "calibration.toml")
+    truth = dict(np.load(session.truth_dir / "joints.npz"))
+    front = FrontEnd(session, rig, FrontendConfig(), read_init(session.init_toml, session))
+    with FrameReader(session) as reader:
+        obs = [front.process(i, reader[i]) for i in range(len(reader))]
+    front.close()
+    return request.param, RigArrays.from_rig(rig), truth, obs
+
+
+@pytest.mark.slow
+def test_generator_outline_noise_keeps_the_tips(noisy_run):
+    """The generator's switches (smooth 1 px outline jitter; 300 hairs), whole front end.
+
+    The rough jitter (``boundary_scale_px = 1``) tears the thinnest leg tips apart; there the
+    front end keeps 85% of the tips (8 frames, measured with experiments/bench_frontend.py).
+    """
+    kind, arrays, truth, obs = noisy_run
+    found, spurious = _endpoint_stats(truth, arrays, obs, lambda o, c: o.endpoints_2d[c])
+    raw_found, raw_spurious = _endpoint_stats(
+        truth,
+        arrays,
+        obs,
+        lambda o, c: skeleton_graph_points(raw_skeleton(o.silhouettes[c]))[0].astype(float),
+    )
+    print(
+        f"\ngenerator {kind}: DCE {found:.1%} tips, {spurious:.2f} spurious/view; "
+        f"raw {raw_found:.1%}, {raw_spurious:.2f}"
+    )
+    assert found >= 0.9
+    if kind == "hairs":
+        # the opening takes most hairs off; what it leaves, the raw skeleton keeps as spurs
+        assert raw_spurious >= 2.5 * max(spurious, 1.0)
+    else:
+        # a smooth 1 px wobble after the cleanup spurs the raw skeleton only a little
+        assert spurious <= raw_spurious

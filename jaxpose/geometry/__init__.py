@@ -17,7 +17,12 @@ from jaxpose.geometry.camera import (
     world_to_camera,
 )
 from jaxpose.geometry.rotation import compose, invert, rodrigues, rotation_to_rvec
-from jaxpose.geometry.triangulate import reprojection_errors, triangulate, triangulate_dlt
+from jaxpose.geometry.triangulate import (
+    reprojection_errors,
+    triangulate,
+    triangulate_dlt,
+    triangulation_spread,
+)
 
 __all__ = [
     "Camera",
@@ -38,6 +43,7 @@ __all__ = [
     "stack_cameras",
     "triangulate",
     "triangulate_dlt",
+    "triangulation_spread",
     "undistort_normalized",
     "undistort_points",
     "world_to_camera",

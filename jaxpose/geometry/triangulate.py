@@ -6,7 +6,13 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from jaxpose.geometry.camera import Camera, project_rig, projection_matrix, undistort_points
+from jaxpose.geometry.camera import (
+    Camera,
+    project,
+    project_rig,
+    projection_matrix,
+    undistort_points,
+)
 
 
 def triangulate_dlt(
@@ -61,6 +67,27 @@ def triangulate(
     enough = jnp.sum(flat_w > 0, axis=0) >= 2
     points = jnp.where(enough[:, None], points, jnp.nan)
     return points.reshape(batch + (3,))
+
+
+def triangulation_spread(
+    rig: Camera, point: Float[Array, "3"], views: Float[Array, " cams"]
+) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """How far a triangulated point moves per pixel of click error: (worst, best) mm/px.
+
+    The point's covariance under 1 px of independent noise per coordinate in each view that
+    ``views`` marks (> 0) is ``(Σ Jᵀ J)⁻¹``, ``J`` the 2x3 Jacobian of the view's projection;
+    the square roots of its largest and smallest eigenvalues are returned. Views whose rays
+    meet at a narrow angle make the first (along the rays) many times the second; both are inf
+    with fewer than two views.
+    """
+    jac = jax.vmap(jax.jacfwd(project, argnums=1), in_axes=(0, None))(rig, point)  # (cams, 2, 3)
+    w = jnp.where(views > 0, 1.0, 0.0)
+    info = jnp.einsum("c,cij,cik->jk", w, jac, jac)
+    lam = jnp.linalg.eigvalsh(info)
+    ok = (jnp.sum(w) >= 2) & (lam[0] > 0)
+    worst = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, lam[0], 1.0)), jnp.inf)
+    best = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, lam[2], 1.0)), jnp.inf)
+    return worst, best
 
 
 def reprojection_errors(

@@ -19,7 +19,7 @@ import numpy as np
 from jaxpose.errors import JaxposeError
 from jaxpose.io.session import IMAGE_SUFFIXES, Session, load_session
 
-Severity = Literal["error", "defect", "warning"]
+Severity = Literal["error", "defect", "warning", "advice"]
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_SIGNATURE = b"\xff\xd8\xff"
@@ -36,7 +36,8 @@ class Problem:
         fix: what to do about it (or None).
         severity: "error": the session cannot be used as it is; "defect": some frames are
             damaged (tracking runs, degraded, on the views that have them); "warning": a step
-            still to do (no calibration.toml or init.toml yet).
+            still to do (no calibration.toml or init.toml yet); "advice": usable, but
+            better input would give better results (it never stops a command).
         area: what it concerns: "session", "videos", "board", "rig", "init", "truth" or
             "keypoints" (commands heed only the areas they read).
     """
@@ -53,7 +54,12 @@ class Problem:
         text = f"{where}: {self.message}"
         if self.fix:
             text += f" {self.fix}"
-        prefix = {"error": "", "defect": "damaged frames: ", "warning": "warning: "}[self.severity]
+        prefix = {
+            "error": "",
+            "defect": "damaged frames: ",
+            "warning": "warning: ",
+            "advice": "advice: ",
+        }[self.severity]
         return prefix + " ".join(text.split())
 
     @classmethod
@@ -531,6 +537,51 @@ def _check_init(session: Session, report: _Report, rig_ok: bool) -> None:
                 "px image.",
                 "Re-click them (`jaxpose annotate`).",
             )
+    if rig_ok:
+        _check_click_geometry(session, clicks, report)
+
+
+# a clicked joint this many times less certain along its rays than across them (two views
+# whose rays meet at ~17 deg: 3.4x) gets an advice
+SPREAD_WARN_RATIO = 3.0
+
+
+def _check_click_geometry(session: Session, clicks, report: _Report) -> None:
+    """Advise on clicked joints whose views meet too narrowly to place them in depth."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxpose.geometry.triangulate import triangulate, triangulation_spread
+    from jaxpose.io.rigfile import read_rig
+
+    try:
+        rig, _ = read_rig(session.calibration_toml)
+    except JaxposeError:
+        return  # reported by the calibration check
+    if rig.focal.shape[0] != clicks.joints_2d.shape[0]:
+        return
+    pts2d = jnp.asarray(clicks.joints_2d)
+    points = triangulate(rig, pts2d)
+    seen = jnp.all(jnp.isfinite(pts2d), axis=-1).astype(float)  # (cams, legs, joints)
+    worst, best = jax.vmap(triangulation_spread, in_axes=(None, 0, 1))(
+        rig, points.reshape(-1, 3), seen.reshape(seen.shape[0], -1)
+    )
+    spread = np.asarray(worst).reshape(seen.shape[1:])
+    ratio = spread / np.asarray(best).reshape(seen.shape[1:])
+    legs = session.animal.legs
+    flagged = np.argwhere(np.isfinite(ratio) & (ratio > SPREAD_WARN_RATIO))
+    for leg, j in flagged:
+        views = [cam for c, cam in enumerate(session.cameras) if seen[c, leg, j] > 0]
+        report.add(
+            session.init_toml,
+            f"{session.cameras[0] if not views else views[0]}.{legs[leg]}",
+            f"leg {legs[leg]} joint {j} is clicked in {', '.join(views)} only, whose rays meet "
+            f"narrowly: each px of click error moves it up to {spread[leg, j]:.2f} mm along "
+            f"them ({ratio[leg, j]:.1f}x more than across).",
+            "Click it in a view at a wide angle to these as well (a careful guess where it is "
+            "hidden still narrows its depth).",
+            "advice",
+        )
 
 
 def _check_truth(session: Session, report: _Report) -> None:

@@ -25,18 +25,35 @@ def background(size: tuple[int, int], cfg: SynthConfig, seed: int) -> np.ndarray
 
 
 def jitter_outline(
-    color: np.ndarray, alpha: np.ndarray, amount_px: float, rng: np.random.Generator
+    color: np.ndarray,
+    alpha: np.ndarray,
+    amount_px: float,
+    rng: np.random.Generator,
+    scale_px: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Warp the animal layer by a random ~1-px-scale displacement field of rms ``amount_px``."""
+    """Warp the animal layer by a random displacement field of rms ``amount_px``.
+
+    Only the outline moves; the texture inside the animal stays where it was. The field is
+    white noise blurred by ``scale_px`` (its correlation length): at 1 px
+    neighbouring pixels move nearly independently, which tears structures a few px wide
+    (thin leg tips) as well as roughening the outline; larger scales wobble it smoothly.
+    """
     h, w = alpha.shape
     field = rng.normal(0.0, 1.0, (2, h, w)).astype(np.float32)
-    field = np.stack([cv2.GaussianBlur(f, (0, 0), 1.0) for f in field])
+    field = np.stack([cv2.GaussianBlur(f, (0, 0), scale_px) for f in field])
     field *= amount_px / max(float(field.std()), 1e-6)
     y, x = np.mgrid[0:h, 0:w].astype(np.float32)
     mx, my = x + field[0], y + field[1]
-    color = cv2.remap(color, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    alpha = cv2.remap(alpha, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    return color, alpha
+    warped = cv2.remap(color, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    new_alpha = cv2.remap(alpha, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    # only the outline moves: inside the animal the texture (and the reference marks) stays
+    # put; the pixels at the rim take the warped colour (all premultiplied by alpha)
+    straight = np.where(
+        (alpha > 0.99)[..., None],
+        color / np.maximum(alpha, 1e-6)[..., None],
+        warped / np.maximum(new_alpha, 1e-6)[..., None],
+    )
+    return (straight * new_alpha[..., None]).astype(color.dtype), new_alpha
 
 
 def add_hairs(

@@ -150,9 +150,11 @@ class NoiseConfig:
 
     sensor_sigma: float = 2.0
     boundary_px: float = 0.0
+    boundary_scale_px: float = 1.0
     hairs: int = 0
     hair_length_px: tuple[float, float] = (3.0, 9.0)
     click_px: float = 1.0
+    hidden_click_px: float = 0.0
     bad_frames: tuple[BadFrames, ...] = ()
 
 
@@ -232,7 +234,10 @@ def _validate(cfg: SynthConfig, file: Path | None) -> None:
     for i, b in enumerate(cfg.noise.bad_frames):
         if b.camera not in cams:
             raise bad(f"noise.bad_frames[{i}].camera", f"'{b.camera}' is not one of {list(cams)}.")
-    if cfg.noise.boundary_px < 0 or cfg.noise.hairs < 0 or cfg.noise.sensor_sigma < 0:
+    if cfg.noise.boundary_scale_px <= 0:
+        raise bad("noise.boundary_scale_px", "must be > 0.")
+    n = cfg.noise
+    if min(n.boundary_px, n.hairs, n.sensor_sigma, n.hidden_click_px) < 0:
         raise bad("noise", "noise settings must not be negative.")
 
 

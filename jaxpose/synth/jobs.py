@@ -151,7 +151,9 @@ def render_frame(scene: Scene, cam: int, f: int) -> tuple[np.ndarray, dict[str, 
         y0 + layer.alpha.shape[0] + reach,
     )
     if cfg.noise.boundary_px > 0:
-        color, alpha = jitter_outline(color, alpha, cfg.noise.boundary_px, rng)
+        color, alpha = jitter_outline(
+            color, alpha, cfg.noise.boundary_px, rng, cfg.noise.boundary_scale_px
+        )
     if cfg.noise.hairs > 0:
         color, alpha = add_hairs(
             color, alpha, cfg.noise.hairs, cfg.noise.hair_length_px, cfg.render.leg_bgr, rng

@@ -163,6 +163,8 @@ def _init_clicks(
 
     A joint that fewer than two views show (occluded nearly everywhere) is clicked where a
     person would guess it: in the views where it projects inside the image and is hidden least.
+    With ``noise.hidden_click_px`` > 0 every hidden joint is also guessed, with that noise, in
+    each view where it projects inside the image.
     """
     rng = np.random.default_rng([seed, 505])
     j2 = vis["joints_2d"][:, 0].copy()  # (cams, 8, 5, 2)
@@ -180,9 +182,15 @@ def _init_clicks(
     for r in range(r2.shape[1]):
         if rv[:, r].sum() < 2:
             rv[: cfg.rig.floor_cameras, r] = True
-    noise = cfg.noise.click_px
-    j2 = j2 + rng.normal(0.0, noise, j2.shape)
-    r2 = r2 + rng.normal(0.0, noise, r2.shape)
+    noise = np.where(jv, cfg.noise.click_px, 0.0)[..., None]
+    guess = cfg.noise.hidden_click_px
+    if guess > 0:
+        # a careful annotator also places the hidden joints in the views where they project
+        # inside the image (as `jaxpose check` asks of joints clicked in narrow views only)
+        noise = np.where((inside & ~jv)[..., None], guess, noise)
+        jv = jv | inside
+    j2 = j2 + rng.normal(0.0, 1.0, j2.shape) * noise
+    r2 = r2 + rng.normal(0.0, cfg.noise.click_px, r2.shape)
     j2[~jv] = np.nan
     r2[~rv] = np.nan
     return j2, r2

@@ -79,30 +79,33 @@ def _attach_fragments(
     """Keep the small pieces within ``reach`` px of the kept mask, each bridged back to it.
 
     A thin leg tip that the key or the opening broke off is such a piece: dropped, the leg
-    loses its tip; kept alone, its skeleton ends twice. Pieces that touch an attached piece
-    are taken in the next pass (a tip broken twice).
+    loses its tip; kept alone, its skeleton ends twice. Pieces near an attached piece are
+    taken in the next pass (a tip broken twice). Works on each piece's own box.
     """
     disc = _disc(reach)
+    h, w = m.shape
+    pending = [k for k in range(1, len(keep)) if not keep[k]]
     for _ in range(3):
-        near = cv2.dilate(m, disc)
-        found = np.unique(labels[(near > 0) & (labels > 0) & ~keep[labels]])
-        if found.size == 0:
-            break
-        h, w = m.shape
-        for k in found:
+        attached = []
+        for k in pending:
             x, y, bw, bh = stats[k, :4]
             x0, y0 = max(x - reach - 1, 0), max(y - reach - 1, 0)
             x1, y1 = min(x + bw + reach + 1, w), min(y + bh + reach + 1, h)
-            piece = np.argwhere(labels[y0:y1, x0:x1] == k)
-            body = np.argwhere(m[y0:y1, x0:x1] > 0)
+            piece = labels[y0:y1, x0:x1] == k
+            near = cv2.dilate(piece.astype(np.uint8), disc) & m[y0:y1, x0:x1]
+            body = np.argwhere(near > 0)
             if len(body) == 0:
                 continue
-            d = np.linalg.norm(piece[:, None, :] - body[None, :, :], axis=-1)
+            cells = np.argwhere(piece)
+            d = np.linalg.norm(cells[:, None, :] - body[None, :, :], axis=-1)
             i, j = np.unravel_index(np.argmin(d), d.shape)
-            p, q = piece[i] + (y0, x0), body[j] + (y0, x0)
+            p, q = cells[i] + (y0, x0), body[j] + (y0, x0)
+            m[y0:y1, x0:x1][piece] = 1
             cv2.line(m, (int(p[1]), int(p[0])), (int(q[1]), int(q[0])), 1, 2)
-            m[y0:y1, x0:x1][labels[y0:y1, x0:x1] == k] = 1
-            keep[k] = True
+            attached.append(k)
+        if not attached:
+            break
+        pending = [k for k in pending if k not in attached]
     return m
 
 
