@@ -16,6 +16,7 @@ per-view tips found within 3 px and other endpoints, DCE-pruned beside raw ``ske
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -90,8 +91,13 @@ def run_session(root: Path, n_frames: int | None, workers: int) -> dict:
         for i in range(n):
             images = reader[i]
             t = time.perf_counter()
-            obs.append(front.process(i, images))
+            o = front.process(i, images)
             wall.append((time.perf_counter() - t) * 1e3)
+            # keep what the reports read; holding every frame's distance maps (~25 MB) would
+            # make each new frame fault in fresh memory, as a tracking run does not
+            obs.append(
+                dataclasses.replace(o, skeleton_dt=None, silhouette_dt=None, skeleton_nearest=None)
+            )
     front.close()
     return {
         "session": session,
