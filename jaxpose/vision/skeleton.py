@@ -230,7 +230,11 @@ def retract_tip(path: np.ndarray, dist: np.ndarray, max_px: float = 8.0) -> int:
 
 
 def _refine_end(
-    path: np.ndarray, crop: np.ndarray, dist: np.ndarray, back_px: int = 6
+    path: np.ndarray,
+    crop: np.ndarray,
+    dist: np.ndarray,
+    back_px: int = 6,
+    max_back_px: float = 2.0,
 ) -> np.ndarray:
     """Sub-pixel tip: the end moved along its branch to one cap radius inside the outline.
 
@@ -257,7 +261,9 @@ def _refine_end(
         return end
     b = steps[out[0]] - 0.5
     r = float(dist[int(end[1]), int(end[0])]) - 0.5
-    return end + u * (b - r)
+    # ahead it never passes the outline; back, a blunt end (the abdomen's) moves at most
+    # ``max_back_px`` (a refinement, not a relocation)
+    return end + u * max(b - r, -max_back_px)
 
 
 def dce_skeleton(
