@@ -199,8 +199,8 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
             )
             raise typer.Exit(code=2)
         counts = [
-            f"{n} {kind}(s)"
-            for kind in ("warning", "advice")
+            f"{n} {label}"
+            for kind, label in (("warning", "warning(s)"), ("advice", "advice note(s)"))
             if (n := sum(p.severity == kind for p in problems))
         ]
         notes = f" ({', '.join(counts)})" if counts else ""
