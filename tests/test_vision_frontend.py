@@ -163,17 +163,31 @@ def test_observation_arrays_follow_the_contract(run):
     W = max(s[0] for s in rig.sizes)
     assert o.skeleton_dt.shape == (n_cams, H, W) and o.skeleton_dt.dtype == np.float32
     assert o.silhouette_dt.shape == (n_cams, H, W) and o.silhouette_dt.dtype == np.float32
-    assert o.skeleton_nearest.shape == (n_cams, H, W, 2) and o.skeleton_nearest.dtype == np.int16
+    assert o.skeleton_nearest is None  # only with [frontend] nearest_map = true
     assert o.view_ok.shape == (n_cams,) and o.view_ok.all()
     assert o.tips.shape == (n_legs, 3) and o.roots.shape == (n_legs, 3)
     assert o.reference.shape == (session.animal.reference_points, 3)
     for c in range(n_cams):
-        # zero distance exactly on the skeleton; the nearest map points at skeleton pixels
+        # zero distance exactly on the skeleton
+        assert (o.skeleton_dt[c] == 0).any()
+        assert (o.silhouette_dt[c][o.silhouettes[c] > 0] == 0).all()
+
+
+@pytest.mark.slow
+def test_the_nearest_map_points_at_skeleton_pixels_when_asked_for(run):
+    session, rig, clicks, _, frames, obs = run
+    front = FrontEnd(session, rig, FrontendConfig(nearest_map=True), clicks)
+    o = front.process(0, frames[0])
+    front.close()
+    n_cams, H, W = o.skeleton_dt.shape
+    assert o.skeleton_nearest.shape == (n_cams, H, W, 2) and o.skeleton_nearest.dtype == np.int16
+    # the same observations otherwise (OpenCV's threaded transform differs in the last bits)
+    np.testing.assert_allclose(o.skeleton_dt, obs[0].skeleton_dt, atol=1e-3)
+    np.testing.assert_allclose(o.tips, obs[0].tips, atol=1e-9)
+    for c in range(n_cams):
         on = o.skeleton_dt[c] == 0
-        assert on.any()
         near = o.skeleton_nearest[c]
         assert on[near[..., 1], near[..., 0]].all()
-        assert (o.silhouette_dt[c][o.silhouettes[c] > 0] == 0).all()
 
 
 @pytest.mark.slow

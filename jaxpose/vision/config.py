@@ -81,6 +81,10 @@ class FrontendConfig:
         vertex_open_px: find the DCE vertices on the silhouette opened by a disc of this
             radius, so hairs cannot hold a vertex (0 = on the silhouette itself).
         workers: threads for the per-view work (OpenCV releases the GIL).
+        nearest_map: also give the dense map of the nearest skeleton pixel per pixel
+            (``skeleton_nearest``) for the seed's snapping; without it the snapping follows
+            the skeleton distance map's gradient (the same errors on the default session:
+            paper 0.911 vs 0.905 mm) and the front end is ~15% faster.
     """
 
     dce_vertices: int = 32
@@ -104,6 +108,7 @@ class FrontendConfig:
     refine_marks_px: int = 6
     root_model: Literal["rigid", "similarity"] = "rigid"
     workers: int = 2
+    nearest_map: bool = False
 
 
 def silhouette_config(table: dict[str, Any] | None, file: Path | None = None) -> SilhouetteConfig:

@@ -40,7 +40,7 @@ class FrameObservations:
             view is not ok).
         silhouette_dt: float32 (cams, H, W) px to the silhouette, 0 inside it.
         skeleton_nearest: int16 (cams, H, W, 2) (x, y) of that nearest skeleton pixel (-1 where
-            the view is not ok).
+            the view is not ok); None unless ``[frontend] nearest_map`` is on.
         view_ok: bool (cams,) False = view unusable this frame.
         tips: (legs, 3) mm, matched tips (predicted where not found).
         tip_found: bool (legs,).
@@ -59,7 +59,7 @@ class FrameObservations:
     frame: int
     skeleton_dt: np.ndarray
     silhouette_dt: np.ndarray
-    skeleton_nearest: np.ndarray
+    skeleton_nearest: np.ndarray | None
     view_ok: np.ndarray
     tips: np.ndarray
     tip_found: np.ndarray
@@ -86,24 +86,26 @@ class ViewResult:
 
 
 def distance_maps(
-    skeleton: np.ndarray, mask: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    skeleton: np.ndarray, mask: np.ndarray, nearest: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Exact L2 distance to the skeleton and to the silhouette, and the nearest skeleton pixel.
 
     The distances are OpenCV's exact transform (``DIST_MASK_PRECISE``). The nearest pixel comes
     from ``distanceTransformWithLabels`` (OpenCV has no exact labelled variant; its 5x5 mask
-    picks a pixel at most a fraction of a pixel farther than the nearest one).
+    picks a pixel at most a fraction of a pixel farther than the nearest one); None when
+    ``nearest`` is False.
     """
     src = np.bitwise_xor(skeleton.view(np.uint8), 1)
     skel_dt = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.compare(mask, 0, cv2.CMP_EQ)
+    sil_dt = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    if not nearest:
+        return skel_dt, sil_dt, None
     _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
     ys, xs = np.nonzero(skeleton)
     lut = np.full((int(labels.max()) + 1, 2), -1, np.int16)
     lut[labels[ys, xs]] = np.stack([xs, ys], axis=1)
-    nearest = np.take(lut, labels, axis=0)
-    outside = cv2.compare(mask, 0, cv2.CMP_EQ)
-    sil_dt = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return skel_dt, sil_dt, nearest
+    return skel_dt, sil_dt, np.take(lut, labels, axis=0)
 
 
 def level_rotation(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -295,15 +297,17 @@ class FrontEnd:
         view = self._view(c, image)
         t1 = time.perf_counter()
         shape = self.shape or (image.shape[:2] if image is not None else (1, 1))
+        with_nearest = self.config.nearest_map
         if view.ok:
-            skel_dt, sil_dt, nearest = distance_maps(view.skeleton, view.mask)
-            maps = (_pad(skel_dt, shape), _pad(sil_dt, shape), _pad(nearest, shape))
+            skel_dt, sil_dt, nearest = distance_maps(view.skeleton, view.mask, with_nearest)
+            near = None if nearest is None else _pad(nearest, shape)
+            maps = (_pad(skel_dt, shape), _pad(sil_dt, shape), near)
             mask = _pad(view.mask, shape)
         else:
             maps = (
                 np.zeros(shape, np.float32),
                 np.zeros(shape, np.float32),
-                np.full(shape + (2,), -1, np.int16),
+                np.full(shape + (2,), -1, np.int16) if with_nearest else None,
             )
             mask = np.zeros(shape, np.uint8) if view.mask is None else _pad(view.mask, shape)
         view.timings_ms["distance_maps"] = (time.perf_counter() - t1) * 1e3
@@ -438,7 +442,9 @@ class FrontEnd:
             frame=frame_index,
             skeleton_dt=np.stack([m[0] for _, m, _ in results]),
             silhouette_dt=np.stack([m[1] for _, m, _ in results]),
-            skeleton_nearest=np.stack([m[2] for _, m, _ in results]),
+            skeleton_nearest=(
+                np.stack([m[2] for _, m, _ in results]) if self.config.nearest_map else None
+            ),
             view_ok=view_ok,
             tips=tips,
             tip_found=found,
