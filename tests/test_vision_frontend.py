@@ -77,17 +77,23 @@ def _endpoint_stats(truth, rig, obs, endpoints_of):
     return hit / seen, spurious / views
 
 
+def _dce_and_raw_stats(truth, rig, obs):
+    """_endpoint_stats of the front end's pruned endpoints and of raw skeletons of its masks."""
+    dce = _endpoint_stats(truth, rig, obs, lambda o, c: o.endpoints_2d[c])
+    raw = _endpoint_stats(
+        truth,
+        rig,
+        obs,
+        lambda o, c: skeleton_graph_points(raw_skeleton(o.silhouettes[c]))[0].astype(float),
+    )
+    return dce, raw
+
+
 @pytest.mark.slow
 def test_pruned_endpoints_find_the_visible_tips(run):
     _, rig, _, truth, _, obs = run
     arrays = RigArrays.from_rig(rig)
-    found, spurious = _endpoint_stats(truth, arrays, obs, lambda o, c: o.endpoints_2d[c])
-    raw_found, raw_spurious = _endpoint_stats(
-        truth,
-        arrays,
-        obs,
-        lambda o, c: skeleton_graph_points(raw_skeleton(o.silhouettes[c]))[0].astype(float),
-    )
+    (found, spurious), (raw_found, raw_spurious) = _dce_and_raw_stats(truth, arrays, obs)
     print(
         f"\n2D: DCE {found:.1%} of visible tips within 3 px, {spurious:.2f} spurious endpoints"
         f"/view; raw skeletonize {raw_found:.1%}, {raw_spurious:.2f}"
@@ -274,13 +280,7 @@ def test_generator_outline_noise_keeps_the_tips(noisy_run):
     front end keeps 85% of the tips (8 frames, measured with experiments/bench_frontend.py).
     """
     kind, arrays, truth, obs = noisy_run
-    found, spurious = _endpoint_stats(truth, arrays, obs, lambda o, c: o.endpoints_2d[c])
-    raw_found, raw_spurious = _endpoint_stats(
-        truth,
-        arrays,
-        obs,
-        lambda o, c: skeleton_graph_points(raw_skeleton(o.silhouettes[c]))[0].astype(float),
-    )
+    (found, spurious), (raw_found, raw_spurious) = _dce_and_raw_stats(truth, arrays, obs)
     print(
         f"\ngenerator {kind}: DCE {found:.1%} tips, {spurious:.2f} spurious/view; "
         f"raw {raw_found:.1%}, {raw_spurious:.2f}"

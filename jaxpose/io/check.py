@@ -126,9 +126,9 @@ def check_session(path: str | Path) -> list[Problem]:
     report.area = "board"
     _check_board_images(session, report)
     report.area = "rig"
-    rig_ok = _check_calibration(session, report)
+    rig = _check_calibration(session, report)
     report.area = "init"
-    _check_init(session, report, rig_ok)
+    _check_init(session, report, rig)
     report.area = "truth"
     _check_truth(session, report)
     report.area = "keypoints"
@@ -441,13 +441,14 @@ def _check_board_images(session: Session, report: _Report) -> None:
 # -- calibration.toml, init.toml, truth, keypoints ------------------------------------------
 
 
-def _check_rig_file(path: Path, session: Session, report: _Report) -> bool:
+def _check_rig_file(path: Path, session: Session, report: _Report):
+    """The rig of ``path`` when it is usable with the session as it is, else None."""
     from jaxpose.io.rigfile import read_rig
 
     before = len(report.problems)
     result = report.guard(path, lambda: read_rig(path))
     if result is None:
-        return False
+        return None
     rig, _ = result
     names = list(rig.names)
     missing = [c for c in session.cameras if c not in names]
@@ -476,10 +477,10 @@ def _check_rig_file(path: Path, session: Session, report: _Report) -> bool:
                 f"says {size[0]}x{size[1]} px but the camera's images are {seen[0]}x{seen[1]} px.",
                 "Re-calibrate at the recording's resolution.",
             )
-    return len(report.problems) == before and not missing
+    return rig if len(report.problems) == before and not missing else None
 
 
-def _check_calibration(session: Session, report: _Report) -> bool:
+def _check_calibration(session: Session, report: _Report):
     path = session.calibration_toml
     if not path.is_file():
         report.add(
@@ -489,11 +490,11 @@ def _check_calibration(session: Session, report: _Report) -> bool:
             "Run `jaxpose calibrate` (needed before annotate and track).",
             "warning",
         )
-        return False
+        return None
     return _check_rig_file(path, session, report)
 
 
-def _check_init(session: Session, report: _Report, rig_ok: bool) -> None:
+def _check_init(session: Session, report: _Report, rig) -> None:
     from jaxpose.io.init_file import read_init
 
     path = session.init_toml
@@ -537,8 +538,8 @@ def _check_init(session: Session, report: _Report, rig_ok: bool) -> None:
                 "px image.",
                 "Re-click them (`jaxpose annotate`).",
             )
-    if rig_ok:
-        _check_click_geometry(session, clicks, report)
+    if rig is not None:
+        _check_click_geometry(session, clicks, rig, report)
 
 
 # a clicked joint this many times less certain along its rays than across them (two views
@@ -546,20 +547,15 @@ def _check_init(session: Session, report: _Report, rig_ok: bool) -> None:
 SPREAD_WARN_RATIO = 3.0
 
 
-def _check_click_geometry(session: Session, clicks, report: _Report) -> None:
+def _check_click_geometry(session: Session, clicks, rig, report: _Report) -> None:
     """Advise on clicked joints whose views meet too narrowly to place them in depth."""
     import jax
     import jax.numpy as jnp
 
     from jaxpose.geometry.triangulate import triangulate, triangulation_spread
-    from jaxpose.io.rigfile import read_rig
 
-    try:
-        rig, _ = read_rig(session.calibration_toml)
-    except JaxposeError:
-        return  # reported by the calibration check
-    if rig.focal.shape[0] != clicks.joints_2d.shape[0]:
-        return
+    if tuple(rig.names) != tuple(session.cameras):
+        return  # the clicks follow session.toml's camera order
     pts2d = jnp.asarray(clicks.joints_2d)
     points = triangulate(rig, pts2d)
     seen = jnp.all(jnp.isfinite(pts2d), axis=-1).astype(float)  # (cams, legs, joints)

@@ -234,9 +234,9 @@ def _validate(cfg: SynthConfig, file: Path | None) -> None:
     for i, b in enumerate(cfg.noise.bad_frames):
         if b.camera not in cams:
             raise bad(f"noise.bad_frames[{i}].camera", f"'{b.camera}' is not one of {list(cams)}.")
-    if cfg.noise.boundary_scale_px <= 0:
-        raise bad("noise.boundary_scale_px", "must be > 0.")
     n = cfg.noise
+    if n.boundary_scale_px <= 0:
+        raise bad("noise.boundary_scale_px", "must be > 0.")
     if min(n.boundary_px, n.hairs, n.sensor_sigma, n.hidden_click_px) < 0:
         raise bad("noise", "noise settings must not be negative.")
 

@@ -338,18 +338,15 @@ def dce_skeleton(
             ends = np.array(kept, int).reshape(-1, 2)
             paths = [q for q in paths if tuple(q[0]) not in gone]
     if retract and len(paths):
-        new_ends, ks = [], []
+        new_ends = []
         for path in paths:
             k = retract_tip(path, dist)
-            ks.append(k)
             if k > 0:
                 skel[path[:k, 1], path[:k, 0]] = False
-            new_ends.append(path[k])
+            # sub-pixel: the end moved along its branch to a cap radius inside the outline
+            new_ends.append(_refine_end(path[k:], crop, dist))
         covered = {tuple(p[0]) for p in paths}
-        rest = [e for e in ends if tuple(e) not in covered]
-        # sub-pixel: the integer end moved along its branch to a cap radius inside the outline
-        new_ends = [_refine_end(path[k:], crop, dist) for path, k in zip(paths, ks, strict=True)]
-        rest = [np.asarray(e, float) for e in rest]
+        rest = [np.asarray(e, float) for e in ends if tuple(e) not in covered]
         ends = np.array(new_ends + rest, float).reshape(-1, 2)
     off = np.array([x0, y0])
     return SkeletonResult(
