@@ -33,6 +33,7 @@ from jaxpose.vision.config import FrontendConfig
 from jaxpose.vision.frames import FrameReader
 from jaxpose.vision.frontend import FrontEnd
 from jaxpose.vision.shapes import add_hairs, boundary_noise
+from jaxpose.vision.silhouette import clean_mask
 from jaxpose.vision.skeleton import dce_skeleton, raw_skeleton, skeleton_graph_points
 
 
@@ -105,6 +106,7 @@ def run_session(root: Path, n_frames: int | None, workers: int) -> dict:
         "obs": obs,
         "wall": np.array(wall),
         "rig": RigArrays.from_rig(rig),
+        "silhouette_config": front.sil_config,
     }
 
 
@@ -189,35 +191,43 @@ def tips_roots_report(res: dict) -> None:
 
 
 def mask_noise_report(res: dict, n_frames: int = 10) -> None:
-    """Noise added to the session's own silhouettes: DCE against raw skeletons."""
+    """Noise added to the session's own silhouettes: DCE against raw skeletons.
+
+    Once on the noisy masks as they are (DCE alone), once after the front end's cleanup.
+    """
     truth, obs, rig = res["truth"], res["obs"][:n_frames], res["rig"]
+    cleanup = res["silhouette_config"]
     for label, noisy in (
         ("boundary 1 px", lambda m, s: boundary_noise(m, 1.0, s)),
         ("300 hairs", lambda m, s: add_hairs(m, 300, seed=s)),
     ):
-        hit = seen = others = raw_hit = raw_others = views = 0
-        for o in obs:
-            for c in range(o.view_ok.size):
-                vis = truth["visible"][c, o.frame, :, -1]
-                tips = truth["joints_2d"][c, o.frame, :, -1][vis]
-                extra = other_extremities(truth, rig, o.frame, c)
-                mask = noisy(o.silhouettes[c], 7 * o.frame + c)
-                res_dce = dce_skeleton(mask, FrontendConfig().dce_vertices, vertex_open_px=1)
-                f, _, s = _classify(res_dce.endpoints, tips, extra)
-                raw_ends = skeleton_graph_points(raw_skeleton(mask))[0].astype(float)
-                rf, _, rs = _classify(raw_ends, tips, extra)
-                hit, others, raw_hit, raw_others = (
-                    hit + f,
-                    others + s,
-                    raw_hit + rf,
-                    raw_others + rs,
-                )
-                seen, views = seen + len(tips), views + 1
-        print(
-            f"  {label} added to the masks (no cleanup): DCE keeps {hit / seen:.1%} of tips, "
-            f"{others / views:.2f} spurious/view; raw keeps {raw_hit / seen:.1%}, "
-            f"{raw_others / views:.2f} spurious/view"
-        )
+        for cleaned in (False, True):
+            hit = seen = others = raw_hit = raw_others = views = 0
+            for o in obs:
+                for c in range(o.view_ok.size):
+                    vis = truth["visible"][c, o.frame, :, -1]
+                    tips = truth["joints_2d"][c, o.frame, :, -1][vis]
+                    extra = other_extremities(truth, rig, o.frame, c)
+                    mask = noisy(o.silhouettes[c], 7 * o.frame + c)
+                    if cleaned:
+                        mask = clean_mask(mask, cleanup)
+                    ends = dce_skeleton(mask, FrontendConfig().dce_vertices, vertex_open_px=1)
+                    f, _, s = _classify(ends.endpoints, tips, extra)
+                    raw_ends = skeleton_graph_points(raw_skeleton(mask))[0].astype(float)
+                    rf, _, rs = _classify(raw_ends, tips, extra)
+                    hit, others, raw_hit, raw_others = (
+                        hit + f,
+                        others + s,
+                        raw_hit + rf,
+                        raw_others + rs,
+                    )
+                    seen, views = seen + len(tips), views + 1
+            how = "then the front end's cleanup" if cleaned else "(no cleanup)"
+            print(
+                f"  {label} added to the masks {how}: DCE keeps {hit / seen:.1%} of tips, "
+                f"{others / views:.2f} spurious/view; raw keeps {raw_hit / seen:.1%}, "
+                f"{raw_others / views:.2f} spurious/view"
+            )
 
 
 def main() -> None:

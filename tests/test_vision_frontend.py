@@ -239,6 +239,8 @@ def test_config_tables_reject_unknown_keys():
         silhouette_config({"chroma_ration": 0.4})
     with pytest.raises(JaxposeError, match="method"):
         silhouette_config({"method": "magic"})
+    with pytest.raises(JaxposeError, match="smooth_px"):
+        silhouette_config({"smooth_px": -1.0})
     assert frontend_config({"dce_vertices": 20}).dce_vertices == 20
     with pytest.raises(JaxposeError, match="dce_vertex"):
         frontend_config({"dce_vertex": 20})
@@ -246,16 +248,16 @@ def test_config_tables_reject_unknown_keys():
         frontend_config({"min_views": 1})
 
 
-@pytest.fixture(scope="module", params=["boundary", "hairs"])
+@pytest.fixture(scope="module", params=["rough", "smooth", "hairs"])
 def noisy_run(request, tmp_path_factory):
     """A 6-frame session rendered with the generator's outline noise, through the front end."""
     from jaxpose.synth.writer import write_synthetic_session
 
-    noise = (
-        {"boundary_px": 1.0, "boundary_scale_px": 3.0}
-        if request.param == "boundary"
-        else {"hairs": 300}
-    )
+    noise = {
+        "rough": {"boundary_px": 1.0},  # neighbouring pixels move nearly independently
+        "smooth": {"boundary_px": 1.0, "boundary_scale_px": 3.0},
+        "hairs": {"hairs": 300},
+    }[request.param]
     root = write_synthetic_session(
         tmp_path_factory.mktemp(f"noisy_{request.param}") / "session",
         frames=6,
@@ -274,11 +276,7 @@ def noisy_run(request, tmp_path_factory):
 
 @pytest.mark.slow
 def test_generator_outline_noise_keeps_the_tips(noisy_run):
-    """The generator's switches (smooth 1 px outline jitter; 300 hairs), whole front end.
-
-    The rough jitter (``boundary_scale_px = 1``) tears the thinnest leg tips apart; there the
-    front end keeps 85% of the tips (8 frames, measured with experiments/bench_frontend.py).
-    """
+    """The generator's switches (rough, smooth 1 px outline jitter; 300 hairs), whole front end."""
     kind, arrays, truth, obs = noisy_run
     (found, spurious), (raw_found, raw_spurious) = _dce_and_raw_stats(truth, arrays, obs)
     print(
@@ -287,8 +285,11 @@ def test_generator_outline_noise_keeps_the_tips(noisy_run):
     )
     assert found >= 0.9
     if kind == "hairs":
-        # the opening takes most hairs off; what it leaves, the raw skeleton keeps as spurs
-        assert raw_spurious >= 2.5 * max(spurious, 1.0)
+        # the majority vote takes the 1-px hairs off; the 2-px ones stay as raw spurs
+        assert raw_spurious >= 5 * max(spurious, 1.0)
+    elif kind == "rough":
+        # the vote heals the tears, the ragged outline still spurs the raw skeleton
+        assert raw_spurious >= 2 * max(spurious, 1.0)
     else:
         # a smooth 1 px wobble after the cleanup spurs the raw skeleton only a little
         assert spurious <= raw_spurious

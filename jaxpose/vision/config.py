@@ -23,7 +23,11 @@ class SilhouetteConfig:
         dark_animal: ``threshold`` method: the animal is darker than the background.
         background_frames: ``background`` method: frames sampled for the median.
         background_diff: ``background`` method: grey-level difference that makes a pixel animal.
-        open_px: radius of the morphological opening (removes 1-px hairs and speckle).
+        smooth_px: the key is smoothed by a Gaussian-weighted majority vote of this sigma
+            (a pixel is animal where more than half of the weight around it is): it heals
+            1-px tears of thin leg tips and removes speckle and 1-px hairs; 0 = off.
+        open_px: radius of a morphological opening after the vote (0 = none): removes 2-px
+            hairs too, but also cuts thin or torn leg tips.
         close_px: radius of the closing (fills cracks).
         min_area_px: a view whose largest component is smaller has no animal.
         keep_fraction: other components are kept when at least this fraction of the largest.
@@ -39,7 +43,8 @@ class SilhouetteConfig:
     dark_animal: bool = True
     background_frames: int = 15
     background_diff: float = 40.0
-    open_px: int = 1
+    smooth_px: float = 1.2
+    open_px: int = 0
     close_px: int = 1
     min_area_px: int = 150
     keep_fraction: float = 0.02
@@ -120,9 +125,9 @@ def silhouette_config(table: dict[str, Any] | None, file: Path | None = None) ->
             file=file,
             key="silhouette.chroma_ratio",
         )
-    if cfg.open_px < 0 or cfg.close_px < 0 or cfg.background_frames < 1:
+    if cfg.smooth_px < 0 or cfg.open_px < 0 or cfg.close_px < 0 or cfg.background_frames < 1:
         raise JaxposeError(
-            "open_px and close_px must be >= 0 and background_frames >= 1.",
+            "smooth_px, open_px and close_px must be >= 0 and background_frames >= 1.",
             file=file,
             key="silhouette",
         )

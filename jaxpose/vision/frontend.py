@@ -25,7 +25,7 @@ from jaxpose.io.session import Session
 from jaxpose.vision.cameras import RigArrays, triangulate_views
 from jaxpose.vision.config import FrontendConfig, SilhouetteConfig, silhouette_config
 from jaxpose.vision.roots import MarkTracker, carry_points
-from jaxpose.vision.silhouette import median_background, silhouette
+from jaxpose.vision.silhouette import median_background, silhouette_and_outline
 from jaxpose.vision.skeleton import dce_skeleton
 from jaxpose.vision.tips import TipTracker, tip_candidates, up_axis
 
@@ -256,7 +256,7 @@ class FrontEnd:
         bg = self.backgrounds[c] if self.backgrounds is not None else None
         if self.sil_config.method == "background" and bg is None:
             return ViewResult(False, f"{cam}: no background model")
-        mask = silhouette(image, self.sil_config, bg)
+        mask, outline = silhouette_and_outline(image, self.sil_config, bg)
         t1 = time.perf_counter()
         area = np.count_nonzero(mask)
         if area == 0:
@@ -271,6 +271,7 @@ class FrontEnd:
             retract=cfg.retract_tips,
             max_hole_area=self.sil_config.max_hole_px,
             vertex_open_px=cfg.vertex_open_px,
+            outline=outline,
         )
         t2 = time.perf_counter()
         if result is None or not result.skeleton.any():

@@ -1,10 +1,14 @@
 """Silhouettes: the animal cut out of one image (chroma key, threshold or background model).
 
-After the key, a small opening removes speckle and one-pixel hairs, a closing fills cracks,
+After the key, a Gaussian-weighted majority vote heals one-pixel tears and removes speckle
+and one-pixel hairs (an optional opening after it takes wider hairs), a closing fills cracks,
 small holes are filled, and only the animal's component(s) are kept: the largest, plus any
 other at least ``keep_fraction`` of its area (a leg cut off by the image edge or an occlusion),
 plus the small pieces within ``attach_px`` of those, bridged to them (a thin leg tip that the
 key or the opening broke off).
+
+The vote also shaves a pixel off the narrowest leg tips; :func:`key_outline` gives the key's
+own edge around the cleaned silhouette, against which the tip ends are placed.
 """
 
 from __future__ import annotations
@@ -110,8 +114,11 @@ def _attach_fragments(
 
 
 def clean_mask(mask: np.ndarray, config: SilhouetteConfig) -> np.ndarray:
-    """Opening, closing, small-hole filling and the animal's components (uint8 0/255)."""
+    """Majority vote, opening, closing, small-hole filling, the animal's components (0/255)."""
     m = (mask > 0).astype(np.uint8)
+    if config.smooth_px > 0:
+        # in 8 bits: the weighted share of animal pixels above one half (0.26 ms a view)
+        m = (cv2.GaussianBlur(m * 255, (0, 0), config.smooth_px) > 127).astype(np.uint8)
     if config.open_px > 0:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(config.open_px))
     if config.close_px > 0:
@@ -140,6 +147,17 @@ def clean_mask(mask: np.ndarray, config: SilhouetteConfig) -> np.ndarray:
     return m * 255
 
 
+def key_outline(key: np.ndarray, cleaned: np.ndarray) -> np.ndarray:
+    """The cleaned silhouette plus the key's pixels touching it (uint8 0/255).
+
+    What the cleanup shaved off the key's edge (a pixel at the narrowest tips) comes back;
+    what it removed farther out (speckle, hairs, other pieces) does not.
+    """
+    m = (cleaned > 0).astype(np.uint8)
+    rim = (key > 0).astype(np.uint8) & cv2.dilate(m, _disc(1))
+    return (m | rim) * 255
+
+
 def silhouette(
     image: np.ndarray, config: SilhouetteConfig, background: np.ndarray | None = None
 ) -> np.ndarray:
@@ -150,6 +168,13 @@ def silhouette(
         config: the session's silhouette settings.
         background: the camera's background model (``background`` method only).
     """
+    return silhouette_and_outline(image, config, background)[0]
+
+
+def silhouette_and_outline(
+    image: np.ndarray, config: SilhouetteConfig, background: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`silhouette` and the :func:`key_outline` around it (both uint8 0/255)."""
     if config.method == "chroma":
         raw = chroma_key(image, config.chroma_ratio, config.chroma_margin)
     elif config.method == "threshold":
@@ -162,13 +187,15 @@ def silhouette(
                 fix="Build one with median_background() over sampled frames.",
             )
         raw = background_key(image, background, config.background_diff)
-    return clean_mask(raw, config)
+    mask = clean_mask(raw, config)
+    return mask, key_outline(raw, mask)
 
 
 __all__ = [
     "background_key",
     "chroma_key",
     "clean_mask",
+    "key_outline",
     "median_background",
     "silhouette",
     "threshold_key",

@@ -275,6 +275,7 @@ def dce_skeleton(
     max_hole_area: float = 60.0,
     vertex_open_px: int = 0,
     min_branch_ratio: float = 1.0,
+    outline: np.ndarray | None = None,
 ) -> SkeletonResult | None:
     """DCE-pruned skeleton of a silhouette, computed on its bounding-box crop.
 
@@ -289,6 +290,8 @@ def dce_skeleton(
             (hairs cannot then hold a vertex), cut the arcs of the unopened contour there.
         min_branch_ratio: end branches shorter than ``2 + ratio * radius`` at their junction
             (thinning stubs) are removed; 0 keeps them.
+        outline: the key's own edge around ``mask`` (``silhouette.key_outline``), against
+            which the ends are placed to sub-pixel precision; None = ``mask``.
 
     Returns:
         The skeleton, or None when the mask is empty.
@@ -338,13 +341,18 @@ def dce_skeleton(
             ends = np.array(kept, int).reshape(-1, 2)
             paths = [q for q in paths if tuple(q[0]) not in gone]
     if retract and len(paths):
+        edge, edge_dist = crop, dist
+        if outline is not None:
+            edge = np.ascontiguousarray((outline[y0:y1, x0:x1] > 0).astype(np.uint8))
+            edge_dist = cv2.distanceTransform(np.pad(edge, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            edge_dist = edge_dist[1:-1, 1:-1]
         new_ends = []
         for path in paths:
             k = retract_tip(path, dist)
             if k > 0:
                 skel[path[:k, 1], path[:k, 0]] = False
             # sub-pixel: the end moved along its branch to a cap radius inside the outline
-            new_ends.append(_refine_end(path[k:], crop, dist))
+            new_ends.append(_refine_end(path[k:], edge, edge_dist))
         covered = {tuple(p[0]) for p in paths}
         rest = [np.asarray(e, float) for e in ends if tuple(e) not in covered]
         ends = np.array(new_ends + rest, float).reshape(-1, 2)
