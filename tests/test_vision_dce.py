@@ -55,10 +55,39 @@ def test_compiled_loop_equals_plain_python():
     fn = dce._evolve
     if not hasattr(fn, "py_func"):
         pytest.skip("numba not installed: the loop is plain Python already")
-    args = (np.ascontiguousarray(contour[:, 0]), np.ascontiguousarray(contour[:, 1]), 16, np.inf)
+    x, y = np.ascontiguousarray(contour[:, 0]), np.ascontiguousarray(contour[:, 1])
+    args = (x, y, 16, np.inf, float(np.sum(np.hypot(*(np.roll(contour, -1, 0) - contour).T))))
     a, _ = fn(*args)
     b, _ = fn.py_func(*args)
     np.testing.assert_array_equal(a, b)
+
+
+def _full_evolution(contour, n_vertices, max_relevance=np.inf):
+    """The evolution over every contour point, straight runs included."""
+    c = contour.astype(float)
+    perimeter = float(np.sum(np.hypot(*(np.roll(c, -1, 0) - c).T)))
+    alive, _ = dce._evolve(
+        np.ascontiguousarray(c[:, 0]),
+        np.ascontiguousarray(c[:, 1]),
+        n_vertices,
+        max_relevance,
+        perimeter,
+    )
+    return np.flatnonzero(alive)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_skipping_the_straight_runs_keeps_the_same_vertices(seed):
+    mask, _ = draw_spider(seed=seed, angle_deg=25 * seed, scale=0.8)
+    shapes = [mask, boundary_noise(mask, 1.0, seed), add_hairs(mask, 300, seed=seed), _star()[0]]
+    rect = np.zeros((60, 80), np.uint8)
+    rect[10:50, 10:70] = 255  # four corners: fewer than the vertices asked for
+    for shape in [*shapes, rect]:
+        contour = _contour(shape)
+        for n, rel in ((16, np.inf), (32, np.inf), (8, 0.002)):
+            np.testing.assert_array_equal(
+                dce.evolve_contour(contour, n, rel), _full_evolution(contour, n, rel)
+            )
 
 
 def _segments_cross(p, q, r, s):

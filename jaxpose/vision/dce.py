@@ -75,17 +75,13 @@ def _blocked(px, py, pv, pn, alive, i, bx0, by0, grid, cell, gw, gh):
 
 
 @njit(cache=True, nogil=True)
-def _evolve(px, py, n_keep, max_relevance):
+def _evolve(px, py, n_keep, max_relevance, perimeter):
     n = px.shape[0]
     pv = np.empty(n, np.int64)
     pn = np.empty(n, np.int64)
     for i in range(n):
         pv[i] = (i - 1) % n
         pn[i] = (i + 1) % n
-    perimeter = 0.0
-    for i in range(n):
-        j = pn[i]
-        perimeter += math.sqrt((px[j] - px[i]) ** 2 + (py[j] - py[i]) ** 2)
     if perimeter == 0.0:
         perimeter = 1.0
     alive = np.ones(n, np.bool_)
@@ -149,13 +145,26 @@ def evolve_contour(
     pts = np.asarray(contour, dtype=np.float64).reshape(-1, 2)
     if len(pts) <= max(n_vertices, 3):
         return np.arange(len(pts))
+    edge_in = pts - np.roll(pts, 1, axis=0)
+    edge_out = np.roll(pts, -1, axis=0) - pts
+    perimeter = float(np.sum(np.hypot(edge_out[:, 0], edge_out[:, 1])))
+    # the points inside straight runs have relevance 0 and stay 0 while others go, so the
+    # evolution removes them first, all of them (they are never blocked): skip that phase
+    # (half of a pixel contour; the loop is quadratic in the points)
+    straight = (edge_in[:, 0] * edge_out[:, 1] == edge_in[:, 1] * edge_out[:, 0]) & (
+        np.sum(edge_in * edge_out, axis=1) > 0
+    )
+    index = np.flatnonzero(~straight)
+    if len(index) <= max(n_vertices, 3) or max_relevance < 0:
+        index = np.arange(len(pts))
     alive, _ = _evolve(
-        np.ascontiguousarray(pts[:, 0]),
-        np.ascontiguousarray(pts[:, 1]),
+        np.ascontiguousarray(pts[index, 0]),
+        np.ascontiguousarray(pts[index, 1]),
         int(n_vertices),
         float(max_relevance),
+        perimeter,
     )
-    return np.flatnonzero(alive)
+    return index[alive]
 
 
 def convex_vertices(polygon: np.ndarray) -> np.ndarray:
