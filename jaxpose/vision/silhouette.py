@@ -132,7 +132,8 @@ def clean_mask(mask: np.ndarray, config: SilhouetteConfig) -> np.ndarray:
         return np.zeros_like(m)
     keep = np.zeros(n, bool)
     keep[1:] = (areas >= config.keep_fraction * largest) & (areas >= 10)
-    m = keep[labels].astype(np.uint8)
+    if not keep[1:].all():  # (a lookup over the whole image: 0.3 ms; usually nothing to drop)
+        m = np.take(keep.astype(np.uint8), labels)
     if config.attach_px > 0:
         m = _attach_fragments(m, labels, stats, keep, config.attach_px)
     contours, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
