@@ -108,6 +108,16 @@ def test_clicked_marks_move_to_the_blob_centre():
         img = _scene(true, seed=k).astype(np.float32)
         for c, t in zip(clicks, true, strict=True):
             assert np.linalg.norm(refine_mark(img, c) - t) < 0.35
+        # a click 3-4.5 px off (a 1-px-noise click now and then) comes back too
+        far = rng.uniform(3.0, 4.5) * np.array([np.cos(k), np.sin(k)])
+        assert np.linalg.norm(refine_mark(img, true[0] + far) - true[0]) < 0.35
+
+
+def test_a_click_far_from_any_mark_stays_where_it_is():
+    true = np.array([[80.0, 70.0], [110.0, 78.0]])
+    img = _scene(true).astype(np.float32)
+    for click in ([60.0, 50.0], [140.0, 100.0]):
+        np.testing.assert_array_equal(refine_mark(img, np.array(click)), click)
 
 
 def test_level_rotation_turns_the_axis_and_keeps_the_body_level():

@@ -66,25 +66,29 @@ def match_template(
     return pos, float(best)
 
 
-def refine_mark(gray: np.ndarray, point: np.ndarray, radius: int = 6, steps: int = 3) -> np.ndarray:
+def refine_mark(gray: np.ndarray, point: np.ndarray, radius: int = 6, steps: int = 4) -> np.ndarray:
     """Centre of the bright mark near ``point``: the centroid of the brightness above the
     window's median, re-centred a few times (a disc or a ring: both symmetric about it).
 
     A click is off by a pixel or so; the templates and the 3D marks inherit that offset, and
-    an offset that is not the same in both root views tilts the marks' axis in 3D.
+    an offset that is not the same in both root views tilts the marks' axis in 3D. The click
+    stays as it is where the centroid does not settle within ``radius`` of it.
     """
-    p = np.asarray(point, float).copy()
+    point = np.asarray(point, float)
+    p = point.copy()
     size = 2 * radius + 1
+    ys, xs = np.mgrid[0:size, 0:size]
+    shift = np.zeros(2)
     for _ in range(steps):
         win = patch(gray, p, size)
         w = np.clip(win - np.median(win), 0.0, None)
         total = float(w.sum())
         if total <= 0:
-            return np.asarray(point, float)
-        ys, xs = np.mgrid[0:size, 0:size]
-        p = p + np.array([(w * xs).sum() / total, (w * ys).sum() / total]) - radius
-    if np.linalg.norm(p - point) > radius / 2:
-        return np.asarray(point, float)
+            return point
+        shift = np.array([(w * xs).sum() / total, (w * ys).sum() / total]) - radius
+        p = p + shift
+    if np.hypot(*shift) > 0.25 or np.linalg.norm(p - point) > radius:
+        return point
     return p
 
 
