@@ -71,7 +71,9 @@ class FrontendConfig:
             within this angle (about the body's up axis) of its predicted direction; 0 = off.
         reacquire_frames: a leg found again after this many frames unseen restarts its fit
             from the rest pose carried by the body.
-        template_px: side of the reference-mark templates.
+        template_px: side of the reference-mark templates (12 rather than the usual 8: on the
+            synthetic sessions the roots' tracking error is a median 0.084 / 0.060 mm against
+            0.128 / 0.080 mm with 8).
         search_px: side of the window searched around the previous position.
         min_correlation: below this normalized correlation a mark is lost in that view.
         refresh_correlation: the template is refreshed when the match is at least this good ...
