@@ -154,7 +154,7 @@ def grow_skeleton(mask: np.ndarray, boundary: np.ndarray, labels: np.ndarray) ->
     arc_image[boundary[:, 1], boundary[:, 0]] = labels
     src = np.ones(mask.shape, np.uint8)
     src[boundary[:, 1], boundary[:, 0]] = 0
-    _, idx = ndimage.distance_transform_edt(src, return_distances=True, return_indices=True)
+    idx = ndimage.distance_transform_edt(src, return_distances=False, return_indices=True)
     nearest_arc = arc_image[idx[0], idx[1]]
     band = np.zeros_like(inside)
     right = (nearest_arc[:, :-1] != nearest_arc[:, 1:]) & inside[:, :-1] & inside[:, 1:]
