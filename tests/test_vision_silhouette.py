@@ -12,11 +12,11 @@ from jaxpose.vision.silhouette import chroma_key, clean_mask, key_outline
 from jaxpose.vision.skeleton import dce_skeleton
 
 
-def _animal() -> np.ndarray:
-    """A body disc and one leg 5 px wide; uint8 0/255."""
+def _animal(leg_end: int = 170) -> np.ndarray:
+    """A body disc and one leg 5 px wide ending at x = ``leg_end``; uint8 0/255."""
     m = np.zeros((120, 200), np.uint8)
     cv2.circle(m, (45, 60), 35, 255, -1)
-    cv2.line(m, (70, 60), (170, 60), 255, 5)
+    cv2.line(m, (70, 60), (leg_end, 60), 255, 5)
     return m
 
 
@@ -63,9 +63,7 @@ def test_one_pixel_hairs_go_and_the_leg_stays():
 def _ragged_tip(middle: bool) -> np.ndarray:
     """The animal with a 4-px-wide tip ending at x = 176 whose edge rows lost every other
     pixel (and, with ``middle``, its middle rows every third): a key torn by 1 px noise."""
-    m = np.zeros((120, 200), np.uint8)
-    cv2.circle(m, (45, 60), 35, 255, -1)
-    cv2.line(m, (70, 60), (150, 60), 255, 5)
+    m = _animal(leg_end=150)
     m[59:63, 150:177] = 255
     m[59, 150:177:2] = 0
     m[62, 151:177:2] = 0

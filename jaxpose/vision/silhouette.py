@@ -159,6 +159,21 @@ def key_outline(key: np.ndarray, cleaned: np.ndarray) -> np.ndarray:
     return (m | rim) * 255
 
 
+def _key(image: np.ndarray, config: SilhouetteConfig, background: np.ndarray | None) -> np.ndarray:
+    """The raw key of the session's method (uint8, 1 = animal), before any cleanup."""
+    if config.method == "chroma":
+        return chroma_key(image, config.chroma_ratio, config.chroma_margin)
+    if config.method == "threshold":
+        return threshold_key(image, config.threshold, config.dark_animal)
+    if background is None:
+        raise JaxposeError(
+            "the background method needs a background model of the camera.",
+            key="silhouette.method",
+            fix="Build one with median_background() over sampled frames.",
+        )
+    return background_key(image, background, config.background_diff)
+
+
 def silhouette(
     image: np.ndarray, config: SilhouetteConfig, background: np.ndarray | None = None
 ) -> np.ndarray:
@@ -169,25 +184,14 @@ def silhouette(
         config: the session's silhouette settings.
         background: the camera's background model (``background`` method only).
     """
-    return silhouette_and_outline(image, config, background)[0]
+    return clean_mask(_key(image, config, background), config)
 
 
 def silhouette_and_outline(
     image: np.ndarray, config: SilhouetteConfig, background: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`silhouette` and the :func:`key_outline` around it (both uint8 0/255)."""
-    if config.method == "chroma":
-        raw = chroma_key(image, config.chroma_ratio, config.chroma_margin)
-    elif config.method == "threshold":
-        raw = threshold_key(image, config.threshold, config.dark_animal)
-    else:
-        if background is None:
-            raise JaxposeError(
-                "the background method needs a background model of the camera.",
-                key="silhouette.method",
-                fix="Build one with median_background() over sampled frames.",
-            )
-        raw = background_key(image, background, config.background_diff)
+    raw = _key(image, config, background)
     mask = clean_mask(raw, config)
     return mask, key_outline(raw, mask)
 
@@ -199,5 +203,6 @@ __all__ = [
     "key_outline",
     "median_background",
     "silhouette",
+    "silhouette_and_outline",
     "threshold_key",
 ]

@@ -266,6 +266,11 @@ def _refine_end(
     return end + u * max(b - r, -max_back_px)
 
 
+def _inside_distance(crop: np.ndarray) -> np.ndarray:
+    """Exact distance to the outline inside a 0/1 crop (the crop's border counts as outside)."""
+    return cv2.distanceTransform(np.pad(crop, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+
+
 def dce_skeleton(
     mask: np.ndarray,
     n_vertices: int = 16,
@@ -317,7 +322,7 @@ def dce_skeleton(
     )
     skel = grow_skeleton(crop, boundary, labels)
     ends, junctions, paths = skeleton_graph_points(skel)
-    dist = cv2.distanceTransform(np.pad(crop, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    dist = _inside_distance(crop)
     if min_branch_ratio > 0 and len(paths):
         # thinning leaves stubs at junctions, shorter than the silhouette is thick there;
         # every real tip ends a branch as long as a leg segment
@@ -344,8 +349,7 @@ def dce_skeleton(
         edge, edge_dist = crop, dist
         if outline is not None:
             edge = np.ascontiguousarray((outline[y0:y1, x0:x1] > 0).astype(np.uint8))
-            edge_dist = cv2.distanceTransform(np.pad(edge, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-            edge_dist = edge_dist[1:-1, 1:-1]
+            edge_dist = _inside_distance(edge)
         new_ends = []
         for path in paths:
             k = retract_tip(path, dist)
