@@ -1,0 +1,45 @@
+"""Atomic writes: whole files only, with the mode the user's umask gives a new file."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from jaxpose.io.atomic import atomic_path, save_npz, write_text
+
+
+@pytest.fixture
+def umask():
+    def set_mask(mask: int) -> None:
+        os.umask(mask)
+
+    old = os.umask(0o022)
+    os.umask(old)
+    yield set_mask
+    os.umask(old)
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o002, 0o077])
+def test_written_files_follow_the_umask(tmp_path, umask, mask):
+    umask(mask)
+    reference = tmp_path / "plain.txt"
+    reference.write_text("x")  # what open() gives a new file under this umask
+    text = write_text(tmp_path / "a" / "report.md", "hello")
+    npz = save_npz(tmp_path / "poses.npz", joints=np.zeros(3))
+    expected = stat.S_IMODE(reference.stat().st_mode)
+    assert expected == 0o666 & ~mask
+    for p in (text, npz):
+        assert stat.S_IMODE(p.stat().st_mode) == expected, oct(p.stat().st_mode)
+    assert text.read_text() == "hello"
+
+
+def test_failed_write_leaves_neither_file_nor_temporary(tmp_path):
+    target = tmp_path / "out.txt"
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed")
+    assert list(tmp_path.iterdir()) == []
