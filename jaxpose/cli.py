@@ -253,7 +253,9 @@ def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, 
 @app.command()
 def calibrate(
     session: Path = typer.Argument(..., help="Session folder with calibration/<camera>/ images."),
-    config: Path | None = typer.Option(None, help="Experiment config with a [calibration] table."),
+    config: Path | None = typer.Option(
+        None, help=r"Experiment config with a \[calibration] table (rich markup: \[ escaped)."
+    ),
 ) -> None:
     """Calibrate the rig from board images; writes SESSION/calibration.toml.
 
@@ -328,9 +330,14 @@ def track(
 
     Example: jaxpose track demo --run first
     """
-    from jaxpose.track.pipeline import track_session
+    from jaxpose.io.session import check_run_name
+    from jaxpose.track.pipeline import resolve_config, track_session
 
     with _guard("track"):
+        # the run name and the config first: a typo in them is told before the session check
+        check_run_name(run)
+        if config is not None:
+            config = resolve_config(config, session)
         _refuse_unusable(session, areas=_TRACK_AREAS, need=("init.toml", "calibration.toml"))
         run_dir = track_session(session, config=config, run_name=run, force=force)
         _track_summary(Path(run_dir))

@@ -123,8 +123,13 @@ def _convert(value: Any, tp: Any, file: Path | None, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise JaxposeError(f"must be a number, got {value!r}.", file=file, key=where)
-        if math.isnan(value):
-            raise JaxposeError("must be a number, got nan.", file=file, key=where)
+        if not math.isfinite(value):
+            raise JaxposeError(
+                f"must be a finite number, got {value}.",
+                file=file,
+                key=where,
+                fix="Give a number such as 70.0.",
+            )
         return float(value)
     if tp is str:
         if not isinstance(value, str):

@@ -77,3 +77,23 @@ def test_every_check_problem_has_a_fix(case: Case, tmp_path: Path):
     for p in problems:
         assert p.fix, f"no fix in: {p}"
         assert "\n" not in str(p)
+
+
+def test_config_and_run_name_are_checked_before_the_session(template, tmp_path, monkeypatch):
+    """A typo in the config or the run name is told at once, not after the session check."""
+    import jaxpose.io.check as check
+
+    pytest.importorskip("jaxpose.track.pipeline")
+    session = tmp_path / "s"
+    shutil.copytree(template, session)
+    (tmp_path / "exp.toml").write_text("[track]\nchunk_sise = 5\n")
+    calls = []
+    monkeypatch.setattr(check, "check_session", lambda *a, **k: calls.append(a) or [])
+    runs = (
+        ["track", str(session), "--config", str(tmp_path / "exp.toml")],
+        ["track", str(session), "--run", "/elsewhere"],
+    )
+    for argv in runs:
+        result = CliRunner().invoke(app, argv)
+        assert result.exit_code == 2, result.output
+    assert calls == []

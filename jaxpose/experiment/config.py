@@ -29,6 +29,7 @@ from jaxpose.config import deep_merge, parse_section, read_toml, to_dict, unknow
 from jaxpose.errors import JaxposeError
 from jaxpose.fit.config import METHODS as FIT_METHODS
 from jaxpose.fit.config import FitConfig, parse_fit_config
+from jaxpose.io.session import check_run_name
 from jaxpose.track.config import TrackConfig
 from jaxpose.vision.config import FrontendConfig, frontend_config
 
@@ -253,10 +254,7 @@ def experiment_from_dict(data: dict[str, Any], file: str | Path | None = None) -
                 file=file,
                 key=f"experiment.variants[{i}].name",
             )
-    if not _NAME.match(spec.run):
-        raise JaxposeError(
-            f"run name '{spec.run}' must be a plain folder name.", file=file, key="experiment.run"
-        )
+    check_run_name(spec.run, file=file, key="experiment.run")
     raw_fit = data.get("fit") or {}
     cfg = ExperimentConfig(
         experiment=spec,

@@ -9,6 +9,7 @@ Layout (also in the README's data-set section)::
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -31,13 +32,20 @@ class RecordingSpec:
 
 @dataclass(frozen=True)
 class BoardSpec:
-    """``[board]``: the calibration board."""
+    """``[board]``: the calibration board.
+
+    ``legacy_pattern``: a ChArUco board printed by OpenCV before 4.6 (and by anipose), whose
+    first square is white where the board has an even number of square rows.
+    The checks that need OpenCV (dictionary, marker size) are in
+    :func:`jaxpose.calib.boards.validate_board`.
+    """
 
     kind: Literal["chessboard", "charuco"] = "chessboard"
     inner_corners: tuple[int, int] = (9, 6)
     square_mm: float = 25.0
     marker_mm: float | None = None
     dictionary: str = "DICT_4X4_50"
+    legacy_pattern: bool = False
 
     @property
     def n_corners(self) -> int:
@@ -98,7 +106,8 @@ class Session:
         return self.root / "truth"
 
     def run_dir(self, name: str) -> Path:
-        return self.root / "runs" / name
+        """``runs/NAME/``; a name that is a path (``/abs``, ``..``, ``a/b``) is refused."""
+        return self.root / "runs" / check_run_name(name)
 
     def calibration_images(self, camera: str) -> list[Path]:
         """Board images of one camera, sorted by name (a name = one instant)."""
@@ -136,6 +145,24 @@ class Session:
 
 
 _SECTIONS = ("recording", "board", "animal", "silhouette", "keypoints")
+_RUN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
+
+
+def check_run_name(name: str, *, file: Path | None = None, key: str = "--run") -> str:
+    """``name`` if it is a plain folder name, else a JaxposeError: a run name is a name.
+
+    Runs are written to ``SESSION/runs/NAME/`` and a fresh run clears that folder's outputs, so
+    a name that is a path would reach outside the session.
+    """
+    if isinstance(name, str) and _RUN_NAME.fullmatch(name):
+        return name
+    raise JaxposeError(
+        f"run name {name!r} is not a plain folder name: runs go to SESSION/runs/NAME/ and a "
+        "name may use only letters, digits, '_', '-' and '.' (not first), at most 100.",
+        file=file,
+        key=key,
+        fix="Choose a name such as 'first' or 'lr-0.1'.",
+    )
 
 
 def parse_session(data: dict[str, Any], root: Path) -> Session:
@@ -250,6 +277,7 @@ __all__ = [
     "KeypointsSpec",
     "RecordingSpec",
     "Session",
+    "check_run_name",
     "load_session",
     "parse_session",
     "session_to_dict",

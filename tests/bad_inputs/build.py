@@ -187,6 +187,13 @@ def _write_bytes(rel: str, data: bytes) -> Callable[[Path], None]:
     return mutate
 
 
+def _write_text(rel: str, text: str) -> Callable[[Path], None]:
+    def mutate(root: Path) -> None:
+        (root / rel).write_text(text)
+
+    return mutate
+
+
 def _truncate(rel: str, keep: float) -> Callable[[Path], None]:
     def mutate(root: Path) -> None:
         p = root / rel
@@ -556,6 +563,36 @@ CASES: tuple[Case, ...] = (
         "jaxpose.calib.pipeline",
     ),
     Case("check_no_folder", _nothing, ("nowhere", "not found"), ("check", "{session}/nowhere")),
+    # numbers that are no numbers
+    Case(
+        "fps_infinite",
+        _edit_toml("session.toml", _set(("recording", "fps"), float("inf"))),
+        ("session.toml", "recording.fps", "finite"),
+    ),
+    Case(
+        "board_square_infinite",
+        _edit_toml("session.toml", _set(("board", "square_mm"), float("-inf"))),
+        ("session.toml", "board.square_mm", "finite"),
+    ),
+    Case(
+        "track_config_infinite",
+        _write_text("exp.toml", "[track]\nflag_rms_px = inf\n"),
+        ("exp.toml", "track.flag_rms_px", "finite"),
+        ("track", "{session}", "--config", "{session}/exp.toml"),
+        "jaxpose.track.pipeline",
+    ),
+    # a run name is a name: never a path out of SESSION/runs/
+    *(
+        Case(
+            f"{command}_run_name_{kind}",
+            _nothing,
+            ("--run", "plain folder name"),
+            (command, "{session}", "--run", name),
+            None if command == "plot" else "jaxpose.track.pipeline",
+        )
+        for command in ("track", "evaluate", "plot")
+        for kind, name in (("absolute", "{session}/../elsewhere"), ("parent", "../../x"))
+    ),
 )
 
 
