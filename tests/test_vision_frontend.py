@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -231,6 +233,75 @@ def test_bad_views_degrade_the_frame_and_never_crash(run):
     o = front.process(n, images)
     assert any("roots kept" in f for f in o.flags)
     front.close()
+
+
+def _through_npz(state):
+    """The state as the tracking loop stores it: flat arrays, through an npz file and back."""
+    import io
+
+    from jaxpose.vision.frontend import FrontEndState
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **state.to_arrays())
+    buffer.seek(0)
+    with np.load(buffer, allow_pickle=False) as z:
+        return FrontEndState.from_arrays({k: z[k] for k in z.files})
+
+
+@pytest.mark.slow
+def test_frames_after_a_saved_state_equal_one_pass(run, split=4, until=9):
+    """Frames split into two runs at ``split`` (the second a fresh front end made from the
+    first's saved state) give exactly the one-pass observations; the state itself survives."""
+    session, rig, clicks, _, frames, obs = run
+    first = FrontEnd(session, rig, FrontendConfig(), clicks)
+    for t in range(split):
+        first.process(t, frames[t])
+    state = first.state()
+    first.close()
+    restored = _through_npz(state)
+    assert restored.last_frame == split - 1
+    again = restored.to_arrays()
+    for key, value in state.to_arrays().items():
+        np.testing.assert_array_equal(again[key], value, err_msg=key)
+    second = FrontEnd.from_state(restored, session, rig, FrontendConfig(), clicks)
+    for t in range(split, until):
+        o = second.process(t, frames[t])
+        ref = obs[t]
+        assert o.flags == ref.flags
+        for key in ("tips", "tip_found", "tip_reacquired", "roots", "reference", "roots_2d"):
+            np.testing.assert_array_equal(getattr(o, key), getattr(ref, key), err_msg=key)
+        np.testing.assert_array_equal(o.skeleton_dt, ref.skeleton_dt)
+    second.close()
+
+
+def test_state_round_trip_keeps_missing_marks_and_backgrounds():
+    from jaxpose.vision.frontend import FrontEndState
+    from jaxpose.vision.roots import MarkTrackerState
+    from jaxpose.vision.tips import TipTrackerState
+
+    rng = np.random.default_rng(0)
+    marks = MarkTrackerState(
+        rng.normal(size=(2, 2)),
+        rng.normal(size=(2, 12, 12)).astype(np.float32),
+        rng.normal(size=(2, 12, 12)).astype(np.float32),
+        rng.normal(size=(2, 2)),
+        rng.normal(size=(2, 2)),
+        rng.uniform(size=2),
+    )
+    tips = TipTrackerState(rng.normal(size=(8, 3)), rng.normal(size=(8, 3)), np.arange(8))
+    background = rng.integers(0, 255, (5, 7, 3), dtype=np.uint8)
+    state = FrontEndState(
+        4, 5, rng.normal(size=(8, 3)), rng.normal(size=(2, 3)), rng.normal(size=(2, 8, 2)),
+        rng.normal(size=(2, 2, 2)), tips, (None, marks), (background, None, background[:3]),
+    )  # fmt: skip
+    back = _through_npz(state)
+    assert back.marks[0] is None and back.backgrounds[1] is None
+    np.testing.assert_array_equal(back.marks[1].first, marks.first)
+    assert back.marks[1].first.dtype == np.float32
+    np.testing.assert_array_equal(back.backgrounds[2], background[:3])
+    np.testing.assert_array_equal(back.tips.missed, np.arange(8))
+    np.testing.assert_array_equal(back.tips.body_rotation, np.eye(3))
+    assert _through_npz(dataclasses.replace(state, backgrounds=None)).backgrounds is None
 
 
 def test_config_tables_reject_unknown_keys():

@@ -6,14 +6,17 @@ the skeleton and to the silhouette, nearest skeleton pixel). Across views: the 3
 (matched to the previous frame's) and the roots carried by the reference marks.
 
 ``FrontEnd`` keeps the state between frames (previous tips, marks, 2D roots): call
-``process`` on consecutive frames, starting at the init frame.
+``process`` on consecutive frames, starting at the init frame. That state is also a value,
+:class:`FrontEndState` (``FrontEnd.state()``, ``FrontEnd.from_state(...)``; flat numpy arrays
+through ``to_arrays`` / ``from_arrays``), so a run can stop after any frame and go on later or
+elsewhere from exactly where it was, without replaying the frames before.
 """
 
 from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import cv2
 import numpy as np
@@ -24,10 +27,10 @@ from jaxpose.io.init_file import InitClicks
 from jaxpose.io.session import Session
 from jaxpose.vision.cameras import RigArrays, triangulate_views
 from jaxpose.vision.config import FrontendConfig, SilhouetteConfig, silhouette_config
-from jaxpose.vision.roots import MarkTracker, carry_points
+from jaxpose.vision.roots import MarkTracker, MarkTrackerState, carry_points
 from jaxpose.vision.silhouette import median_background, silhouette_and_outline
 from jaxpose.vision.skeleton import dce_skeleton
-from jaxpose.vision.tips import TipTracker, tip_candidates, up_axis
+from jaxpose.vision.tips import TipTracker, TipTrackerState, tip_candidates, up_axis
 
 
 @dataclass
@@ -131,6 +134,98 @@ def level_rotation(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
     return frame(np.asarray(b, float), up) @ frame(np.asarray(a, float), up).T
 
 
+@dataclass(frozen=True)
+class FrontEndState:
+    """Everything a :class:`FrontEnd` carries from one frame to the next.
+
+    The rest (the rig, the settings, the first frame's triangulated clicks) is given to the
+    constructor again; a front end made with the same arguments and this state continues
+    exactly as the one it was taken from.
+
+    Attributes:
+        last_frame: the frame processed last (-1: none yet).
+        frames_done: frames processed so far.
+        roots: (legs, 3) mm; reference: (n_ref, 3) mm; roots_2d: (root cams, legs, 2) px.
+        marks_init: (root cams, n_ref, 2) px, the first frame's marks (as refined).
+        tips: the tip tracker's state.
+        marks: per root camera the mark tracker's state (None: not started, its view was
+            unusable on the first frame).
+        backgrounds: per camera the background model (``background`` method), or None.
+    """
+
+    last_frame: int
+    frames_done: int
+    roots: np.ndarray
+    reference: np.ndarray
+    roots_2d: np.ndarray
+    marks_init: np.ndarray
+    tips: TipTrackerState
+    marks: tuple[MarkTrackerState | None, ...]
+    backgrounds: tuple[np.ndarray | None, ...] | None = None
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Flat ``name -> array`` (for ``np.savez``); :meth:`from_arrays` reads it back."""
+        out = {
+            "last_frame": np.array(self.last_frame, np.int64),
+            "frames_done": np.array(self.frames_done, np.int64),
+            "roots": np.asarray(self.roots, float),
+            "reference": np.asarray(self.reference, float),
+            "roots_2d": np.asarray(self.roots_2d, float),
+            "marks_init": np.asarray(self.marks_init, float),
+            "marks_started": np.array([m is not None for m in self.marks], bool),
+        }
+        for f in fields(TipTrackerState):
+            out[f"tips.{f.name}"] = np.asarray(getattr(self.tips, f.name))
+        for k, m in enumerate(self.marks):
+            for f in fields(MarkTrackerState) if m is not None else ():
+                out[f"marks.{k}.{f.name}"] = np.asarray(getattr(m, f.name))
+        if self.backgrounds is not None:
+            given = [b is not None for b in self.backgrounds]
+            out["backgrounds_given"] = np.array(given, bool)
+            for c, b in enumerate(self.backgrounds):
+                if b is not None:
+                    out[f"backgrounds.{c}"] = np.asarray(b)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> FrontEndState:
+        """The state written by :meth:`to_arrays`.
+
+        Raises:
+            KeyError: an array is missing (the state was cut or is of another version).
+        """
+        tips = {f.name: np.asarray(arrays[f"tips.{f.name}"]) for f in fields(TipTrackerState)}
+        tips["body_scale"] = float(tips["body_scale"])
+        marks = tuple(
+            MarkTrackerState(
+                **{
+                    f.name: np.asarray(arrays[f"marks.{k}.{f.name}"])
+                    for f in fields(MarkTrackerState)
+                }
+            )
+            if started
+            else None
+            for k, started in enumerate(np.asarray(arrays["marks_started"], bool))
+        )
+        backgrounds = None
+        if "backgrounds_given" in arrays:
+            backgrounds = tuple(
+                np.asarray(arrays[f"backgrounds.{c}"]) if given else None
+                for c, given in enumerate(np.asarray(arrays["backgrounds_given"], bool))
+            )
+        return cls(
+            last_frame=int(arrays["last_frame"]),
+            frames_done=int(arrays["frames_done"]),
+            roots=np.asarray(arrays["roots"], float),
+            reference=np.asarray(arrays["reference"], float),
+            roots_2d=np.asarray(arrays["roots_2d"], float),
+            marks_init=np.asarray(arrays["marks_init"], float),
+            tips=TipTrackerState(**tips),
+            marks=marks,
+            backgrounds=backgrounds,
+        )
+
+
 def _pad(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     h, w = image.shape[:2]
     if (h, w) == shape:
@@ -143,8 +238,9 @@ def _pad(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 class FrontEnd:
     """Frames → :class:`FrameObservations`, keeping tips, marks and 2D roots between frames.
 
-    The state is internal: call :meth:`process` on consecutive frames, the first call on the
-    init frame (``init_clicks.frame``), whose images give the mark templates. The first tips
+    Call :meth:`process` on consecutive frames, the first call on the init frame
+    (``init_clicks.frame``), whose images give the mark templates; :meth:`state` and
+    :meth:`from_state` take the state between frames out and put it back. The first tips
     and roots are the triangulated clicks (all views); tips are then matched frame to frame,
     roots carried by the marks (``FrontendConfig.root_model``).
 
@@ -185,6 +281,7 @@ class FrontEnd:
         self.pool = ThreadPoolExecutor(self.config.workers) if self.config.workers > 1 else None
         self.init_clicks = init_clicks
         self._frames_done = 0
+        self._last_frame = -1
         if init_clicks is not None:
             self._init_from_clicks(init_clicks)
 
@@ -244,6 +341,92 @@ class FrontEnd:
         for c in range(self.session.n_cams):
             imgs = [f[c] for f in frames if f[c] is not None]
             self.backgrounds.append(median_background(imgs) if imgs else None)
+
+    def _mark_settings(self) -> dict:
+        cfg = self.config
+        return {
+            "template_px": cfg.template_px,
+            "search_px": cfg.search_px,
+            "min_correlation": cfg.min_correlation,
+            "refresh_correlation": cfg.refresh_correlation,
+            "refresh_shift_px": cfg.refresh_shift_px,
+            "refresh_blend": cfg.refresh_blend,
+            "refine_px": cfg.refine_marks_px,
+        }
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> FrontEndState:
+        """The state after the last :meth:`process` call (copies; the front end goes on)."""
+        self._need_clicks()
+        return FrontEndState(
+            last_frame=self._last_frame,
+            frames_done=self._frames_done,
+            roots=self.roots.copy(),
+            reference=self.reference.copy(),
+            roots_2d=self.roots_2d.copy(),
+            marks_init=np.stack(self.marks_init).astype(float),
+            tips=self.tracker.state(),
+            marks=tuple(None if t is None else t.state() for t in self.mark_trackers),
+            backgrounds=None
+            if self.backgrounds is None
+            else tuple(None if b is None else np.asarray(b).copy() for b in self.backgrounds),
+        )
+
+    def load_state(self, state: FrontEndState) -> None:
+        """Continue from ``state``, taken from a front end made with the same arguments."""
+        self._need_clicks()
+        n_root = len(self.root_cams)
+        shapes = {
+            "roots": (np.shape(state.roots), self.roots.shape),
+            "reference": (np.shape(state.reference), self.reference.shape),
+            "roots_2d": (np.shape(state.roots_2d), self.roots_2d.shape),
+            "marks": ((len(state.marks),), (n_root,)),
+        }
+        for key, (got, want) in shapes.items():
+            if tuple(got) != tuple(want):
+                raise JaxposeError(
+                    f"the saved front-end state has {key} of shape {tuple(got)}, this session "
+                    f"needs {tuple(want)}: it was saved for another session or animal.",
+                    key=key,
+                    fix="Start the run afresh (--force).",
+                )
+        self._last_frame = int(state.last_frame)
+        self._frames_done = int(state.frames_done)
+        self.roots = np.array(state.roots, float)
+        self.reference = np.array(state.reference, float)
+        self.roots_2d = np.array(state.roots_2d, float)
+        self.marks_init = [np.array(m, float) for m in state.marks_init]
+        self.tracker.load_state(state.tips)
+        self.mark_trackers = [
+            None if m is None else MarkTracker.from_state(m, **self._mark_settings())
+            for m in state.marks
+        ]
+        if state.backgrounds is not None:
+            self.backgrounds = [None if b is None else np.asarray(b) for b in state.backgrounds]
+
+    @classmethod
+    def from_state(
+        cls,
+        state: FrontEndState,
+        session: Session,
+        rig: Camera,
+        config: FrontendConfig | None = None,
+        init_clicks: InitClicks | None = None,
+        silhouette_settings: SilhouetteConfig | None = None,
+    ) -> FrontEnd:
+        """A front end that goes on from ``state`` (its next frame: ``state.last_frame + 1``);
+        the other arguments as for the constructor (the backgrounds come with the state)."""
+        frontend = cls(session, rig, config, init_clicks, silhouette_settings)
+        frontend.load_state(state)
+        return frontend
+
+    def _need_clicks(self) -> None:
+        if self.init_clicks is None:
+            raise JaxposeError(
+                "the front end needs the init clicks (init.toml) to start.",
+                file=self.session.init_toml,
+                fix="Run `jaxpose annotate` on the session.",
+            )
 
     # ------------------------------------------------------------------ per view
     def _view(self, c: int, image: np.ndarray | None) -> ViewResult:
@@ -332,15 +515,7 @@ class FrontEnd:
                 continue
             if tracker is None:
                 self.mark_trackers[k] = MarkTracker(
-                    images[c],
-                    self.marks_init[k],
-                    self.config.template_px,
-                    self.config.search_px,
-                    self.config.min_correlation,
-                    self.config.refresh_correlation,
-                    self.config.refresh_shift_px,
-                    self.config.refresh_blend,
-                    self.config.refine_marks_px,
+                    images[c], self.marks_init[k], **self._mark_settings()
                 )
                 # the first frame's marks, as refined
                 self.marks_init[k] = self.mark_trackers[k].marks.copy()
@@ -388,12 +563,7 @@ class FrontEnd:
 
     def process(self, frame_index: int, images: list[np.ndarray | None]) -> FrameObservations:
         """Observations of one frame (call on consecutive frames from the init frame on)."""
-        if self.init_clicks is None:
-            raise JaxposeError(
-                "the front end needs the init clicks (init.toml) to start.",
-                file=self.session.init_toml,
-                fix="Run `jaxpose annotate` on the session.",
-            )
+        self._need_clicks()
         n_cams = self.session.n_cams
         if len(images) != n_cams:
             raise JaxposeError(f"got {len(images)} images for {n_cams} cameras.", key="images")
@@ -420,6 +590,7 @@ class FrontEnd:
         carried = self._update_roots(images, view_ok, flags)
         self._triangulate_roots(carried, flags)
         self._frames_done += 1
+        self._last_frame = int(frame_index)
         t2 = time.perf_counter()
         # the roots first: a tip not seen rides with the body they carry
         missed_before = self.tracker.missed.copy()
@@ -464,4 +635,4 @@ class FrontEnd:
             self.pool.shutdown()
 
 
-__all__ = ["FrameObservations", "FrontEnd", "distance_maps"]
+__all__ = ["FrameObservations", "FrontEnd", "FrontEndState", "distance_maps"]

@@ -14,7 +14,7 @@ cannot wander off the mark over a long run.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import cv2
 import numpy as np
@@ -106,6 +106,27 @@ def from_complex(z: np.ndarray) -> np.ndarray:
     return np.stack([z.real, z.imag], axis=-1)
 
 
+@dataclass(frozen=True)
+class MarkTrackerState:
+    """What a :class:`MarkTracker` carries from frame to frame.
+
+    Attributes:
+        marks: (n_ref, 2) px, the last positions.
+        first: (n_ref, t, t) float32, the first frame's templates.
+        templates: (n_ref, t, t) float32, the refreshed templates.
+        taken_at: (n_ref, 2) px, where each refreshed template was taken.
+        velocity: (n_ref, 2) px per frame.
+        correlation: (n_ref,), the last match scores.
+    """
+
+    marks: np.ndarray
+    first: np.ndarray
+    templates: np.ndarray
+    taken_at: np.ndarray
+    velocity: np.ndarray
+    correlation: np.ndarray
+
+
 @dataclass
 class MarkTracker:
     """The reference marks of one root camera.
@@ -142,6 +163,36 @@ class MarkTracker:
         self.taken_at = self.marks.copy()
         self.velocity = np.zeros_like(self.marks)
         self.correlation = np.ones(len(self.marks))
+
+    def state(self) -> MarkTrackerState:
+        """The state after the last :meth:`track` (copies)."""
+        return MarkTrackerState(
+            self.marks.copy(),
+            np.stack(self.first).astype(np.float32),
+            np.stack(self.templates).astype(np.float32),
+            self.taken_at.copy(),
+            self.velocity.copy(),
+            self.correlation.copy(),
+        )
+
+    @classmethod
+    def from_state(cls, state: MarkTrackerState, **settings) -> MarkTracker:
+        """A tracker that continues from ``state``; ``settings`` as for the constructor
+        (without ``image`` and ``marks``, which the state replaces)."""
+        tracker = cls.__new__(cls)
+        for f in fields(cls):
+            if f.init and f.name not in ("image", "marks"):
+                setattr(tracker, f.name, settings.pop(f.name, f.default))
+        if settings:
+            raise TypeError(f"MarkTracker.from_state: unknown settings {sorted(settings)}")
+        tracker.image = None
+        tracker.marks = np.array(state.marks, float)
+        tracker.first = [np.array(t, np.float32) for t in state.first]
+        tracker.templates = [np.array(t, np.float32) for t in state.templates]
+        tracker.taken_at = np.array(state.taken_at, float)
+        tracker.velocity = np.array(state.velocity, float)
+        tracker.correlation = np.array(state.correlation, float)
+        return tracker
 
     def track(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """New mark positions (n_ref, 2) and whether each was found.
@@ -190,6 +241,7 @@ def carry_points(old_marks: np.ndarray, new_marks: np.ndarray, points: np.ndarra
 
 __all__ = [
     "MarkTracker",
+    "MarkTrackerState",
     "carry_points",
     "match_template",
     "patch",

@@ -14,7 +14,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -200,6 +200,27 @@ def _azimuth(v: np.ndarray, up: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.arctan2(np.cross(ref, v) @ up, np.sum(ref * v, axis=-1))
 
 
+@dataclass(frozen=True)
+class TipTrackerState:
+    """What a :class:`TipTracker` carries from frame to frame (everything else it derives from
+    the first frame's tips and roots).
+
+    Attributes:
+        position: (legs, 3) mm, the last tips.
+        velocity: (legs, 3) mm per frame.
+        missed: (legs,) int, frames since each tip was last seen.
+        body_scale, body_rotation (3, 3), body_translation (3,): the body's motion from the
+            first roots to the last frame's (identity when the tracker follows no roots).
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    missed: np.ndarray
+    body_scale: float = 1.0
+    body_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    body_translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
 @dataclass
 class TipTracker:
     """Keeps each leg's tip over frames: last position, velocity, frames since last seen.
@@ -245,6 +266,34 @@ class TipTracker:
             self._roots0 = np.array(self.roots, float)
             self._up0 = up_axis(self._roots0, self.position)
             self._body = Similarity(1.0, np.eye(3), np.zeros(3))
+
+    def state(self) -> TipTrackerState:
+        """The state after the last :meth:`update` (copies)."""
+        body = getattr(self, "_body", None) or Similarity(1.0, np.eye(3), np.zeros(3))
+        return TipTrackerState(
+            self.position.copy(),
+            self.velocity.copy(),
+            self.missed.copy(),
+            float(body.scale),
+            np.array(body.rotation, float),
+            np.array(body.translation, float),
+        )
+
+    def load_state(self, state: TipTrackerState) -> None:
+        """Continue from ``state`` (taken from a tracker made with the same arguments)."""
+        if np.shape(state.position) != self.position.shape:
+            raise ValueError(
+                f"TipTracker: a state of {np.shape(state.position)} tips for {self.position.shape}"
+            )
+        self.position = np.array(state.position, float)
+        self.velocity = np.array(state.velocity, float)
+        self.missed = np.array(state.missed, int)
+        if self._roots0 is not None:
+            self._body = Similarity(
+                float(state.body_scale),
+                np.array(state.body_rotation, float),
+                np.array(state.body_translation, float),
+            )
 
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of every tip for the next frame."""
@@ -331,4 +380,4 @@ class TipTracker:
         self._assign(np.where(ok, angle, np.inf), candidates, tips, found, used)
 
 
-__all__ = ["TipCandidates", "TipTracker", "tip_candidates", "up_axis"]
+__all__ = ["TipCandidates", "TipTracker", "TipTrackerState", "tip_candidates", "up_axis"]
