@@ -23,6 +23,7 @@ import numpy as np
 import jaxpose  # noqa: F401  (float64)
 from jaxpose.fit import FitConfig, FrameFitter, make_frame_data, model_from_joints
 from jaxpose.fit.paper import triangulate_ls
+from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.geometry import project_rig
 
 
@@ -70,6 +71,7 @@ def run_jaxpose(rig, uv, legs, config: FitConfig):
     rest = np.nanmedian(init, axis=0)
     model = model_from_joints(rest, legs)
     model = type(model)(jnp.asarray(lengths), model.rest_joints, model.rest_reference, legs)
+    enable_compilation_cache(config.compilation_cache_dir)  # as `jaxpose track` does
     fitter = FrameFitter(model, rig, config)
     blank = np.zeros((n_cams, 2, 2), np.float32)
     conf = np.where(np.all(np.isfinite(uv), axis=-1), 1.0, 0.0)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import json
 import os
 import sys
@@ -34,6 +35,8 @@ app = typer.Typer(
 )
 
 _state = {"debug": False, "command": ""}
+# OSErrors of the user's setup, not of jaxpose: no permission, read-only, disk or quota full
+_SETUP_ERRNOS = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT)
 
 
 def _debug() -> bool:
@@ -75,6 +78,14 @@ def _guard(command: str) -> Iterator[None]:
         )
         raise typer.Exit(code=130) from None
     except Exception as e:  # noqa: BLE001 - the last line of defence: one paragraph, exit 1
+        if isinstance(e, OSError) and e.errno in _SETUP_ERRNOS:
+            # a folder the user cannot write (read-only session, full disk): not a bug
+            where = f"{e.filename}: " if e.filename else ""
+            _console(stderr=True).print(
+                f"[bold red]error:[/] {_escape(where)}cannot be written ({_escape(e.strerror)}). "
+                "Make it writable (or free space), or work on a copy in a folder you can write."
+            )
+            raise typer.Exit(code=2) from None
         if _debug():
             traceback.print_exc()
             advice = "please report it with the traceback above."

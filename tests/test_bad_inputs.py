@@ -97,3 +97,19 @@ def test_config_and_run_name_are_checked_before_the_session(template, tmp_path, 
         result = CliRunner().invoke(app, argv)
         assert result.exit_code == 2, result.output
     assert calls == []
+
+
+def test_a_folder_that_cannot_be_written_is_no_bug(template, monkeypatch):
+    import errno
+
+    import jaxpose.io.check as check
+
+    def denied(*args, **kwargs):
+        raise PermissionError(errno.EACCES, "Permission denied", "shared/runs/r")
+
+    monkeypatch.setattr(check, "check_session", denied)
+    result = CliRunner().invoke(app, ["check", str(template)])
+    text = " ".join(result.output.split())
+    assert result.exit_code == 2, result.output
+    assert "shared/runs/r" in text and "cannot be written" in text
+    assert "bug" not in text

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -105,3 +106,79 @@ def test_sigkill_then_resume(session: Path, tmp_path: Path):
     assert np.all(status[:END] != -1), "a frame was lost"
     for arrays in saved.values():
         np.testing.assert_array_equal(joints[arrays["frames"]], arrays["joints"])
+
+
+# -- one run per run folder; a setup the run cannot write --------------------------------------
+
+
+def test_a_second_run_of_a_name_is_refused_while_the_first_runs(session: Path, tmp_path: Path):
+    from jaxpose.errors import JaxposeError
+    from jaxpose.track.pipeline import track_session
+    from jaxpose.track.store import run_lock
+
+    run_dir = session / "runs" / "r"
+    (run_dir / "chunks").mkdir(parents=True)
+    (run_dir / "report.md").write_text("the first run's report")
+    with run_lock(run_dir):  # the first run, still going
+        for force in (False, True):
+            with pytest.raises(JaxposeError, match="another `jaxpose track`") as e:
+                track_session(session, tmp_path / "exp.toml", run_name="r", force=force)
+            assert "--run" in str(e.value) and str(run_dir) in str(e.value)
+    assert (run_dir / "report.md").read_text() == "the first run's report"
+    assert sorted(p.name for p in run_dir.iterdir()) == [".lock", "chunks", "report.md"]
+
+
+def test_a_refused_lock_leaves_no_folder(tmp_path: Path):
+    from jaxpose.errors import JaxposeError
+    from jaxpose.track.store import run_lock
+
+    run_dir = tmp_path / "runs" / "r"
+    with pytest.raises(RuntimeError):
+        with run_lock(run_dir):
+            raise RuntimeError("the run failed before writing anything")
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "runs").write_text("a file where the runs folder goes")
+    with pytest.raises(JaxposeError, match="cannot be written") as e:
+        with run_lock(run_dir):
+            pass
+    assert "runs" in str(e.value) and "writable" in str(e.value)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_session_is_named(session: Path, tmp_path: Path):
+    from jaxpose.errors import JaxposeError
+    from jaxpose.track.pipeline import track_session
+
+    session.chmod(0o555)
+    try:
+        with pytest.raises(JaxposeError, match="cannot be written") as e:
+            track_session(session, tmp_path / "exp.toml", run_name="r")
+    finally:
+        session.chmod(0o755)
+    assert str(session / "runs") in str(e.value)
+    assert not (session / "runs").exists()
+
+
+def test_compilation_cache_falls_back_then_turns_off_once(tmp_path: Path, monkeypatch):
+    import jax
+
+    from jaxpose.fit import solve
+
+    updates = {}
+    monkeypatch.setattr(jax.config, "update", lambda k, v: updates.__setitem__(k, v))
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")  # nothing can be made below a file, not even by root
+    monkeypatch.setenv("HOME", str(blocker / "home"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert solve.enable_compilation_cache("~/.cache/jaxpose/jax") == tmp_path / "xdg/jaxpose/jax"
+    assert updates["jax_compilation_cache_dir"] == str(tmp_path / "xdg/jaxpose/jax")
+    updates.clear()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker / "xdg"))
+    with pytest.warns(UserWarning, match="compilation cache is off") as record:
+        assert solve.enable_compilation_cache("~/.cache/jaxpose/jax") is None
+    assert str(blocker / "home") in str(record[0].message)
+    assert str(blocker / "xdg") in str(record[0].message)
+    assert updates == {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a second call does not warn again
+        assert solve.enable_compilation_cache("~/.cache/jaxpose/jax") is None

@@ -19,7 +19,7 @@ from jaxpose.fit.data import FrameData, LegContext, leg_axes, leg_contexts
 from jaxpose.fit.fabrik import JointLimit, fabrik, hinge_normal
 from jaxpose.fit.model import AnimalModel
 from jaxpose.fit.paper import paper_correct
-from jaxpose.fit.solve import SolveResult, enable_compilation_cache, least_squares
+from jaxpose.fit.solve import SolveResult, least_squares
 from jaxpose.fit.terms import WeightedSum, build_loss
 from jaxpose.geometry.camera import Camera
 
@@ -143,8 +143,9 @@ class FrameFitter:
     """Fits frames of one session: FABRIK, the paper's correction, and the joint solve.
 
     Build once per run and call :meth:`fit` once per frame; the first call compiles (a few
-    seconds, cached on disk in ``config.compilation_cache_dir`` for later processes), the
-    following ones reuse it as long as the FrameData shapes stay the same.
+    seconds, cached on disk for later processes where the entry point turned the cache on
+    with :func:`jaxpose.fit.solve.enable_compilation_cache`), the following ones reuse it as
+    long as the FrameData shapes stay the same.
 
     Args:
         model: the animal (link lengths) from :func:`jaxpose.fit.model.load_model`.
@@ -165,7 +166,6 @@ class FrameFitter:
         self.rig = rig
         self.config = FitConfig() if config is None else config
         self.loss = build_loss(self.config)
-        enable_compilation_cache(self.config.compilation_cache_dir)
         cfg = self.config
 
         def one(model, rig, loss, data):

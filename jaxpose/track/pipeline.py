@@ -27,6 +27,7 @@ from jaxpose.experiment.config import (
     experiment_from_dict,
     load_raw,
 )
+from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.io.atomic import write_text
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
@@ -43,6 +44,7 @@ from jaxpose.track.store import (
     finished_chunks,
     load_chunk,
     prepare_run,
+    run_lock,
     save_chunk,
 )
 
@@ -168,6 +170,15 @@ def track_session(
     Returns:
         The run folder.
     """
+    session = load_session(session_dir)
+    cfg = resolve_config(config, Path(session_dir))
+    enable_compilation_cache(cfg.fit.compilation_cache_dir)
+    # one run per run folder at a time: a second (--force or not) is refused, not interleaved
+    with run_lock(session.run_dir(run_name)):
+        return _track(session_dir, cfg, run_name, force, max_chunks, progress)
+
+
+def _track(session_dir, config, run_name, force, max_chunks, progress) -> Path:
     t_start = time.perf_counter()
     session_dir = Path(session_dir)
     session = load_session(session_dir)

@@ -9,9 +9,11 @@ config or inputs differ is refused (naming what changed) unless ``force`` starts
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -104,6 +106,51 @@ def prepare_run(run_dir: Path, manifest: dict, force: bool = False) -> bool:
             (run_dir / name).unlink(missing_ok=True)
         write_text(manifest_file, json.dumps(manifest, indent=1, sort_keys=True))
     return resumed
+
+
+@contextlib.contextmanager
+def run_lock(run_dir: Path) -> Iterator[None]:
+    """Hold the run folder's lock (``runs/NAME/.lock``) while a run writes it.
+
+    A second run of the same name, ``--force`` or not, is refused while the first holds it
+    (the lock is the operating system's: it goes with the process, however that ends). A run
+    folder this call created and nothing else wrote is removed again.
+
+    Raises:
+        JaxposeError: another process holds the lock, or the folder cannot be written.
+    """
+    from filelock import FileLock, Timeout
+
+    run_dir = Path(run_dir)
+    created = [p for p in (run_dir.parent, run_dir) if not p.exists()]
+    lock_file = run_dir / ".lock"
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(lock_file)
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise JaxposeError(
+            "another `jaxpose track` is writing this run folder now (it holds runs/NAME/.lock); "
+            "a second run of the same name would overwrite its results.",
+            file=run_dir,
+            fix="Wait until it has finished, or give this run another name (--run).",
+        ) from None
+    except OSError as e:
+        raise JaxposeError(
+            f"the run folder cannot be written ({e.strerror or e}).",
+            file=e.filename or run_dir,
+            fix="Make the session folder writable for you, or copy the session to a folder "
+            "you can write and track it there.",
+        ) from None
+    try:
+        yield
+    finally:
+        lock.release()
+        if created and [p.name for p in run_dir.iterdir()] == [lock_file.name]:
+            lock_file.unlink(missing_ok=True)
+            for folder in reversed(created):
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
 
 
 def finished_chunks(run_dir: Path, n_chunks: int) -> int:
