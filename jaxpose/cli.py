@@ -161,16 +161,49 @@ def synth(
     frames: int = typer.Option(100, min=1, help="Number of video frames."),
     seed: int = typer.Option(0, help="Random seed."),
     config: Path | None = typer.Option(None, help="Generator config (TOML)."),
+    keypoints: bool | None = typer.Option(
+        None,
+        "--keypoints/--no-keypoints",
+        help="Write keypoints/<camera>.csv (DeepLabCut layout) with a network's errors.",
+    ),
+    videos: bool | None = typer.Option(
+        None, "--videos/--no-videos", help="Render the video frames (off: keypoints only)."
+    ),
+    boards: bool | None = typer.Option(
+        None,
+        "--boards/--no-boards",
+        help="Render board images (off: the true rig is written as calibration.toml).",
+    ),
+    init: bool | None = typer.Option(
+        None, "--init/--no-init", help="Write init.toml (frame 0 clicked by hand)."
+    ),
+    scale: float | None = typer.Option(
+        None,
+        help="Shrink animal, rig and board together (0.05: a fly-sized rig, 20x the px per mm).",
+    ),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Replace a synthetic session in OUT (only the files synth wrote are deleted).",
+    ),
 ) -> None:
     """Write a complete synthetic session with ground truth.
 
     Example: jaxpose synth demo --frames 20
+    (keypoints only, fly-sized: jaxpose synth fly --keypoints --no-videos --no-boards --scale 0.05)
     """
     from jaxpose.synth.writer import write_synthetic_session
 
+    given = {"keypoints": keypoints, "videos": videos, "boards": boards, "init": init}
+    output = {k: v for k, v in given.items() if v is not None}
+    overrides: dict = {"output": output} if output else {}
+    if scale is not None:
+        overrides["scale"] = scale
     with _guard("synth"):
         with _console().status(f"writing a {frames}-frame synthetic session to {out} ..."):
-            path = write_synthetic_session(out, frames=frames, seed=seed, config=config)
+            path = write_synthetic_session(
+                out, frames=frames, seed=seed, config=config, overrides=overrides, force=force
+            )
         _session_summary(Path(path), "synthetic session written")
 
 
@@ -264,8 +297,9 @@ def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, 
 @app.command()
 def calibrate(
     session: Path = typer.Argument(..., help="Session folder with calibration/<camera>/ images."),
+    # help texts are rich markup: a literal [table] needs its bracket escaped
     config: Path | None = typer.Option(
-        None, help=r"Experiment config with a \[calibration] table (rich markup: \[ escaped)."
+        None, help=r"Experiment config with a \[calibration] table."
     ),
 ) -> None:
     """Calibrate the rig from board images; writes SESSION/calibration.toml.
@@ -349,7 +383,9 @@ def track(
         check_run_name(run)
         if config is not None:
             config = resolve_config(config, session)
-        _refuse_unusable(session, areas=_TRACK_AREAS, need=("init.toml", "calibration.toml"))
+        _refuse_unusable(
+            session, areas=_TRACK_AREAS, need=("videos", "init.toml", "calibration.toml")
+        )
         run_dir = track_session(session, config=config, run_name=run, force=force)
         _track_summary(Path(run_dir))
 

@@ -15,7 +15,8 @@ from jaxpose.io.init_file import read_init
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
 from jaxpose.synth.animal import GROUP_A, GROUP_B, link_lengths, simulate_walk
-from jaxpose.synth.config import LEGS, default_toml_text, load_config
+from jaxpose.synth.config import LEGS, KeypointNoise, default_toml_text, load_config
+from jaxpose.synth.keypoints import GOOD, MISSING, OUTLIER, OUTSIDE, detect, mirror_partners
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -340,6 +341,7 @@ def test_tiny_session_with_defects_hidden_leg_and_rewrite(tmp_path):
         "render": {"workers": 1},
         "board": {"instants": 2},
         "gait": {"hide": [{"leg": "R3", "start": 1, "stop": 3}]},
+        "output": {"keypoints": True},
         "noise": {
             "boundary_px": 1.0,
             "hairs": 50,
@@ -359,8 +361,13 @@ def test_tiny_session_with_defects_hidden_leg_and_rewrite(tmp_path):
     assert truth["hidden"][1:, r3].all() and not truth["hidden"][0].any()
     assert not truth["visible"][:, 1:, r3].any()
     assert truth["visible"][:, 0, r3].sum() >= 2
-    # the same folder again: a previous synthetic session is replaced, not refused
-    out2 = write_synthetic_session(out, frames=1, seed=2, overrides=over)
+    # the network sees nothing of the hidden leg nor of the black frame
+    kind = np.load(out / "truth" / "keypoints.npz")["kind"]  # cams, frames, legs, J
+    assert np.all(kind[:, 1:, r3] == MISSING) and np.all(kind[3, 0] == MISSING)
+    assert np.all(kind[2, 1] == MISSING)  # cam2's missing file
+    assert (kind[:2, 0] == GOOD).mean() > 0.6
+    # the same folder again, with force: the previous synthetic session is replaced
+    out2 = write_synthetic_session(out, frames=1, seed=2, overrides=over, force=True)
     assert sorted(p.name for p in (out2 / "videos" / "cam0").iterdir()) == ["000000.png"]
 
 
@@ -409,3 +416,187 @@ def test_hidden_leg_and_outline_noise_change_the_silhouette(cfg):
         (ha > 0.5).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)
     )
     assert (opened.astype(bool) & added).sum() < 0.1 * added.sum()
+
+
+# ---------------------------------------------------------------- keypoints, scale
+
+
+def test_keypoint_noise_model():
+    """Fractions, distances and swaps of the detections against the truth they came from."""
+    rng = np.random.default_rng(0)
+    n_cams, n_frames = 3, 400
+    sizes = np.array([[640, 480]] * n_cams)
+    truth = rng.uniform([50, 50], [590, 430], (n_cams, n_frames, 8, 5, 2))
+    truth[0, :10, 0, 0] = [-5.0, 100.0]  # outside the image
+    noise = KeypointNoise(jitter_px=0.5, missing=0.1, outliers=0.05, swap=0.02)
+    det = detect(truth, sizes, noise, rng, mirror_partners(LEGS))
+    kind = det.kind
+    assert np.all(kind[0, :10, 0, 0] == OUTSIDE)
+    assert np.all(det.points[0, :10, 0, 0, 0] == 0.0)  # written on the border
+    assert abs((kind == MISSING).mean() - 0.1) < 0.01
+    assert abs((kind == OUTLIER).mean() - 0.05 * 0.9) < 0.01
+    assert np.all(det.likelihood[(kind == MISSING) | (kind == OUTSIDE)] < 0.5)
+    assert np.all(det.likelihood[(kind == GOOD) | (kind == OUTLIER)] >= 0.8)
+    # a swapped leg holds its mirror leg's joints, both legs of the pair at once
+    partner = mirror_partners(LEGS)
+    assert partner.tolist() == [4, 5, 6, 7, 0, 1, 2, 3]
+    assert np.array_equal(det.swapped, det.swapped[..., partner])
+    assert abs(det.swapped.mean() - 0.02) < 0.006
+    source = np.where(det.swapped[..., None, None], truth[:, :, partner], truth)
+    err = np.linalg.norm(det.points - source, axis=-1)
+    good = kind == GOOD
+    assert abs(np.sqrt(np.mean(err[good] ** 2) / 2) - 0.5) < 0.02
+    out = err[kind == OUTLIER]
+    assert out.min() > 18.0 and out.max() < 62.0
+    assert np.array_equal(np.isnan(det.kept()[..., 0]), det.likelihood < 0.5)
+
+
+KEYPOINTS_ONLY = {
+    "output": {"videos": False, "boards": False, "init": False, "keypoints": True},
+    "animal": {"reference_mm": []},
+}
+
+
+@pytest.fixture(scope="module")
+def keypoint_sessions(tmp_path_factory):
+    """Two keypoints-only sessions of one seed: scale 1 and the fly-sized scale 0.05."""
+    from jaxpose.synth.writer import write_synthetic_session
+
+    root = tmp_path_factory.mktemp("keypoints")
+    return {
+        s: write_synthetic_session(
+            root / f"s{s}", frames=6, seed=4, overrides={**KEYPOINTS_ONLY, "scale": s}
+        )
+        for s in (1.0, 0.05)
+    }
+
+
+def test_keypoints_only_session(keypoint_sessions):
+    import pandas as pd
+
+    from jaxpose.io.keypoints import read_keypoints, read_part_table
+
+    out = keypoint_sessions[0.05]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "calibration.toml",
+        "keypoints",
+        "session.toml",
+        "truth",
+    ]
+    s = load_session(out)
+    assert s.animal.reference_points == 0 and s.keypoints is not None
+    assert s.keypoints.parts["R2"] == ("R2_j0", "R2_j1", "R2_j2", "R2_j3", "R2_j4")
+    rig, meta = read_rig(out / "calibration.toml")
+    true_rig, _ = read_rig(out / "truth" / "calibration.toml")
+    assert meta["source"] == "truth"
+    for key in ("rvec", "tvec", "focal", "center", "dist"):
+        np.testing.assert_array_equal(getattr(rig, key), getattr(true_rig, key))
+    # DeepLabCut's own way of reading its CSVs agrees with jaxpose's reader
+    frame = pd.read_csv(out / "keypoints" / "cam1.csv", header=[0, 1, 2], index_col=0)
+    assert frame.columns.names == ["scorer", "bodyparts", "coords"]
+    table = read_part_table(out / "keypoints" / "cam1.csv")
+    np.testing.assert_allclose(frame.to_numpy().reshape(6, 40, 3), table.values, atol=0, rtol=0)
+    kp = read_keypoints(s)
+    truth = np.load(out / "truth" / "joints.npz")
+    det = np.load(out / "truth" / "keypoints.npz")
+    good = np.moveaxis((det["kind"] == GOOD) & ~det["swapped"][..., None], 1, 0)
+    d = np.linalg.norm(kp.points - np.moveaxis(truth["joints_2d"], 1, 0), axis=-1)
+    assert good.mean() > 0.8 and np.all(d[good] < 3.0)
+    dropped = np.moveaxis(det["likelihood"] < 0.5, 1, 0)
+    assert np.array_equal(np.isnan(kp.points[..., 0]), dropped)
+
+
+def test_scale_shrinks_rig_and_animal_together(keypoint_sessions):
+    """The fly-sized session: every mm times 0.05, every pixel the same (OpenCV projects)."""
+    big, small = keypoint_sessions[1.0], keypoint_sessions[0.05]
+    tb, ts = np.load(big / "truth" / "joints.npz"), np.load(small / "truth" / "joints.npz")
+    np.testing.assert_allclose(ts["joints"], 0.05 * tb["joints"], rtol=1e-12)
+    np.testing.assert_array_equal(ts["joints_2d"], tb["joints_2d"])
+    for cam in ("cam0", "cam4"):
+        assert (small / "keypoints" / f"{cam}.csv").read_bytes() == (
+            big / "keypoints" / f"{cam}.csv"
+        ).read_bytes()
+    rig_b, _ = read_rig(big / "calibration.toml")
+    rig_s, meta = read_rig(small / "calibration.toml")
+    assert meta["scale"] == 0.05
+    for c in range(6):
+        centre_b = np.asarray(camera_center(rig_b[c]))
+        np.testing.assert_allclose(np.asarray(camera_center(rig_s[c])), 0.05 * centre_b)
+        px = _cv_project(rig_s, c, ts["joints"])
+        np.testing.assert_allclose(px, ts["joints_2d"][c], atol=1e-6)
+    # px per mm: a femur spans 20x the pixels per mm
+    femur = np.linalg.norm(np.diff(ts["joints"][0, 0, 1:3], axis=0))
+    femur_px = np.linalg.norm(np.diff(ts["joints_2d"][2, 0, 0, 1:3], axis=0))
+    femur_b = np.linalg.norm(np.diff(tb["joints"][0, 0, 1:3], axis=0))
+    np.testing.assert_allclose(femur_px / femur, 20 * femur_px / femur_b)
+    assert load_session(small).board.square_mm == pytest.approx(0.05 * 12.0)
+
+
+# ---------------------------------------------------------------- over an existing session
+
+
+TINY = {**KEYPOINTS_ONLY, "output": {**KEYPOINTS_ONLY["output"], "keypoints": False}}
+
+
+def test_synth_over_a_synthetic_session_is_refused_without_force(tmp_path):
+    from typer.testing import CliRunner
+
+    from jaxpose.cli import app
+    from jaxpose.synth.writer import write_synthetic_session
+
+    over = {"rig": {"lateral_cameras": 2, "lateral_azimuth_deg": [60.0, 240.0]}}
+    over |= {"render": {"workers": 1}, "board": {"instants": 2}}
+    out = write_synthetic_session(tmp_path / "s", frames=1, overrides=over)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(JaxposeError, match="force") as e:
+        write_synthetic_session(out, frames=1, overrides=over)
+    assert str(out) in str(e.value)
+    result = CliRunner().invoke(app, ["synth", str(out), "--frames", "1", "--no-videos"])
+    assert result.exit_code == 2 and "--force" in result.output
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_force_deletes_only_what_synth_wrote(tmp_path):
+    from typer.testing import CliRunner
+
+    from jaxpose.cli import app
+    from jaxpose.synth.writer import MARKER, write_synthetic_session
+
+    out = write_synthetic_session(tmp_path / "s", frames=3, overrides=TINY)
+    theirs = {
+        "runs/default/poses.npz": b"a run",
+        "keypoints/cam0.csv": b"a network's output",
+        "notes.txt": b"mine",
+        "truth/mine.txt": b"also mine",
+    }
+    for name, data in theirs.items():
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_bytes(data)
+    # the true rig synth wrote as calibration.toml goes, once synth writes boards instead
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text("[board]\ninstants = 3\n[render]\nworkers = 1\n")
+    keypoints = {"output": {"keypoints": True, "videos": False}}
+    result = CliRunner().invoke(
+        app,
+        ["synth", str(out), "--frames", "2", "--config", str(tiny), "--no-videos", "--no-init"]
+        + ["--force"],
+    )
+    assert result.exit_code == 0, result.output
+    assert {n: (out / n).read_bytes() for n in theirs} == theirs
+    assert not (out / "calibration.toml").exists() and not (out / "init.toml").exists()
+    assert len(list((out / "calibration" / "cam0").iterdir())) == 3
+    assert np.load(out / "truth" / "joints.npz")["joints"].shape[0] == 2
+    # a file synth would write but did not write before is refused, and nothing changes
+    with pytest.raises(JaxposeError, match="keypoints/cam0.csv"):
+        write_synthetic_session(out, frames=2, config=tiny, overrides=keypoints, force=True)
+    assert (out / "keypoints" / "cam0.csv").read_bytes() == theirs["keypoints/cam0.csv"]
+    assert np.load(out / "truth" / "joints.npz")["joints"].shape[0] == 2
+    # a session of an older writer (no list of files): its fixed layout is what synth wrote
+    marker = (out / MARKER).read_text()
+    (out / MARKER).write_text(marker[: marker.index("files = ")])
+    (out / "calibration" / "cam0" / "notes.txt").write_text("mine")
+    write_synthetic_session(out, frames=1, overrides=TINY, force=True)
+    assert (out / "calibration" / "cam0" / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in (out / "calibration" / "cam0").iterdir()) == ["notes.txt"]
+    assert (out / "calibration.toml").is_file()
+    assert {n: (out / n).read_bytes() for n in theirs} == theirs

@@ -34,6 +34,7 @@ def _read_stamp(path: Path) -> dict | None:
 
 def ensure_synthetic(cfg: ExperimentConfig) -> bool:
     """Write the synthetic session unless an identical one is already there. True if written."""
+    from jaxpose.synth.config import load_config
     from jaxpose.synth.writer import write_synthetic_session
 
     spec = cfg.experiment
@@ -44,19 +45,25 @@ def ensure_synthetic(cfg: ExperimentConfig) -> bool:
             "seed": spec.seed,
             "config": None if spec.synth_config is None else file_digest(spec.synth_config),
             "overrides": spec.synth_overrides,
+            # the generator's defaults too: a new default makes a new session
+            "resolved": to_dict(load_config(spec.synth_config, spec.synth_overrides or None)),
         }
     )
     stamp_file = _stamp_path(session, "synth")
     if _read_stamp(stamp_file) == want and (session / "session.toml").is_file():
         return False
     stamp_file.unlink(missing_ok=True)
-    # the generator overwrites only folders it wrote itself (it refuses any other)
+    # a board calibration of the old session must not be reused for the new one
+    _stamp_path(session, "calibration").unlink(missing_ok=True)
+    # force: replace what the generator wrote there before (it deletes nothing else, and
+    # refuses any folder that is not a synthetic session)
     write_synthetic_session(
         session,
         frames=spec.frames,
         seed=spec.seed,
         config=spec.synth_config,
         overrides=spec.synth_overrides or None,
+        force=True,
     )
     write_text(stamp_file, json.dumps(want))
     return True
@@ -127,7 +134,9 @@ def run_experiment(config_path: str | Path, *, force: bool = False) -> Path:
     calibration = ensure_calibration(cfg)
     timings["calibrate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    run_dir = track_session(spec.session, cfg, run_name=spec.run, force=force or spec.force)
+    # a freshly written session makes any run left in it stale
+    fresh = force or spec.force or synthesized
+    run_dir = track_session(spec.session, cfg, run_name=spec.run, force=fresh)
     timings["track"] = time.perf_counter() - t0
     if (spec.session / "truth" / "joints.npz").is_file():
         t0 = time.perf_counter()

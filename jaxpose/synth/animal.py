@@ -201,7 +201,7 @@ def simulate_walk(n_frames: int, seed: int, cfg: SynthConfig) -> AnimalMotion:
 
 
 def reference_body(cfg: SynthConfig) -> np.ndarray:
-    """The two marks ``(2, 3)`` on the underside of the cephalothorax, body frame."""
+    """The marks ``(n_ref, 3)`` on the underside of the cephalothorax, body frame."""
     a = cfg.animal
     c = np.asarray(a.cephalothorax_center_mm)
     ax = np.asarray(a.cephalothorax_axes_mm)
@@ -209,7 +209,7 @@ def reference_body(cfg: SynthConfig) -> np.ndarray:
     for x, y in a.reference_mm:
         q = 1.0 - ((x - c[0]) / ax[0]) ** 2 - ((y - c[1]) / ax[1]) ** 2
         out.append([x, y, c[2] - ax[2] * np.sqrt(max(q, 0.0))])
-    return np.array(out)
+    return np.array(out, dtype=float).reshape(-1, 3)
 
 
 def _pedipalps(cfg: SynthConfig, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:

@@ -69,7 +69,8 @@ class AnimalConfig:
     metatarsus_angle_deg: float = 62.0
     thickness_root_mm: float = 4.0
     thickness_tip_mm: float = 1.5
-    reference_mm: tuple[tuple[float, float], tuple[float, float]] = ((13.0, 0.0), (4.0, 0.0))
+    # marks on the underside (x, y body frame); [] = none (``reference_points = 0``)
+    reference_mm: tuple[tuple[float, float], ...] = ((13.0, 0.0), (4.0, 0.0))
     reference_radius_mm: float = 1.6
     pedipalps: bool = True
     pedipalp_lengths_mm: tuple[float, float, float] = (6.0, 6.0, 5.0)
@@ -124,7 +125,7 @@ class RenderConfig:
     body_bgr: tuple[float, float, float] = (30.0, 40.0, 56.0)
     leg_bgr: tuple[float, float, float] = (27.0, 35.0, 48.0)
     band_bgr: tuple[float, float, float] = (90.0, 125.0, 160.0)
-    reference_bgr: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+    reference_bgr: tuple[tuple[float, float, float], ...] = (
         (240.0, 240.0, 240.0),
         (165.0, 200.0, 215.0),
     )
@@ -159,15 +160,47 @@ class NoiseConfig:
 
 
 @dataclass(frozen=True)
+class KeypointNoise:
+    """The errors of a pose network's 2D detections (``keypoints/<camera>.csv``).
+
+    Each detection of a joint inside the image gets Gaussian jitter; a ``missing`` fraction is
+    written with a low likelihood (below the reader's 0.5); an ``outliers`` fraction lands
+    ``outlier_px`` away, as confident as a good detection; in a ``swap`` fraction of the
+    (frame, view, leg pair) cases the left and right legs trade places (a network's usual
+    mix-up). Joints outside the image are written at its border with a low likelihood.
+    """
+
+    jitter_px: float = 0.5
+    missing: float = 0.10
+    outliers: float = 0.03
+    outlier_px: tuple[float, float] = (20.0, 60.0)
+    swap: float = 0.01
+    likelihood: tuple[float, float] = (0.8, 1.0)
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """What the writer writes (the truth/ folder always)."""
+
+    videos: bool = True
+    boards: bool = True
+    init: bool = True
+    keypoints: bool = False
+
+
+@dataclass(frozen=True)
 class SynthConfig:
     """Everything the generator needs."""
 
+    scale: float = 1.0
     rig: RigConfig = RigConfig()
     animal: AnimalConfig = AnimalConfig()
     gait: GaitConfig = GaitConfig()
     board: BoardConfig = BoardConfig()
     render: RenderConfig = RenderConfig()
     noise: NoiseConfig = NoiseConfig()
+    keypoints: KeypointNoise = KeypointNoise()
+    output: OutputConfig = OutputConfig()
 
 
 def default_toml_text() -> str:
@@ -239,6 +272,18 @@ def _validate(cfg: SynthConfig, file: Path | None) -> None:
         raise bad("noise.boundary_scale_px", "must be > 0.")
     if min(n.boundary_px, n.hairs, n.sensor_sigma, n.hidden_click_px) < 0:
         raise bad("noise", "noise settings must not be negative.")
+    if not cfg.scale > 0:
+        raise bad("scale", f"must be > 0, got {cfg.scale}.")
+    if len(cfg.render.reference_bgr) < len(cfg.animal.reference_mm):
+        raise bad("render.reference_bgr", "needs one colour per mark of animal.reference_mm.")
+    k = cfg.keypoints
+    for name in ("missing", "outliers", "swap"):
+        if not 0.0 <= getattr(k, name) <= 1.0:
+            raise bad(f"keypoints.{name}", "is a fraction: it must lie in [0, 1].")
+    if k.jitter_px < 0 or not 0 <= k.outlier_px[0] <= k.outlier_px[1]:
+        raise bad("keypoints", "jitter_px and outlier_px must be >= 0 (outlier_px low, high).")
+    if not 0.5 <= k.likelihood[0] <= k.likelihood[1] <= 1.0:
+        raise bad("keypoints.likelihood", "must be a range within [0.5, 1] (low, high).")
 
 
 def camera_names(cfg: SynthConfig) -> tuple[str, ...]:
@@ -252,8 +297,10 @@ __all__ = [
     "BoardConfig",
     "GaitConfig",
     "HideSpec",
+    "KeypointNoise",
     "LEGS",
     "NoiseConfig",
+    "OutputConfig",
     "RenderConfig",
     "RigConfig",
     "SynthConfig",

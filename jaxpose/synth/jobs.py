@@ -169,6 +169,19 @@ def render_frame(scene: Scene, cam: int, f: int) -> tuple[np.ndarray, dict[str, 
     return image, info
 
 
+def frame_visibility(cam: int, f: int) -> dict[str, np.ndarray]:
+    """What camera ``cam`` shows of frame ``f`` (the depth buffer only; no image is made)."""
+    scene = _SCENE
+    ss = scene.cfg.render.supersample
+    geo = scene.geometry(f)
+    layer = render_animal(scene.cameras[cam], _rays(cam, ss), ss, geo, scene.cfg)
+    j2, jv, r2, rv = joint_visibility(scene.cameras[cam], layer, ss, geo, scene.reference[f])
+    if _defect(scene, cam, f) == "black":
+        jv[:] = False
+        rv[:] = False
+    return {"joints_2d": j2, "visible": jv, "reference_2d": r2, "reference_visible": rv}
+
+
 def video_job(cam: int, frames: list[int]) -> dict[str, np.ndarray]:
     """Render and write ``videos/<cam>/NNNNNN.png`` for ``frames``; return what each shows."""
     scene = _SCENE

@@ -85,3 +85,14 @@ def make_rig(cfg: SynthConfig, seed: int) -> Camera:
 def rig_arrays(rig: Camera) -> dict[str, np.ndarray]:
     """The rig as plain numpy arrays (for renderer processes that never touch JAX)."""
     return {k: np.asarray(getattr(rig, k)) for k in ("rvec", "tvec", "focal", "center", "dist")}
+
+
+def scale_rig(rig: Camera, scale: float) -> Camera:
+    """The rig shrunk about the world origin: camera centres times ``scale``, intrinsics kept.
+
+    With ``x_cam = R X + t``, points ``scale * X`` seen from centres ``scale * C`` give
+    ``scale * x_cam``: every projection is unchanged, so one set of images serves every scale.
+    """
+    import equinox as eqx
+
+    return eqx.tree_at(lambda c: c.tvec, rig, rig.tvec * scale)
