@@ -8,7 +8,8 @@ import pytest
 
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry import make_camera, project_rig
-from jaxpose.io.rigfile import read_rig, write_rig
+from jaxpose.io.rigfile import board_from_metadata, board_metadata, read_rig, write_rig
+from jaxpose.io.session import BoardSpec
 
 aniposelib_cameras = pytest.importorskip("aniposelib.cameras")
 
@@ -95,3 +96,26 @@ def test_nan_and_bad_shapes_are_named(tmp_path):
     missing = tmp_path / "missing.toml"
     with pytest.raises(JaxposeError, match="not found"):
         read_rig(missing)
+
+
+@pytest.mark.parametrize(
+    "board",
+    [
+        BoardSpec(inner_corners=(9, 6), square_mm=24.0),
+        BoardSpec(
+            kind="charuco",
+            inner_corners=(6, 5),
+            square_mm=20.0,
+            marker_mm=15.0,
+            dictionary="DICT_5X5_100",
+            legacy_pattern=True,
+        ),
+    ],
+)
+def test_metadata_board_records_the_whole_board(tmp_path, board):
+    """[metadata.board] holds marker_mm, dictionary and the legacy pattern: the board comes back."""
+    meta = {"board": board_metadata(board)}
+    _, back = read_rig(write_rig(tmp_path / "calibration.toml", random_rig(2), meta))
+    assert board_from_metadata(back) == board
+    if board.kind == "charuco":
+        assert back["board"]["marker_mm"] == 15.0 and back["board"]["dictionary"] == "DICT_5X5_100"

@@ -15,6 +15,7 @@ geometry of views taken together.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpose.calib.boards import board_points, charuco_board
+from jaxpose.calib.boards import board_points, charuco_board, validate_board
 from jaxpose.calib.config import CalibrationConfig
 from jaxpose.errors import JaxposeError
 from jaxpose.io.atomic import save_npz
@@ -181,8 +182,56 @@ def detect_image(
     return out
 
 
-def _board_key(spec: BoardSpec, detector: str) -> str:
-    text = f"{spec.kind}|{spec.inner_corners}|{spec.marker_mm}|{spec.dictionary}|{detector}|v1"
+def _dictionary_families() -> dict[str, list[tuple[int, str]]]:
+    """Predefined dictionaries grouped by marker family, each family's sizes ascending (the
+    smaller dictionaries of a family are the first markers of the larger ones)."""
+    from jaxpose.calib.boards import aruco_dictionaries, dictionary_size
+
+    families: dict[str, list[tuple[int, str]]] = {}
+    for name in aruco_dictionaries():
+        if name != name.upper():
+            continue  # DICT_APRILTAG_16h5 is DICT_APRILTAG_16H5 under another name
+        head, _, tail = name.rpartition("_")
+        family = head if tail.isdigit() and head.count("_") == 1 else name
+        families.setdefault(family, []).append((dictionary_size(name), name))
+    return {f: sorted(v) for f, v in families.items()}
+
+
+def guess_dictionary(images: list[np.ndarray], min_markers: int = 4) -> tuple[str, int] | None:
+    """The predefined ArUco dictionary whose markers appear in the images, and how many.
+
+    For each family the largest dictionary is searched, and the smallest of the family that
+    holds every id seen is named. None when no family shows ``min_markers`` in one image.
+    """
+    import cv2
+
+    best: tuple[int, str] | None = None
+    for sizes in _dictionary_families().values():
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, sizes[-1][1]))
+        detector = cv2.aruco.ArucoDetector(dictionary)
+        top, most = -1, 0
+        for gray in images:
+            _, ids, _ = detector.detectMarkers(gray)
+            if ids is not None and len(ids) >= min_markers:
+                most, top = len(ids), int(np.max(ids))
+                break  # ~0.2 s an image and family: one clear image is enough
+        if most and (best is None or most > best[0]):
+            name = next(n for size, n in sizes if size > top)
+            best = (most, name)
+    return None if best is None else (best[1], best[0])
+
+
+def detection_key(spec: BoardSpec, config: CalibrationConfig) -> str:
+    """What a cached detection depends on: every board field, the detector settings, OpenCV.
+
+    (A ChArUco board's corners are interpolated from its markers with the board's geometry,
+    so even ``square_mm`` changes them.)
+    """
+    import cv2
+
+    board = sorted(dataclasses.asdict(spec).items())
+    settings = (config.detector, config.fallback, config.min_corners)
+    text = f"{board}|{settings}|{cv2.__version__}|v2"
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
@@ -246,10 +295,10 @@ def detect_session(session: Session, config: CalibrationConfig | None = None) ->
         JaxposeError: a camera has no images, or an image cannot be read.
     """
     config = config or CalibrationConfig()
-    spec = session.board
+    spec = validate_board(session.board, session.toml_path)
     root = session.root / "calibration"
     cache_path = root / ".cache" / CACHE_NAME
-    board_key = _board_key(spec, f"{config.detector}{config.fallback}")
+    board_key = detection_key(spec, config)
     cache = _load_cache(cache_path) if config.cache else {}
 
     # jobs: (cam index, instant name, source label, key, loader)

@@ -28,7 +28,7 @@ from jaxpose.calib.observations import pack_views, with_mask
 from jaxpose.calib.symmetry import board_symmetries
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.camera import Camera, make_camera
-from jaxpose.io.rigfile import write_rig
+from jaxpose.io.rigfile import board_metadata, write_rig
 from jaxpose.io.session import Session, load_session
 
 
@@ -97,6 +97,40 @@ def reference_index(session: Session, config: CalibrationConfig) -> int:
     return session.cameras.index(config.reference_camera)
 
 
+def _diagnose_charuco(det: Detections, session: Session, board_txt: str) -> None:
+    """No ChArUco board anywhere: name the dictionary (or pattern) whose markers are there."""
+    import dataclasses
+
+    import cv2
+
+    from jaxpose.calib.detect import detect_charuco, guess_dictionary
+
+    spec = session.board
+    files = [s for cam in det.sources for s in cam if s and "#" not in s]
+    files = files[:: max(1, len(files) // 3)][:3]  # a few images spread over the cameras
+    images = [g for g in (cv2.imread(f, cv2.IMREAD_GRAYSCALE) for f in files) if g is not None]
+    guess = guess_dictionary(images)
+    where = dict(file=session.toml_path, key="board.dictionary")
+    if guess is not None and guess[0] != spec.dictionary:
+        raise JaxposeError(
+            f"no {board_txt} with {spec.dictionary} markers was found in the calibration "
+            f"images, but {guess[0]} markers are there ({guess[1]} in one image).",
+            **where,
+            fix=f'Set [board] dictionary = "{guess[0]}" in session.toml.',
+        )
+    other = dataclasses.replace(spec, legacy_pattern=not spec.legacy_pattern)
+    if guess is not None and any(detect_charuco(g, other, 6) is not None for g in images):
+        raise JaxposeError(
+            f"no {board_txt} was found, but the board of the other ChArUco pattern is "
+            f"(legacy_pattern = {str(other.legacy_pattern).lower()}: boards printed by OpenCV "
+            "before 4.6 and by anipose start with a white square).",
+            file=session.toml_path,
+            key="board.legacy_pattern",
+            fix=f"Set [board] legacy_pattern = {str(other.legacy_pattern).lower()} in "
+            "session.toml.",
+        )
+
+
 def check_detections(det: Detections, session: Session, config: CalibrationConfig) -> None:
     """Every camera must see the board in enough images; say which and why not."""
     found = det.found
@@ -105,6 +139,8 @@ def check_detections(det: Detections, session: Session, config: CalibrationConfi
     board_txt = f"{spec.kind} of {spec.inner_corners[0]}x{spec.inner_corners[1]} inner corners"
     if not found.any():
         n = int(det.present.sum())
+        if spec.kind == "charuco":
+            _diagnose_charuco(det, session, board_txt)
         raise JaxposeError(
             f"no {board_txt} was found in any of the {n} calibration images of cameras "
             f"{', '.join(det.cameras)}.",
@@ -390,11 +426,7 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "world_frame": f"camera '{names[ref]}' frame (x right, y down, z forward), mm",
         "reference_camera": names[ref],
-        "board": {
-            "kind": session.board.kind,
-            "inner_corners": list(session.board.inner_corners),
-            "square_mm": session.board.square_mm,
-        },
+        "board": board_metadata(session.board),
         "rms_px": rms,
         "rms_per_camera_px": cam_rms,
         "views_per_camera": views_per_cam,

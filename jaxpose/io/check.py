@@ -124,6 +124,7 @@ def check_session(path: str | Path) -> list[Problem]:
     report.area = "videos"
     _check_videos(session, report)
     report.area = "board"
+    _check_board_spec(session, report)
     _check_board_images(session, report)
     report.area = "rig"
     rig = _check_calibration(session, report)
@@ -335,15 +336,33 @@ def _check_video_file(
         capture.release()
 
 
+def _missing_videos(session: Session, report: _Report) -> None:
+    """No videos/: a calibration-only session (board images, no recording yet) is usable for
+    `jaxpose calibrate`, so that is a step still to do; without board images it is an error."""
+    calibration_only = (session.root / "calibration").is_dir()
+    report.add(
+        session.root / "videos",
+        None,
+        "no videos/ yet (a calibration-only session)."
+        if calibration_only
+        else "the videos/ folder is missing.",
+        "Put videos/<camera>.mp4 or videos/<camera>/NNNNNN.png there for every camera"
+        + (" before annotate and track." if calibration_only else "."),
+        "warning" if calibration_only else "error",
+    )
+
+
+def _check_board_spec(session: Session, report: _Report) -> None:
+    """``[board]`` as calibrate will read it (dictionary, marker size, marker count)."""
+    from jaxpose.calib.boards import validate_board
+
+    report.guard(session.toml_path, lambda: validate_board(session.board, session.toml_path))
+
+
 def _check_videos(session: Session, report: _Report) -> None:
     videos = session.root / "videos"
     if not videos.is_dir():
-        report.add(
-            videos,
-            None,
-            "the videos/ folder is missing.",
-            "Put videos/<camera>.mp4 or videos/<camera>/NNNNNN.png there for every camera.",
-        )
+        _missing_videos(session, report)
         return
     for cam in session.cameras:
         source = session.video_source(cam)

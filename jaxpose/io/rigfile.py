@@ -18,6 +18,7 @@ from jaxpose.config import read_toml
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.camera import Camera, make_camera
 from jaxpose.io.atomic import write_text
+from jaxpose.io.session import BoardSpec
 
 _CAMERA_KEYS = {"name", "size", "matrix", "distortions", "rotation", "translation"}
 # aniposelib writes these for fisheye cameras; a pinhole rig must not silently ignore them
@@ -147,6 +148,33 @@ def _plain(value: Any) -> Any:
     if isinstance(value, float) and math.isinf(value):
         return str(value)
     return value
+
+
+def board_metadata(spec: BoardSpec) -> dict[str, Any]:
+    """``[metadata.board]``: every field of the board the rig was calibrated with.
+
+    (``marker_mm``, ``dictionary`` and ``legacy_pattern`` only for a ChArUco board.)
+    """
+    out: dict[str, Any] = {
+        "kind": spec.kind,
+        "inner_corners": list(spec.inner_corners),
+        "square_mm": float(spec.square_mm),
+    }
+    if spec.kind == "charuco":
+        out["marker_mm"] = float(spec.marker_mm) if spec.marker_mm is not None else None
+        out["dictionary"] = spec.dictionary
+        out["legacy_pattern"] = bool(spec.legacy_pattern)
+    return out
+
+
+def board_from_metadata(metadata: dict[str, Any], file: Path | None = None) -> BoardSpec | None:
+    """The board of a calibration.toml's ``[metadata.board]`` (None when it has none)."""
+    from jaxpose.config import parse_section
+
+    table = metadata.get("board")
+    if table is None:
+        return None
+    return parse_section(BoardSpec, table, file=file, section="metadata.board")
 
 
 def write_rig(path: str | Path, rig: Camera, metadata: dict[str, Any] | None = None) -> Path:

@@ -395,7 +395,18 @@ CASES: tuple[Case, ...] = (
         ("camX",),
     ),
     Case("empty_videos_folder", _empty_videos, ("videos", "cam0")),
-    Case("no_videos_folder", _remove("videos"), ("videos", "missing")),
+    # without videos/ a session with board images is a calibration-only one (check: a
+    # warning), which track refuses; without board images too, check refuses it
+    Case(
+        "no_videos_folder", _both(_remove("videos"), _remove("calibration")), ("videos", "missing")
+    ),
+    Case(
+        "no_videos_folder_for_track",
+        _remove("videos"),
+        ("videos",),
+        args=("track", "{session}"),
+        needs="jaxpose.track.pipeline",
+    ),
     Case(
         "empty_frame_folder",
         _both(_remove("videos/cam0"), lambda r: (r / "videos" / "cam0").mkdir()),
