@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from jaxpose.errors import JaxposeError
+
 
 def load_model(session, rig):
     """The animal model measured on init.toml, and the clicks (``clicks.frame`` = its frame)."""
@@ -42,13 +44,40 @@ def open_frames(session) -> Frames:
     return Frames(session)
 
 
-def make_frontend(session, rig, clicks, config, frames: Frames):
-    """The image front end, started from the init clicks."""
-    from jaxpose.vision.frontend import FrontEnd
+def make_frontend(session, rig, clicks, config, frames: Frames, saved=None):
+    """The image front end, started from the init clicks, or from a finished chunk.
 
+    ``saved``: ``(state, first_frame, last_frame, chunk_file)`` of the last finished chunk,
+    ``state`` the arrays :func:`frontend_state` gave: the front end goes on after
+    ``last_frame`` without reading a frame before it. A chunk saved without a state (an older
+    run) is replayed from ``first_frame`` instead (the front end does not depend on the fits,
+    so the replay is exact).
+    """
+    from jaxpose.vision.frontend import FrontEnd, FrontEndState
+
+    state, first_frame, last_frame, chunk_file = saved or ({}, 0, -1, None)
+    if state:
+        try:
+            restored = FrontEndState.from_arrays(state)
+        except KeyError as e:
+            raise JaxposeError(
+                f"the front-end state saved with the last finished chunk lacks {e}.",
+                file=chunk_file,
+                fix="Start the run afresh (--force).",
+            ) from None
+        if restored.last_frame != last_frame:
+            raise JaxposeError(
+                f"the front-end state saved with a chunk ending at frame {last_frame} is of "
+                f"frame {restored.last_frame}.",
+                file=chunk_file,
+                fix="Start the run afresh (--force).",
+            )
+        return FrontEnd.from_state(restored, session, rig, config, init_clicks=clicks)
     frontend = FrontEnd(session, rig, config, init_clicks=clicks)
     if frontend.sil_config.method == "background":
         frontend.fit_backgrounds(frames._reader)
+    for t in range(first_frame, last_frame + 1):
+        frontend.process(t, frames.read(t)[0])
     return frontend
 
 
@@ -140,25 +169,8 @@ def normalize_result(res: Any) -> dict[str, np.ndarray]:
 
 
 def frontend_state(frontend) -> dict[str, np.ndarray]:
-    """What the front end carries from frame to frame (arrays), saved with each chunk."""
-    get = getattr(frontend, "state_dict", None)
-    return {} if get is None else {k: np.asarray(v) for k, v in get().items()}
-
-
-def restore_frontend(
-    frontend, state: dict[str, np.ndarray], first_frame: int, last_frame: int, reader
-) -> None:
-    """Bring a fresh front end to where it was after ``last_frame``.
-
-    With a ``load_state_dict`` the saved state is loaded; otherwise the front end is replayed
-    over the finished frames (it does not depend on the fits, so the replay is exact).
-    """
-    load = getattr(frontend, "load_state_dict", None)
-    if load is not None and state:
-        load(state)
-        return
-    for t in range(first_frame, last_frame + 1):
-        frontend.process(t, reader.read(t)[0])
+    """What the front end carries from frame to frame (flat arrays), saved with each chunk."""
+    return frontend.state().to_arrays()
 
 
 def close_frontend(frontend) -> None:

@@ -40,6 +40,7 @@ from jaxpose.track.output import (
 )
 from jaxpose.track.reprojection import SkeletonReprojection
 from jaxpose.track.store import (
+    chunk_path,
     file_digest,
     finished_chunks,
     load_chunk,
@@ -205,10 +206,9 @@ def _track(session_dir, config, run_name, force, max_chunks, progress) -> Path:
         fitter = adapters.make_fitter(model, rig, fit_cfg)
         fits.append(_FitSlot(name, fitter, np.asarray(model.rest_joints, float), timers))
     if done < len(bounds):
-        frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader)
+        saved = _restore(run_dir, done - 1, fits, start) if done > 0 else None
+        frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
         try:
-            if done > 0:
-                _restore(run_dir, done - 1, fits, frontend, reader, start)
             reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
             show = cfg.track.progress if progress is None else progress
             todo = bounds[done:] if max_chunks is None else bounds[done : done + max_chunks]
@@ -240,13 +240,14 @@ def _toml_ready(data: Any) -> Any:
     return data
 
 
-def _restore(run_dir: Path, index: int, fits, frontend, reader, start: int) -> None:
-    """Continue from the end of chunk ``index``: each fit's last pose, the front end's state."""
+def _restore(run_dir: Path, index: int, fits, start: int):
+    """Continue from the end of chunk ``index``: sets each fit's last pose; returns the front
+    end's saved state as :func:`adapters.make_frontend` takes it."""
     arrays, meta = load_chunk(run_dir, index)
     for f in fits:
         f.prev = arrays[f"carry_{f.tag}"]
     state = {k[len("frontend_") :]: v for k, v in arrays.items() if k.startswith("frontend_")}
-    adapters.restore_frontend(frontend, state, start, int(meta["last_frame"]), reader)
+    return state, start, int(meta["last_frame"]), chunk_path(run_dir, index)
 
 
 def _loop(run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints, show) -> None:
