@@ -1,13 +1,16 @@
 """Keypoint triangulation: jaxpose's keypoint fit against aniposelib's ``triangulate_optim``.
 
-Both get the same synthetic 2D keypoints (truth joints of a synthetic walk projected through the
-true cameras, 0.5 px noise, 10% missing, 3% outliers of 20–60 px) and the true cameras.
-aniposelib runs with the anipose CLI defaults (n_deriv_smooth=3, scale_smooth=2, scale_length=2,
-reproj_error_threshold=5) and the leg links as length constraints; jaxpose fits frame after frame
-with the keypoint term (robust), link lengths and temporal smoothness. Prints errors against the
-truth (mm), wall times, and the speed ratio as the last line.
+Both get the same synthetic 2D keypoints and the true cameras: the truth joints of a synthetic
+walk projected through the true rig, with the errors of `jaxpose synth --keypoints` (its
+[keypoints] defaults: 0.5 px jitter, 10% missing, 3% confident outliers 20–60 px away, 1% of
+the left/right leg pairs swapped; see jaxpose.synth.keypoints). ``--scale 0.05`` runs the
+fly-sized rig (the same pixels, 20x the px per mm). aniposelib runs with the anipose CLI
+defaults (n_deriv_smooth=3, scale_smooth=2, scale_length=2, reproj_error_threshold=5) and the
+leg links as length constraints; jaxpose fits frame after frame with the keypoint term
+(robust), link lengths and temporal smoothness. Prints errors against the truth (mm, and in
+units of the femur length), wall times, and the speed ratio as the last line.
 
-    python experiments/bench_keypoints.py [--frames 100] [--seed 0]
+    python experiments/bench_keypoints.py [--frames 100] [--seed 0] [--scale 1.0]
 """
 
 from __future__ import annotations
@@ -27,24 +30,14 @@ from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.geometry import project_rig
 
 
-def synthetic(n_frames: int, seed: int):
-    from jaxpose.synth.animal import simulate_walk
-    from jaxpose.synth.config import load_config
-    from jaxpose.synth.rig import make_rig
+def synthetic(n_frames: int, seed: int, scale: float):
+    """The truth and the 2D keypoints of a synthetic keypoints session (jaxpose.synth's noise
+    model with the generator's [keypoints] defaults), the detections below likelihood 0.5
+    dropped as the session reader drops them."""
+    from jaxpose.synth.keypoints import keypoint_scene
 
-    cfg = load_config()
-    rig = make_rig(cfg, seed)
-    truth = simulate_walk(n_frames, seed, cfg).joints  # frames, legs, J, 3
-    rng = np.random.default_rng(seed + 1)
-    uv = np.array(jax.jit(project_rig)(rig, jnp.asarray(truth)))  # cams, frames, legs, J, 2
-    uv += rng.normal(0.0, 0.5, uv.shape)
-    shape = uv.shape[:-1]
-    outlier = rng.random(shape) < 0.03
-    angle = rng.uniform(0, 2 * np.pi, shape)
-    radius = rng.uniform(20.0, 60.0, shape)
-    uv[outlier] += np.stack([np.cos(angle), np.sin(angle)], -1)[outlier] * radius[outlier, None]
-    uv[rng.random(shape) < 0.10] = np.nan
-    return rig, truth, uv
+    scene = keypoint_scene(n_frames, seed, overrides={"scale": scale})
+    return scene.rig, scene.joints, scene.detections.kept()
 
 
 _triangulate = jax.jit(triangulate_ls)
@@ -173,6 +166,17 @@ def run_anipose(rig, uv):
     return out.reshape(n_frames, n_legs, n_joints, 3), time.perf_counter() - t0
 
 
+def _noise_text() -> str:
+    from jaxpose.synth.config import load_config
+
+    k = load_config().keypoints
+    lo, hi = k.outlier_px
+    return (
+        f"{k.jitter_px:g} px noise, {k.missing:.0%} missing, {k.outliers:.0%} outliers "
+        f"{lo:g}-{hi:g} px, {k.swap:.0%} left/right swaps"
+    )
+
+
 def errors(est, truth):
     e = np.linalg.norm(est - truth, axis=-1).ravel()
     e = e[np.isfinite(e)]
@@ -184,8 +188,10 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--solver", default="gauss_newton")
+    parser.add_argument("--scale", type=float, default=1.0, help="0.05: a fly-sized rig")
     args = parser.parse_args()
-    rig, truth, uv = synthetic(args.frames, args.seed)
+    rig, truth, uv = synthetic(args.frames, args.seed, args.scale)
+    femur = float(np.median(np.linalg.norm(truth[:, :, 2] - truth[:, :, 1], axis=-1)))
     legs = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
     config = FitConfig(
         methods=("joint",),
@@ -213,23 +219,27 @@ def main() -> None:
     ours, t_ours, _ = run_jaxpose(rig, uv, legs, config)
     print(
         f"frames {args.frames}, cameras {rig.n_cams}, joints {len(legs) * truth.shape[2]}, "
-        f"2D: 0.5 px noise, 10% missing, 3% outliers 20-60 px"
+        f"scale {args.scale:g} (femur {femur:.3g} mm), 2D: {_noise_text()}"
     )
     m, med, p95 = errors(ours, truth)
+    ours_mean = m
     print(
-        f"jaxpose ({args.solver}): mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm, "
+        f"jaxpose ({args.solver}): mean {m:.4f} mm, median {med:.4f} mm, p95 {p95:.4f} mm, "
         f"{t_ours:.2f} s ({t_ours / args.frames * 1e3:.2f} ms/frame; first run {t_first:.2f} s, "
         f"compile {t_compile:.1f} s)"
     )
     dlt = robust_triangulate(rig, uv.reshape(uv.shape[0], -1, 2)).reshape(truth.shape)
     m, med, p95 = errors(dlt, truth)
-    print(f"robust DLT (init): mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm")
+    print(f"robust DLT (init): mean {m:.4f} mm, median {med:.4f} mm, p95 {p95:.4f} mm")
     _, t_theirs_first = run_anipose(rig, uv)
     theirs, t_theirs = run_anipose(rig, uv)
     m, med, p95 = errors(theirs, truth)
     print(
-        f"aniposelib triangulate_optim: mean {m:.3f} mm, median {med:.3f} mm, p95 {p95:.3f} mm, "
+        f"aniposelib triangulate_optim: mean {m:.4f} mm, median {med:.4f} mm, p95 {p95:.4f} mm, "
         f"{t_theirs:.2f} s (first run {t_theirs_first:.2f} s)"
+    )
+    print(
+        f"mean error in femur lengths: jaxpose {ours_mean / femur:.4f}, aniposelib {m / femur:.4f}"
     )
     print(f"speed ratio (aniposelib / jaxpose): {t_theirs / t_ours:.1f}x")
 

@@ -600,3 +600,18 @@ def test_force_deletes_only_what_synth_wrote(tmp_path):
     assert sorted(p.name for p in (out / "calibration" / "cam0").iterdir()) == ["notes.txt"]
     assert (out / "calibration.toml").is_file()
     assert {n: (out / n).read_bytes() for n in theirs} == theirs
+
+
+def test_keypoint_scene_is_what_the_session_holds(keypoint_sessions):
+    """The benchmarks' in-memory detections are those a keypoints session writes."""
+    from jaxpose.synth.keypoints import keypoint_scene
+
+    out = keypoint_sessions[0.05]
+    scene = keypoint_scene(6, 4, overrides={**KEYPOINTS_ONLY, "scale": 0.05})
+    det = np.load(out / "truth" / "keypoints.npz")
+    truth = np.load(out / "truth" / "joints.npz")
+    np.testing.assert_array_equal(scene.detections.points, det["points"])
+    np.testing.assert_array_equal(scene.detections.kind, det["kind"])
+    np.testing.assert_array_equal(scene.joints, truth["joints"])
+    rig, _ = read_rig(out / "calibration.toml")
+    np.testing.assert_allclose(np.asarray(scene.rig.tvec), np.asarray(rig.tvec), rtol=1e-12)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpose.io.atomic import write_text
-from jaxpose.synth.config import KeypointNoise
+from jaxpose.synth.config import LEGS, KeypointNoise, SynthConfig, camera_names
 
 # what happened to each detection (truth/keypoints.npz ``kind``)
 GOOD, MISSING, OUTLIER, OUTSIDE = 0, 1, 2, 3
@@ -157,9 +157,64 @@ __all__ = [
     "MISSING",
     "OUTLIER",
     "OUTSIDE",
+    "KeypointScene",
     "detect",
     "dlc_csv_text",
+    "keypoint_scene",
     "mirror_partners",
+    "network_detections",
     "part_names",
     "write_keypoint_files",
 ]
+
+
+def network_detections(
+    cfg: SynthConfig, joints_2d: np.ndarray, image_sizes: np.ndarray, hidden: np.ndarray, seed: int
+) -> Detections:
+    """A session's detections: ``detect`` with its ``[keypoints]`` noise and random stream,
+    left/right mirror legs swapped, nothing seen of hidden legs (``(frames, legs)``) or in the
+    views and frames of ``noise.bad_frames``."""
+    n_cams = joints_2d.shape[0]
+    unseen = np.broadcast_to(np.asarray(hidden, bool)[None], (n_cams, *hidden.shape)).copy()
+    names = camera_names(cfg)
+    for b in cfg.noise.bad_frames:
+        unseen[names.index(b.camera), b.start : b.stop] = True
+    rng = np.random.default_rng([seed, 606])
+    return detect(joints_2d, image_sizes, cfg.keypoints, rng, mirror_partners(LEGS), unseen)
+
+
+@dataclass(frozen=True)
+class KeypointScene:
+    """A walk's truth and its detections, as a keypoints session holds them (nothing written).
+
+    Attributes:
+        rig: the true rig (a Camera Module, scaled).
+        joints: ``(frames, legs, J, 3)`` mm (scaled).
+        joints_2d: ``(cams, frames, legs, J, 2)`` true projections.
+        detections: what ``keypoints/<camera>.csv`` would hold.
+    """
+
+    rig: object
+    joints: np.ndarray
+    joints_2d: np.ndarray
+    detections: Detections
+
+
+def keypoint_scene(frames: int, seed: int = 0, config=None, overrides=None) -> KeypointScene:
+    """The truth and detections that ``write_synthetic_session`` with keypoints would write
+    for the same arguments (same rig, walk and noise), in memory (for benchmarks)."""
+    from jaxpose.synth.animal import hidden_legs, simulate_walk
+    from jaxpose.synth.config import load_config
+    from jaxpose.synth.rays import cameras_from_arrays
+    from jaxpose.synth.rig import make_rig, rig_arrays, scale_rig
+
+    cfg = load_config(config, overrides)
+    rig = make_rig(cfg, seed)
+    cameras = cameras_from_arrays(rig_arrays(rig), rig.sizes)
+    joints = simulate_walk(frames, seed, cfg).joints
+    uv = np.stack(
+        [c.project(joints.reshape(-1, 3)).reshape(joints.shape[:-1] + (2,)) for c in cameras]
+    )
+    sizes = np.array([c.size for c in cameras])
+    det = network_detections(cfg, uv, sizes, hidden_legs(cfg, frames), seed)
+    return KeypointScene(scale_rig(rig, cfg.scale), joints * cfg.scale, uv, det)

@@ -76,7 +76,7 @@ from jaxpose.synth.boards import (
     plan_board_poses,
 )
 from jaxpose.synth.config import LEGS, SynthConfig, camera_names, load_config
-from jaxpose.synth.keypoints import detect, mirror_partners, part_names, write_keypoint_files
+from jaxpose.synth.keypoints import network_detections, part_names, write_keypoint_files
 from jaxpose.synth.rays import cameras_from_arrays
 from jaxpose.synth.render_animal import leg_radii
 from jaxpose.synth.rig import make_rig, rig_arrays, scale_rig
@@ -435,16 +435,6 @@ def _projections(scene: jobs.Scene) -> dict[str, np.ndarray]:
     return {k: np.stack(v) for k, v in out.items()}
 
 
-def _unseen(cfg: SynthConfig, scene: jobs.Scene) -> np.ndarray:
-    """``(cams, frames, legs)``: legs a view shows nothing of (hidden legs, bad frames)."""
-    n_cams, (n_frames, n_legs) = len(scene.cameras), scene.hidden.shape
-    unseen = np.broadcast_to(scene.hidden[None], (n_cams, n_frames, n_legs)).copy()
-    names = camera_names(cfg)
-    for b in cfg.noise.bad_frames:
-        unseen[names.index(b.camera), b.start : b.stop] = True
-    return unseen
-
-
 def _build(cfg: SynthConfig, seed: int, frames: int, out: Path, scratch: Path):
     rig = make_rig(cfg, seed)
     cameras = cameras_from_arrays(rig_arrays(rig), rig.sizes)
@@ -531,11 +521,8 @@ def _write_texts(tmp, cfg, rig, motion, boards, scene, vis, frames, seed) -> Non
     if cfg.output.boards:
         _write_board_truth(tmp, cfg, scene, boards)
     if cfg.output.keypoints:
-        rng = np.random.default_rng([seed, 606])
         sizes = np.array([c.size for c in scene.cameras])
-        det = detect(
-            proj["j2"], sizes, cfg.keypoints, rng, mirror_partners(LEGS), _unseen(cfg, scene)
-        )
+        det = network_detections(cfg, proj["j2"], sizes, scene.hidden, seed)
         write_keypoint_files(tmp / "keypoints", cams, det, LEGS)
         save_npz(
             tmp / "truth" / "keypoints.npz",
