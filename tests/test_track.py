@@ -24,8 +24,8 @@ N_FRAMES, N_CAMS, J = 11, 3, 5
 class _FakeFrontEnd:
     """Carries a state from frame to frame (as the real one tracks marks and tips)."""
 
-    def __init__(self):
-        self.count = 0
+    def __init__(self, count=0):
+        self.count = count
 
     def process(self, t, images):
         self.count += 1
@@ -36,11 +36,19 @@ class _FakeFrontEnd:
             flags=["odd"] if t % 2 else [],
         )
 
-    def state_dict(self):
-        return {"count": np.array(self.count)}
+    def state(self):
+        return SimpleNamespace(to_arrays=lambda: {"count": np.array(self.count)})
 
-    def load_state_dict(self, state):
-        self.count = int(state["count"])
+
+def _make_frontend(session, rig, clicks, config, frames, saved=None):
+    """As adapters.make_frontend: from the saved state, or replayed where a chunk has none."""
+    state, first, last, _ = saved or ({}, 0, -1, None)
+    if state:
+        return _FakeFrontEnd(int(state["count"]))
+    frontend = _FakeFrontEnd()
+    for t in range(first, last + 1):
+        frontend.process(t, frames.read(t)[0])
+    return frontend
 
 
 def _fake_fit(fitter, data):
@@ -59,16 +67,6 @@ def _fake_fit(fitter, data):
         "steps": steps,
         "cost": np.full(len(LEGS), obs.value),
     }
-
-
-class _StatelessFrontEnd:
-    """The same front end without state_dict(): a resume replays it over the finished frames."""
-
-    def __init__(self):
-        self._inner = _FakeFrontEnd()
-
-    def process(self, t, images):
-        return self._inner.process(t, images)
 
 
 class _Frames:
@@ -97,7 +95,7 @@ def fake_session(tmp_path, monkeypatch):
     model = SimpleNamespace(rest_joints=rest, n_legs=len(LEGS), n_joints=J)
     monkeypatch.setattr(adapters, "load_model", lambda s, r: (model, SimpleNamespace(frame=0)))
     monkeypatch.setattr(adapters, "open_frames", lambda s: _Frames())
-    monkeypatch.setattr(adapters, "make_frontend", lambda *a: _FakeFrontEnd())
+    monkeypatch.setattr(adapters, "make_frontend", _make_frontend)
     monkeypatch.setattr(adapters, "make_fitter", lambda *a: SimpleNamespace())
     monkeypatch.setattr(adapters, "frame_data", lambda obs, prev, kp=None: (obs, prev))
     monkeypatch.setattr(adapters, "with_prev", lambda data, prev: (data[0], prev))
@@ -170,8 +168,8 @@ def test_outputs_follow_the_dataset_layout(fake_session):
 def test_interrupted_run_resumes_without_losing_or_changing_frames(
     fake_session, monkeypatch, saved_state
 ):
-    if not saved_state:
-        monkeypatch.setattr(adapters, "make_frontend", lambda *a: _StatelessFrontEnd())
+    if not saved_state:  # chunks of an older run: a resume replays the finished frames
+        monkeypatch.setattr(adapters, "frontend_state", lambda frontend: {})
     full = _poses(track_session(fake_session, _cfg(fake_session), run_name="full"))
     run = track_session(fake_session, _cfg(fake_session), run_name="cut", max_chunks=2)
     chunks = sorted((run / "chunks").glob("chunk_*.npz"))
