@@ -370,8 +370,17 @@ def track(
     force: bool = typer.Option(
         False, "--force", help="Start afresh even if RUN holds a run made with other settings."
     ),
+    allow_degraded: bool = typer.Option(
+        False,
+        "--allow-degraded",
+        help="Write the poses even when the run could not do its job (most legs failed or "
+        "every frame flagged); without it such a run exits 2 naming the causes.",
+    ),
 ) -> None:
     """Track every joint through the recording (resumes an interrupted run).
+
+    From the videos (the image front end), from 2D keypoints (keypoints/, DeepLabCut or
+    SLEAP; no videos needed, no init.toml needed), or from both.
 
     Example: jaxpose track demo --run first
     """
@@ -383,11 +392,30 @@ def track(
         check_run_name(run)
         if config is not None:
             config = resolve_config(config, session)
-        _refuse_unusable(
-            session, areas=_TRACK_AREAS, need=("videos", "init.toml", "calibration.toml")
+        _refuse_unusable(session, areas=_TRACK_AREAS, need=_track_needs(session))
+        run_dir = track_session(
+            session,
+            config=config,
+            run_name=run,
+            force=force,
+            allow_degraded=True if allow_degraded else None,
         )
-        run_dir = track_session(session, config=config, run_name=run, force=force)
         _track_summary(Path(run_dir))
+
+
+def _track_needs(session: Path) -> tuple[str, ...]:
+    """The files whose absence stops `track`: a keypoints session needs neither videos nor
+    init.toml (the animal is measured on the detections)."""
+    from jaxpose.io.check import observation_sources
+    from jaxpose.io.session import load_session
+
+    try:
+        sources = observation_sources(load_session(session))
+    except JaxposeError:
+        sources = []  # session.toml's own error is listed by the check
+    if "keypoints" in sources:
+        return ("calibration.toml",)
+    return ("videos", "init.toml", "calibration.toml")
 
 
 def _track_summary(run_dir: Path) -> None:
@@ -405,6 +433,7 @@ def _track_summary(run_dir: Path) -> None:
         if isinstance(c, dict) and c.get("total"):
             rows.append([f"solved legs ({name})", f"{c.get('solved')}/{c.get('total')}"])
             rows.append([f"mean solver steps ({name})", c.get("mean_steps")])
+            rows.append([f"leg-frames at the step budget ({name})", c.get("at_step_budget")])
     if report.get("resumed"):
         rows.append(["resumed after chunks", report.get("chunks_finished_before_this_call")])
     rows.append(["flagged frames", len(report.get("flagged_frames") or [])])
@@ -486,6 +515,35 @@ def _plot_summary(session: Path, run: str, paths: list[Path]) -> None:
     _console().print(
         f"wrote {len(paths)} file(s) in " + ", ".join(_escape(str(f)) for f in folders)
     )
+
+
+@app.command()
+def export(
+    session: Path = typer.Argument(..., help="Session folder."),
+    run: str = typer.Option("default", help="Run name."),
+    to: list[str] = typer.Option(
+        ...,
+        "--to",
+        help="Format: nwb, c3d, netcdf (movement) or angles (CSV); repeat or comma-separate.",
+    ),
+    out: Path | None = typer.Option(
+        None, help="Folder for the files (default SESSION/runs/RUN/export)."
+    ),
+    method: str = typer.Option("joints", help="Which poses.npz array (joints = the run's result)."),
+) -> None:
+    """Export a run's poses to NWB, C3D, a movement netCDF and a joint-angle CSV.
+
+    Example: jaxpose export demo --run first --to nwb --to c3d,netcdf,angles
+    """
+    from jaxpose.export import export_run
+
+    with _guard("export"):
+        paths = export_run(session, run, to, out_dir=out, method=method)
+        _table(
+            f"exported run {run}",
+            ["file", "bytes"],
+            [[_escape(str(p)), p.stat().st_size] for p in paths],
+        )
 
 
 @app.command()

@@ -268,6 +268,25 @@ def gait_json(summary: dict) -> dict:
     }
 
 
+# a spider's leg root to tip (the synthetic animal's links; patella and metatarsus-tarsus are
+# folded into the tibia and metatarsus)
+SEGMENTS = ("coxa", "femur", "tibia", "metatarsus")
+
+
+def segment_names(n_joints: int) -> tuple[str, ...]:
+    """Names of the ``n_joints - 1`` segments of a leg, root to tip."""
+    n = n_joints - 1
+    if n <= len(SEGMENTS):
+        return SEGMENTS[:n]
+    return tuple(f"segment{k + 1}" for k in range(n))
+
+
+def angle_names(n_joints: int) -> tuple[str, ...]:
+    """Names of the middle joints' angles by the segments they join: ``"coxa-femur"``, ..."""
+    seg = segment_names(n_joints)
+    return tuple(f"{a}-{b}" for a, b in zip(seg[:-1], seg[1:], strict=True))
+
+
 def joint_angles(joints: np.ndarray) -> np.ndarray:
     """Interior angle (deg) at each middle joint: ``(frames, legs, J, 3) -> (frames, legs, J-2)``.
 

@@ -1,0 +1,38 @@
+"""Joint angles as CSV for R and spreadsheets: one row per frame and leg, degrees.
+
+Columns ``frame, time_s, leg`` then one per middle joint, named by the two segments it joins
+(``coxa_femur_deg``, ``femur_tibia_deg``, ``tibia_metatarsus_deg`` for 5-joint legs): the
+interior angle, 180 = straight. ``NA`` where a joint is unknown (R's and pandas' missing value).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from jaxpose.export.common import ExportData
+from jaxpose.io.atomic import write_text
+from jaxpose.report.gait import angle_names, joint_angles
+
+
+def columns(n_joints: int) -> list[str]:
+    """The CSV's header for legs of ``n_joints`` joints."""
+    return ["frame", "time_s", "leg"] + [
+        f"{a}_{b}_deg" for a, b in (name.split("-") for name in angle_names(n_joints))
+    ]
+
+
+def write(data: ExportData, path: str | Path) -> Path:
+    """Write the joint angles of ``data`` as CSV at ``path``."""
+    angles = joint_angles(data.joints)  # (frames, legs, J-2)
+    buffer = io.StringIO()
+    out = csv.writer(buffer, lineterminator="\n")
+    out.writerow(columns(data.n_joints))
+    for t in range(len(angles)):
+        for i, leg in enumerate(data.legs):
+            values = ["NA" if not np.isfinite(a) else repr(float(a)) for a in angles[t, i]]
+            out.writerow([t, repr(t / data.fps), leg, *values])
+    return write_text(path, buffer.getvalue())

@@ -1,0 +1,186 @@
+"""What every export needs from a run, read once: joints, names, skeleton, rig, frame rate."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from jaxpose.errors import JaxposeError
+from jaxpose.io.session import load_session
+
+# format -> (module, file name, the packages it needs)
+FORMATS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "nwb": ("jaxpose.export.nwb", "poses.nwb", ("pynwb", "ndx_pose")),
+    "c3d": ("jaxpose.export.c3d", "poses.c3d", ("ezc3d",)),
+    "netcdf": ("jaxpose.export.netcdf", "poses.nc", ("xarray", "h5netcdf")),
+    "angles": ("jaxpose.export.angles", "joint_angles.csv", ()),
+}
+
+
+@dataclass(frozen=True)
+class ExportData:
+    """A run's poses as the exports see them.
+
+    Attributes:
+        joints: ``(frames, legs, J, 3)`` mm in the world frame of the session's
+            calibration.toml; NaN = not estimated.
+        legs: leg names; ``keypoints`` are ``<leg>_<j>`` (0 = root).
+        fps: the capture rate (Hz).
+        edges: index pairs into the flat keypoint list (root to tip along each leg).
+        rig: ``{camera: {"K", "R", "t", "dist", "size"}}`` (world to camera) or None.
+        session_name, run_name, method: where the poses came from (``method`` = the
+            poses.npz key).
+    """
+
+    joints: np.ndarray
+    legs: tuple[str, ...]
+    fps: float
+    rig: dict[str, dict[str, np.ndarray]] | None
+    session_name: str
+    run_name: str
+    method: str
+    source: Path
+
+    @property
+    def n_joints(self) -> int:
+        return self.joints.shape[2]
+
+    @property
+    def keypoints(self) -> list[str]:
+        return [f"{leg}_{j}" for leg in self.legs for j in range(self.n_joints)]
+
+    @property
+    def edges(self) -> np.ndarray:
+        n = self.n_joints
+        pairs = [(i * n + j, i * n + j + 1) for i in range(len(self.legs)) for j in range(n - 1)]
+        return np.array(pairs, dtype=np.uint8 if len(self.keypoints) < 256 else np.uint16)
+
+    def flat(self) -> np.ndarray:
+        """Joints as ``(frames, keypoints, 3)``, keypoints in :attr:`keypoints` order."""
+        return self.joints.reshape(len(self.joints), -1, 3)
+
+
+def load_export_data(session_dir: str | Path, run_name: str, method: str = "joints") -> ExportData:
+    """Read a run's poses and the session's metadata for the exports."""
+    from jaxpose.report.plots import load_run
+
+    session = load_session(session_dir)
+    poses = load_run(session, run_name)
+    source = session.run_dir(run_name) / "poses.npz"
+    if method not in poses or not method.startswith("joints"):
+        have = ", ".join(k for k in poses if k.startswith("joints"))
+        raise JaxposeError(
+            f"holds no array '{method}' (it has {have}).",
+            file=source,
+            key="--method",
+            fix="Pick one of those.",
+        )
+    joints = np.asarray(poses[method], np.float64)
+    legs = session.animal.legs
+    if joints.ndim != 4 or joints.shape[1] != len(legs) or joints.shape[3] != 3:
+        raise JaxposeError(
+            f"'{method}' has shape {joints.shape}, expected (frames, {len(legs)}, joints, 3).",
+            file=source,
+            key=method,
+            fix="Re-run `jaxpose track` with --force (the run does not match session.toml).",
+        )
+    return ExportData(
+        joints=joints,
+        legs=tuple(legs),
+        fps=float(session.recording.fps),
+        rig=_rig(session.calibration_toml),
+        session_name=session.root.name,
+        run_name=run_name,
+        method=method,
+        source=source,
+    )
+
+
+def _rig(path: Path) -> dict[str, dict[str, np.ndarray]] | None:
+    if not path.is_file():
+        return None
+    import cv2
+
+    from jaxpose.io.rigfile import read_rig
+
+    rig, _ = read_rig(path)
+    out = {}
+    for i, name in enumerate(rig.names):
+        cam = rig[i]
+        fx, fy = np.asarray(cam.focal, float)
+        cx, cy = np.asarray(cam.center, float)
+        out[name] = {
+            "K": np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]),
+            "R": cv2.Rodrigues(np.asarray(cam.rvec, float))[0],
+            "t": np.asarray(cam.tvec, float),
+            "dist": np.asarray(cam.dist, float),
+            "size": np.asarray(rig.sizes[i] if rig.sizes else (0, 0), np.int64),
+        }
+    return out
+
+
+def parse_formats(values: Iterable[str]) -> list[str]:
+    """``["nwb,c3d", "angles"]`` -> ``["nwb", "c3d", "angles"]`` (a JaxposeError if unknown)."""
+    out: list[str] = []
+    for value in values:
+        for name in value.split(","):
+            name = name.strip().lower()
+            if not name:
+                continue
+            if name not in FORMATS:
+                raise JaxposeError(
+                    f"unknown export format '{name}'.",
+                    key="--to",
+                    fix=f"Use one or more of: {', '.join(FORMATS)}.",
+                )
+            if name not in out:
+                out.append(name)
+    if not out:
+        raise JaxposeError(
+            "no export format given.",
+            key="--to",
+            fix=f"Add --to with one of: {', '.join(FORMATS)}.",
+        )
+    return out
+
+
+def export_run(
+    session_dir: str | Path,
+    run_name: str,
+    formats: Iterable[str],
+    *,
+    out_dir: str | Path | None = None,
+    method: str = "joints",
+) -> list[Path]:
+    """Write a run's poses in each format into ``out_dir`` (default ``runs/RUN/export/``).
+
+    Returns:
+        The files written, in the order of ``formats``.
+    """
+    names = parse_formats(formats)
+    for name in names:
+        _require(name)
+    data = load_export_data(session_dir, run_name, method)
+    out = Path(out_dir) if out_dir is not None else data.source.parent / "export"
+    written = []
+    for name in names:
+        module, filename, _ = FORMATS[name]
+        write = importlib.import_module(module).write
+        written.append(write(data, out / filename))
+    return written
+
+
+def _require(name: str) -> None:
+    for package in FORMATS[name][2]:
+        try:
+            importlib.import_module(package)
+        except ImportError as e:
+            raise JaxposeError(
+                f"the {name} export needs the Python package '{package}', not installed.",
+                key="--to",
+                fix="Install the export extra: pip install 'jaxpose[export]'.",
+            ) from e

@@ -1,0 +1,59 @@
+"""netCDF that xarray opens as a ``movement`` poses dataset.
+
+Dims ``(time, space, keypoints, individuals)``; ``position`` in mm (world frame of
+calibration.toml), ``confidence`` NaN (the run has none; movement's value for "not given");
+time in seconds at the capture rate; attrs ``fps``, ``time_unit``, ``source_software``,
+``ds_type`` as movement writes them. ``xarray.open_dataset(path)`` gives the dataset.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxpose.export.common import ExportData
+from jaxpose.io.atomic import atomic_path
+
+
+def to_dataset(data: ExportData):
+    """The run's poses as a movement-style ``xarray.Dataset``."""
+    import xarray as xr
+
+    flat = data.flat()  # (frames, keypoints, 3)
+    position = flat.transpose(0, 2, 1)[..., None]  # (time, space, keypoints, individuals)
+    n = len(flat)
+    position_da = xr.DataArray(
+        position, dims=("time", "space", "keypoints", "individuals"), attrs={"units": "mm"}
+    )
+    confidence_da = xr.DataArray(
+        np.full((n, position.shape[2], 1), np.nan), dims=("time", "keypoints", "individuals")
+    )
+    return xr.Dataset(
+        data_vars={"position": position_da, "confidence": confidence_da},
+        coords={
+            "time": np.arange(n, dtype=np.float64) / data.fps,
+            "space": ["x", "y", "z"],
+            "keypoints": data.keypoints,
+            "individuals": [data.session_name],
+        },
+        attrs={
+            "source_software": "jaxpose",
+            "ds_type": "poses",
+            "fps": data.fps,
+            "time_unit": "seconds",
+            "space_unit": "mm",
+            "reference_frame": "world frame of the session's calibration.toml",
+            "run": data.run_name,
+            "method": data.method,
+        },
+    )
+
+
+def write(data: ExportData, path: str | Path) -> Path:
+    """Write ``data`` as a netCDF (HDF5, h5netcdf engine) at ``path``."""
+    path = Path(path)
+    ds = to_dataset(data)
+    with atomic_path(path) as tmp:
+        ds.to_netcdf(tmp, engine="h5netcdf")
+    return path
