@@ -92,6 +92,48 @@ def test_real_stereo_matches_opencv(stereo_result):
     assert r.rms_px < 0.5
 
 
+def test_real_board_score_no_worse_than_stereo_calibrate(stereo_result):
+    """The board as referee on real images: our rig against cv2.stereoCalibrate's (intrinsics
+    fixed, and refined) scored the same way on the same corners."""
+    import json
+
+    from jaxpose.calib.referee import board_score
+    from jaxpose.geometry.camera import make_camera
+
+    r = stereo_result
+    ours = r.board_score
+    assert ours.instants == 13 and np.isfinite(ours.rms_mm)
+    obj = r.board_points.astype(np.float32)
+    both = np.all(np.isfinite(r.corners[..., 0]), -1).all(0)
+    pts = [
+        [r.corners[c, b].astype(np.float32).reshape(-1, 1, 2) for b in np.nonzero(both)[0]]
+        for c in range(2)
+    ]
+    guess = [cv2.calibrateCamera([obj] * len(p), p, (640, 480), None, None)[1:3] for p in pts]
+    for flags in (cv2.CALIB_FIX_INTRINSIC, cv2.CALIB_USE_INTRINSIC_GUESS):
+        st = cv2.stereoCalibrate(
+            [obj] * len(pts[0]), *pts, *guess[0], *guess[1], (640, 480), flags=flags
+        )
+        k0, d0, k1, d1, rot, t = st[1:7]
+        rig = make_camera(
+            [np.zeros(3), cv2.Rodrigues(rot)[0].ravel()],
+            [np.zeros(3), t.ravel()],
+            [[k0[0, 0], k0[1, 1]], [k1[0, 0], k1[1, 1]]],
+            [[k0[0, 2], k0[1, 2]], [k1[0, 2], k1[1, 2]]],
+            [d0.ravel()[:5], d1.ravel()[:5]],
+            names=("left", "right"),
+        )
+        theirs = board_score(rig, r.corners, r.board_points, 25.0)
+        # the same model and criterion: at best the same optimum (to 1e-4 of the score)
+        assert ours.rms_mm <= theirs.rms_mm * (1 + 1e-4), (ours.rms_mm, theirs.rms_mm, flags)
+        assert ours.median_mm <= theirs.median_mm * (1 + 1e-3)
+    assert abs(ours.square_bias_mm) < 0.05  # 25 mm squares measured within 0.2%
+    report = json.loads((r.report_json).read_text())
+    assert report["board_rms_mm"] == pytest.approx(ours.rms_mm)
+    assert len(report["board_per_instant"]) == 13
+    assert report["board_worst_instants"][0].startswith(ours.per_instant[0].instant)
+
+
 def test_real_detection_agrees_with_sector_detector(stereo_result):
     """Our corners vs findChessboardCornersSB on the same real images (same orientation)."""
     det = stereo_result.detections

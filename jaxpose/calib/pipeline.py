@@ -25,6 +25,7 @@ from jaxpose.calib.detect import Detections, detect_session
 from jaxpose.calib.extrinsics import connection_table, init_extrinsics
 from jaxpose.calib.intrinsics import Intrinsics, calibrate_intrinsics, free_distortion_mask
 from jaxpose.calib.observations import pack_views, with_mask
+from jaxpose.calib.referee import BoardScore, board_score
 from jaxpose.calib.symmetry import board_symmetries
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.camera import Camera, make_camera
@@ -64,6 +65,9 @@ class CalibrationResult:
         metadata: the [metadata] table written.
         report_png: the report figure (None when not drawn).
         detections: the raw detections.
+        board_score: the board as referee: every instant triangulated with the rig and the
+            board fitted rigidly (:mod:`.referee`).
+        report_json: ``calibration_report.json`` (None when not written).
     """
 
     rig: Camera
@@ -81,6 +85,8 @@ class CalibrationResult:
     metadata: dict = field(default_factory=dict)
     report_png: Path | None = None
     detections: Detections | None = None
+    board_score: BoardScore | None = None
+    report_json: Path | None = None
 
 
 def reference_index(session: Session, config: CalibrationConfig) -> int:
@@ -296,11 +302,12 @@ def calibrate_session(session_dir, config=None) -> CalibrationResult:
     session = load_session(session_dir)
     cfg = load_calibration_config(config)
     result = calibrate(session, cfg)
-    from jaxpose.calib.report import draw_report
+    from jaxpose.calib.report import draw_report, write_report_json
 
     png = None
     if cfg.report_png:
         png = draw_report(session.root / "calibration_report.png", result)
+    report = write_report_json(session.root / "calibration_report.json", result)
     path = write_rig(session.calibration_toml, result.rig, result.metadata)
     if cfg.progress:
         from rich.console import Console
@@ -308,9 +315,12 @@ def calibrate_session(session_dir, config=None) -> CalibrationResult:
         views = ", ".join(f"{k} {v}" for k, v in result.views_per_camera.items())
         Console(stderr=True).print(
             f"wrote {path}: RMS {result.rms_px:.3f} px over {result.boards_used} boards "
-            f"(views: {views}; {len(result.rejected)} rejected)"
+            f"(views: {views}; {len(result.rejected)} rejected); board as referee: "
+            f"{result.board_score.rms_mm:.3f} mm RMS, {result.board_score.median_mm:.3f} median"
         )
-    return CalibrationResult(**{**result.__dict__, "path": path, "report_png": png})
+    return CalibrationResult(
+        **{**result.__dict__, "path": path, "report_png": png, "report_json": report}
+    )
 
 
 def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
@@ -419,6 +429,7 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
     obs = np.asarray(data.corners)
     used_corners[vcam, vinst] = np.where(mask[..., None], obs, np.nan)
     boards_used = np.unique(vb[used_view])
+    score = board_score(rig, used_corners, det.board_points, session.board.square_mm, det.instants)
     board_poses = np.full((n_inst, 6), np.nan)
     board_poses[used_inst[boards_used]] = np.asarray(params.boards)[boards_used]
     metadata = {
@@ -429,6 +440,7 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         "board": board_metadata(session.board),
         "rms_px": rms,
         "rms_per_camera_px": cam_rms,
+        **score.summary(),
         "views_per_camera": views_per_cam,
         "intrinsics_rms_px": {cam: it.rms for cam, it in zip(names, intr, strict=False)},
         "board_instants": n_inst,
@@ -454,4 +466,5 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         solve=figures,
         metadata=metadata,
         detections=det,
+        board_score=score,
     )
