@@ -105,3 +105,84 @@ def test_keypoints_that_match_check_clean(valid):
 
     _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES)(valid)
     assert check_session(valid) == []
+
+
+# -- the clicks of init.toml against each other ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def clicked(request, tmp_path_factory):
+    """The default synthetic session's clicks, its true rig and a session folder using both."""
+    pytest.importorskip("jaxpose.synth.writer", reason="the synthetic generator is not there yet")
+    from jaxpose.annotate.geometry import RigGeometry
+    from jaxpose.io.init_file import read_init
+    from jaxpose.io.rigfile import read_rig
+    from jaxpose.io.session import load_session
+
+    session = tmp_path_factory.mktemp("clicks") / "session"
+    shutil.copytree(request.getfixturevalue("synth_session"), session, copy_function=os.link)
+    shutil.copy(session / "truth" / "calibration.toml", session / "calibration.toml")
+    spec = load_session(session)
+    rig, _ = read_rig(session / "calibration.toml")
+    return session, spec, read_init(session / "init.toml", spec), RigGeometry(rig)
+
+
+def _findings(clicked, joints_2d):
+    from jaxpose.io.click_consistency import click_findings
+
+    _, spec, _, geometry = clicked
+    return click_findings(geometry, joints_2d, spec.cameras, tuple(spec.animal.legs))
+
+
+def test_every_pair_of_legs_swapped_in_one_view_is_named(clicked):
+    """cam3 (a lateral view), each of the 28 pairs of legs exchanged: that pair, nothing else."""
+    from itertools import combinations
+
+    _, spec, clicks, _ = clicked
+    legs, cam = tuple(spec.animal.legs), spec.cameras.index("cam3")
+    assert _findings(clicked, clicks.joints_2d) == []
+    for a, b in combinations(range(len(legs)), 2):
+        joints = clicks.joints_2d.copy()
+        joints[cam, [a, b]] = joints[cam, [b, a]]
+        found = [(f.kind, f.camera, f.leg, f.other) for f in _findings(clicked, joints)]
+        assert found == [("swapped", "cam3", legs[a], legs[b])], (legs[a], legs[b], found)
+
+
+def test_swapped_clicks_fail_the_check_naming_camera_and_legs(clicked, tmp_path):
+    import tomli_w
+
+    from jaxpose.config import read_toml
+
+    source, *_ = clicked
+    session = tmp_path / "s"
+    shutil.copytree(source, session, copy_function=os.link)
+    init = read_toml(session / "init.toml")
+    init["cam2"]["L1"], init["cam2"]["R1"] = init["cam2"]["R1"], init["cam2"]["L1"]
+    (session / "init.toml").unlink()
+    (session / "init.toml").write_text(tomli_w.dumps(init))
+    (p,) = errors(check_session(session))
+    assert p.file == session / "init.toml" and p.key == "cam2.L1"
+    assert "cam2: L1 and R1 look swapped" in str(p) and "Exchange" in str(p)
+
+
+def test_a_wrong_leg_and_a_wrong_joint_are_named(clicked):
+    _, spec, clicks, _ = clicked
+    legs = tuple(spec.animal.legs)
+    joints = clicks.joints_2d.copy()
+    cam, leg = spec.cameras.index("cam4"), legs.index("L3")
+    joints[cam, leg] += [45.0, -30.0]  # the whole leg clicked off (no other leg is there)
+    found = [(f.kind, f.camera, f.leg) for f in _findings(clicked, joints)]
+    assert found == [("leg", "cam4", "L3")]
+    joints = clicks.joints_2d.copy()
+    joints[spec.cameras.index("cam5"), legs.index("R2"), 3] += [0.0, 25.0]
+    found = [(f.kind, f.camera, f.leg, f.joint) for f in _findings(clicked, joints)]
+    assert found == [("joint", "cam5", "R2", 3)]
+
+
+@pytest.mark.parametrize("sigma", [2.0, 4.0])
+def test_honest_click_noise_is_not_flagged(clicked, sigma):
+    """More noise on every click (guesses' worth, not one mistake): nothing is reported."""
+    _, _, clicks, _ = clicked
+    for seed in range(3):
+        noise = np.random.default_rng(seed).normal(0, sigma, clicks.joints_2d.shape)
+        assert _findings(clicked, clicks.joints_2d + noise) == [], (sigma, seed)

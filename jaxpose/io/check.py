@@ -559,6 +559,7 @@ def _check_init(session: Session, report: _Report, rig) -> None:
             )
     if rig is not None:
         _check_click_geometry(session, clicks, rig, report)
+        _check_click_consistency(session, clicks, rig, report)
 
 
 # a clicked joint this many times less certain along its rays than across them (two views
@@ -597,6 +598,48 @@ def _check_click_geometry(session: Session, clicks, rig, report: _Report) -> Non
             "hidden still narrows its depth).",
             "advice",
         )
+
+
+def _check_click_consistency(session: Session, clicks, rig, report: _Report) -> None:
+    """Every clicked joint against where the other views put it: swapped legs, a wrong leg
+    (errors: the run would start from them), a joint far off (advice)."""
+    from jaxpose.annotate.geometry import RigGeometry
+    from jaxpose.io.click_consistency import click_findings
+
+    if tuple(rig.names) != tuple(session.cameras):
+        return  # the clicks follow session.toml's camera order
+    legs = tuple(session.animal.legs)
+    path = session.init_toml
+    for f in click_findings(RigGeometry(rig), clicks.joints_2d, session.cameras, legs):
+        if f.kind == "swapped":
+            report.add(
+                path,
+                f"{f.camera}.{f.leg}",
+                f"{f.camera}: {f.leg} and {f.other} look swapped: their clicks lie "
+                f"{f.offset_px:.0f} px (median) from where the other views put them, "
+                f"{f.swapped_px:.1f} px once exchanged.",
+                f"Exchange the {f.leg} and {f.other} entries under [{f.camera}] in init.toml, "
+                f"or re-click them in {f.camera} (`jaxpose annotate`).",
+            )
+        elif f.kind == "leg":
+            report.add(
+                path,
+                f"{f.camera}.{f.leg}",
+                f"{f.camera}: leg {f.leg} looks wrongly clicked: its clicks lie "
+                f"{f.offset_px:.0f} px (median) from where the other views put them (worst: "
+                f"joint {f.joint}), and no other leg's clicks fit there.",
+                f"Re-click leg {f.leg} in {f.camera} (`jaxpose annotate`); is it another leg?",
+            )
+        else:
+            report.add(
+                path,
+                f"{f.camera}.{f.leg}",
+                f"{f.camera}: leg {f.leg} joint {f.joint} is clicked {f.offset_px:.0f} px from "
+                "where the other views put it.",
+                f"Check that click in {f.camera} (`jaxpose annotate`); a guess where the joint "
+                "is hidden may stay.",
+                "advice",
+            )
 
 
 def _check_truth(session: Session, report: _Report) -> None:
