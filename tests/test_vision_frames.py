@@ -107,3 +107,17 @@ def test_image_numbering_is_shared_across_cameras(tmp_path):
     assert reader.frame_counts == (5, 5)
     assert reader[0][1] is None and reader[1][1] is None
     np.testing.assert_array_equal(reader[3][1], _frame(3, 1))
+
+
+def test_a_frame_of_another_size_is_left_out_not_used(tmp_path):
+    """One 32x24 frame among 64x48 ones: that view is None for that frame, with the reason."""
+    root = _session(tmp_path / "s", ["a", "b"])
+    _write_pngs(root / "videos" / "a", 0, 4)
+    _write_pngs(root / "videos" / "b", 1, 4)
+    odd = root / "videos" / "a" / "000002.png"
+    cv2.imwrite(str(odd), cv2.resize(_frame(2, 0), (W // 2, H // 2)))
+    with FrameReader(load_session(root)) as reader:
+        images = reader[2]
+        assert images[0] is None and images[1].shape == (H, W, 3)
+        assert any("000002.png" in p and "32x24" in p for p in reader.problems[2])
+        assert reader[1][0].shape == (H, W, 3) and 1 not in reader.problems

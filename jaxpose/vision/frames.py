@@ -30,6 +30,16 @@ def _frame_number(path: Path) -> int | None:
     return int(found[-1]) if found else None
 
 
+def _common_size(files: list[Path]) -> tuple[int, int] | None:
+    """The camera's image size: the most common one in the files' headers (as `check` says)."""
+    from collections import Counter
+
+    from jaxpose.io.check import image_header_size
+
+    sizes = Counter(s for s in map(image_header_size, files) if s is not None and min(s) > 0)
+    return sizes.most_common(1)[0][0] if sizes else None
+
+
 class _ImageFolder:
     """One image per frame; frame i is the file numbered i (or the i-th file if unnumbered)."""
 
@@ -48,6 +58,7 @@ class _ImageFolder:
         self.first = min(numbers) if self.numbered else 0
         self.set_first(self.first)
         self.source = folder
+        self.size = _common_size(files)
 
     def set_first(self, first: int) -> None:
         """Number of the file that is frame 0 (shared by all cameras of a session)."""
@@ -65,6 +76,10 @@ class _ImageFolder:
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             return None, f"{path.name}: unreadable image"
+        if self.size is not None and (image.shape[1], image.shape[0]) != self.size:
+            # never padded into the fit: its pixels do not map onto the calibrated camera
+            w, h = self.size
+            return None, f"{path.name}: {image.shape[1]}x{image.shape[0]} px, not {w}x{h}"
         return image, None
 
     def close(self) -> None:
