@@ -151,3 +151,26 @@ def test_against_the_synthetic_walk():
         assert found.stride_length_mm == pytest.approx(truth.stride_length_mm, rel=0.05)
         # and the stride period is the generator's (±5% seed jitter)
         assert 1 / found.step_frequency_hz == pytest.approx(cfg.gait.stride_period_s, rel=0.08)
+
+
+def test_short_walk_duty_and_stride_against_the_generator():
+    """100 frames (about 1.5 cycles, most stances cut by the record's ends), tracking-like noise:
+    the generator's stance flags and footholds are the reference."""
+    animal = pytest.importorskip("jaxpose.synth.animal")
+    from jaxpose.synth.config import LEGS, load_config
+
+    cfg = load_config()
+    motion = animal.simulate_walk(100, 1, cfg)
+    noisy = motion.joints + np.random.default_rng(2).normal(0, 0.05, motion.joints.shape)
+    summary = gait_summary(noisy, cfg.gait.fps, LEGS)
+    duty_errors = []
+    for i, leg in enumerate(LEGS):
+        truth = leg_gait(motion.contacts[:, i], motion.joints[:, i, -1], cfg.gait.fps)
+        found = summary["legs"][leg]
+        # a stride from every pair of footholds, a stance cut by the ends included
+        assert np.isfinite(truth.stride_length_mm)
+        assert found.stride_length_mm == pytest.approx(truth.stride_length_mm, rel=0.05)
+        duty_errors.append(found.duty_factor - truth.duty_factor)
+    # the edges follow the speed ramps: no stance-long bias (it was +0.02..+0.05 per leg)
+    assert abs(np.mean(duty_errors)) < 0.01, duty_errors
+    assert np.max(np.abs(duty_errors)) < 0.035, duty_errors

@@ -116,3 +116,42 @@ def test_untracked_frames_are_left_out(run_session):
     paths = plot_run(run_session, "gappy", overlays=False)
     assert {p.name for p in paths} >= {"gait.png", "gait.json", "errors.png"}
     assert not (run_session / "runs" / "gappy" / "overlays").exists()
+
+
+def test_every_figure_uses_one_palette_and_one_name_per_method(run_session):
+    from matplotlib.colors import to_hex
+
+    from jaxpose.report.plots import draw_figures
+    from jaxpose.report.style import method_colour, method_name
+
+    drawn = draw_figures(run_session, "r1")
+    seen: dict[str, set[str]] = {}
+    for name in ("errors", "errors_over_time"):
+        fig = drawn.figures[name]
+        # legends sit outside the axes, never over the data
+        assert all(ax.get_legend() is None for ax in fig.axes)
+        (legend,) = fig.legends
+        for handle, text in zip(legend.legend_handles, legend.get_texts(), strict=True):
+            colour = handle.get_facecolor() if name == "errors" else handle.get_color()
+            seen.setdefault(text.get_text(), set()).add(to_hex(colour))
+    # the run holds joints_fabrik (in both figures) and joints (its result, over time only)
+    assert seen["FABRIK step of the joint fit"] == {to_hex(method_colour("fabrik"))}
+    assert seen[method_name("joints")] == {to_hex(method_colour("joints"))}
+    assert all(len(colours) == 1 for colours in seen.values())
+    assert method_colour("fabrik") != method_colour("joint")
+
+
+def test_figures_name_joints_by_segment_and_the_truth_is_drawn(run_session):
+    from jaxpose.report.plots import draw_figures
+
+    drawn = draw_figures(run_session, "r1")
+    angles = drawn.figures["joint_angles"]
+    assert [t.get_text() for t in angles.legends[0].get_texts()] == ["coxa-femur"]
+    errors_ax = drawn.figures["errors"].axes[1]
+    assert [t.get_text() for t in errors_ax.get_xticklabels()] == ["root", "coxa-femur", "tip"]
+    assert errors_ax.get_ylabel().endswith("(mm)")
+    # truth: a wide line under each tracked coordinate, its data the true tip's
+    traj = drawn.figures["trajectories"].axes[0]
+    widths = sorted({line.get_linewidth() for line in traj.get_lines()})
+    assert len(widths) == 2 and widths[1] >= 3 * widths[0]
+    assert "world frame" in drawn.figures["trajectories"].get_suptitle()

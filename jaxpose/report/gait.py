@@ -7,6 +7,7 @@ below a threshold and speed below another. The ground plane is fitted to the tip
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,8 +144,52 @@ def detect_contacts(
         if v_thr is None:
             v_thr = max(5.0, 0.25 * float(np.percentile(v[ok], 95)))
         leg_contact = ok & (h < h_thr) & (v < v_thr)
-        contacts[:, leg] = _merge_short_runs(leg_contact, thresholds.min_frames)
+        leg_contact = _merge_short_runs(leg_contact, thresholds.min_frames)
+        contacts[:, leg] = _refine_edges(leg_contact, tips[:, leg], fps)
     return contacts
+
+
+def _refine_edges(contact: np.ndarray, tip: np.ndarray, fps: float, margin: int = 4) -> np.ndarray:
+    """Move each swing's lift-off and touchdown to where the tip's speed ramps from zero.
+
+    The smoothed thresholds find every swing but see the tip move only once it is well off the
+    ground, so stance came out long at both ends. A tip leaves and reaches its foothold from
+    rest: near the edge its speed (unsmoothed central difference) grows about linearly, so the
+    line through the first two samples above the noise (3 x the median speed of the detected
+    stance frames) is followed back to zero speed; frames from that instant on are swing (and
+    stance again from the instant the falling ramp reaches zero). Swings cut by the ends of the
+    record keep that end. An edge only moves outwards (the thresholds err on the stance side)
+    and by at most ``margin`` frames; where the noise hides the ramp it stays.
+    """
+    speed = np.linalg.norm(np.gradient(tip, axis=0), axis=-1) * fps if len(tip) > 2 else None
+    if speed is None:
+        return contact
+    still = speed[contact & np.isfinite(speed)]
+    if still.size < 3:
+        return contact
+    noise = 3.0 * float(np.median(still))
+    n = len(contact)
+    out = contact.copy()
+    for a, b, stance in _runs(contact):
+        if stance or not np.all(np.isfinite(speed[max(a - margin, 0) : min(b + margin, n)])):
+            continue
+        start, stop = a, b
+        if a > 0:
+            for k in range(max(a - margin, 1), min(a + margin, b, n - 1)):
+                if speed[k] > noise and speed[k + 1] > speed[k]:
+                    zero = k - speed[k] / (speed[k + 1] - speed[k])
+                    start = min(a, int(np.ceil(max(zero, k - 2.0))))
+                    break
+        if b < n:
+            for k in range(min(b + margin, n - 2), max(a, b - margin, 1) - 1, -1):
+                if speed[k] > noise and speed[k - 1] > speed[k]:
+                    zero = k + speed[k] / (speed[k - 1] - speed[k])
+                    stop = max(b, int(np.ceil(min(zero, k + 2.0))))
+                    break
+        if start < stop:
+            out[a:b] = True
+            out[start:stop] = False
+    return out
 
 
 def _runs(x: np.ndarray) -> list[tuple[int, int, bool]]:
@@ -192,13 +237,17 @@ def leg_gait(contact: np.ndarray, tip: np.ndarray, fps: float) -> LegGait:
     """Steps of one leg from its contacts ``(frames,)`` and tip ``(frames, 3)``.
 
     Step frequency = 1 / median time between stance onsets; stride length = median distance
-    between consecutive footholds (mean tip position of a stance phase); duty factor = stance
-    share of the complete cycles (onset to onset).
+    between consecutive footholds (median tip position of a stance phase: the tip stands still
+    on its foothold, so a phase cut by the record's ends gives its foothold too); duty factor =
+    stance share of the complete cycles (onset to onset), of the whole record without two
+    onsets.
     """
     runs = _runs(contact)
     onsets = [a for i, (a, _, v) in enumerate(runs) if v and i > 0]
     stances = [(a, b) for a, b, v in runs if v]
-    footholds = [np.nanmean(tip[a:b], axis=0) for a, b in stances]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a stance of unknown tips only
+        footholds = [np.nanmedian(tip[a:b], axis=0) for a, b in stances]
     if len(onsets) >= 2:
         periods = np.diff(onsets) / fps
         frequency = float(1.0 / np.median(periods))
@@ -206,12 +255,9 @@ def leg_gait(contact: np.ndarray, tip: np.ndarray, fps: float) -> LegGait:
         duty = float(in_cycles.mean())
     else:
         frequency, duty = float("nan"), float(contact.mean()) if len(contact) else float("nan")
-    # footholds of complete stance phases only (a phase cut by the recording's ends is partial)
-    complete = [
-        f for (a, b), f in zip(stances, footholds, strict=True) if a > 0 and b < len(contact)
-    ]
-    if len(complete) >= 2:
-        stride = float(np.nanmedian(np.linalg.norm(np.diff(np.array(complete), axis=0), axis=-1)))
+    known = [f for f in footholds if np.all(np.isfinite(f))]
+    if len(known) >= 2:
+        stride = float(np.median(np.linalg.norm(np.diff(np.array(known), axis=0), axis=-1)))
     else:
         stride = float("nan")
     return LegGait(len(onsets), frequency, stride, duty, tuple(onsets))

@@ -16,7 +16,9 @@ import shutil
 import tempfile
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,10 +27,19 @@ from jaxpose.io.atomic import write_bytes, write_text
 from jaxpose.io.session import Session, load_session
 from jaxpose.report.gait import (
     GaitThresholds,
+    angle_names,
     gait_json,
     gait_summary,
     joint_angles,
     leg_gait,
+)
+from jaxpose.report.style import (
+    AXIS_COLOURS,
+    frame_name,
+    joint_names,
+    method_colour,
+    method_name,
+    method_order,
 )
 
 
@@ -43,7 +54,7 @@ def _pyplot():
 
 def _save(fig, path: Path) -> Path:
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
+    fig.savefig(buffer, format="png", dpi=130)
     _pyplot().close(fig)
     return write_bytes(path, buffer.getvalue())
 
@@ -113,6 +124,62 @@ def _errors(report: dict, poses_true: dict, truth: dict, legs) -> dict[str, dict
     return out
 
 
+@dataclass
+class Figures:
+    """A run's figures before they are written: ``figures[name]`` is a matplotlib Figure."""
+
+    figures: dict[str, Any]
+    gait: dict
+
+
+def draw_figures(
+    session_dir: str | Path,
+    run_name: str = "default",
+    *,
+    thresholds: GaitThresholds = GaitThresholds(),
+) -> Figures:
+    """Draw a run's figures in memory (what :func:`plot_run` writes), with ``gait.json``."""
+    session = load_session(session_dir)
+    run_dir = session.run_dir(run_name)
+    poses = load_run(session, run_name)
+    report_file = run_dir / "report.json"
+    report = json.loads(report_file.read_text()) if report_file.is_file() else {}
+    legs = session.animal.legs
+    fps = session.recording.fps
+    truth = _truth(session)
+    poses_true = _to_truth_frame(session, poses) if truth is not None else poses
+    aligned = poses_true is not poses
+    joints = poses_true["joints"]
+    tracked = np.flatnonzero(np.any(np.isfinite(joints), axis=(1, 2, 3)))
+    if tracked.size == 0:
+        raise JaxposeError(
+            "the run holds no estimated joint in any frame.",
+            file=run_dir / "poses.npz",
+            fix="Look at its report.json (flagged frames) and re-run `jaxpose track`.",
+        )
+    figures: dict[str, Any] = {}
+    t = np.arange(len(joints)) / fps
+    n_joints = joints.shape[2]
+    if truth is not None and "joints" in truth:
+        errors = _errors(report, poses_true, truth, legs)
+        figures["errors"] = _plot_errors(errors, legs, n_joints)
+        figures["errors_over_time"] = _plot_error_time(poses_true, truth["joints"], t)
+    figures["trajectories"] = _plot_trajectories(joints, truth, t, legs, aligned)
+    segment = slice(tracked[0], tracked[-1] + 1)  # first to last tracked frame
+    gait = _gait(joints, tracked, fps, legs, thresholds)
+    gait_out = gait_json(gait) if gait else {"legs": {}}
+    contacts_true = None if truth is None else truth.get("contacts")
+    if gait:
+        figures["tip_heights"] = _plot_tip_heights(gait, t[segment], legs)
+        figures["gait"] = _plot_gait(gait["contacts"], contacts_true, t, tracked, legs)
+    if gait and contacts_true is not None and contacts_true.shape == (len(joints), len(legs)):
+        gait_out["truth"] = _truth_gait(contacts_true, truth["joints"], tracked, fps, legs)
+        agree = np.mean(gait["contacts"] == contacts_true[segment].astype(bool))
+        gait_out["contact_agreement"] = round(float(agree), 4)
+    figures["joint_angles"] = _plot_angles(joints, t, legs)
+    return Figures(figures, gait_out)
+
+
 def plot_run(
     session_dir: str | Path,
     run_name: str = "default",
@@ -131,65 +198,33 @@ def plot_run(
     """
     session = load_session(session_dir)
     run_dir = session.run_dir(run_name)
-    poses = load_run(session, run_name)
-    report_file = run_dir / "report.json"
-    report = json.loads(report_file.read_text()) if report_file.is_file() else {}
-    legs = session.animal.legs
-    fps = session.recording.fps
-    truth = _truth(session)
-    poses_true = _to_truth_frame(session, poses) if truth is not None else poses
-    joints = poses_true["joints"]
-    tracked = np.flatnonzero(np.any(np.isfinite(joints), axis=(1, 2, 3)))
-    if tracked.size == 0:
-        raise JaxposeError(
-            "the run holds no estimated joint in any frame.",
-            file=run_dir / "poses.npz",
-            fix="Look at its report.json (flagged frames) and re-run `jaxpose track`.",
-        )
-
+    drawn = draw_figures(session_dir, run_name, thresholds=thresholds)
     written: list[Path] = []
     with tempfile.TemporaryDirectory(prefix=".plots-", dir=run_dir) as tmp:
         plots = Path(tmp) / "plots"
         plots.mkdir()
-        t = np.arange(len(joints)) / fps
-        if truth is not None and "joints" in truth:
-            errors = _errors(report, poses_true, truth, legs)
-            _plot_errors(errors, legs, plots / "errors.png")
-            _plot_error_time(poses_true, truth["joints"], t, plots / "errors_over_time.png")
-        _plot_trajectories(joints, truth, t, legs, plots / "trajectories.png")
-        segment = slice(tracked[0], tracked[-1] + 1)  # first to last tracked frame
-        gait = _gait(joints, tracked, fps, legs, thresholds)
-        gait_out = gait_json(gait) if gait else {"legs": {}}
-        contacts_true = None if truth is None else truth.get("contacts")
-        if gait:
-            _plot_tip_heights(gait, t[segment], legs, plots / "tip_heights.png")
-            _plot_gait(gait["contacts"], contacts_true, t, tracked, legs, plots / "gait.png")
-        if gait and contacts_true is not None and contacts_true.shape == (len(joints), len(legs)):
-            gait_out["truth"] = _truth_gait(contacts_true, truth["joints"], tracked, fps, legs)
-            agree = np.mean(gait["contacts"] == contacts_true[segment].astype(bool))
-            gait_out["contact_agreement"] = round(float(agree), 4)
-        write_text(plots / "gait.json", json.dumps(gait_out, indent=1))
-        _plot_angles(joints, t, legs, plots / "joint_angles.png")
+        for name, fig in drawn.figures.items():
+            _save(fig, plots / f"{name}.png")
+        write_text(plots / "gait.json", json.dumps(drawn.gait, indent=1))
         out_overlays = Path(tmp) / "overlays"
-        if overlays:
+        if overlays and session.calibration_toml.is_file():
             from jaxpose.io.rigfile import read_rig
             from jaxpose.report.overlays import write_overlays
 
-            if session.calibration_toml.is_file():
-                rig = read_rig(session.calibration_toml)[0]
-                # overlays use the run's own frame (that of calibration.toml)
-                write_overlays(
-                    session,
-                    rig,
-                    poses["joints"],
-                    out_overlays,
-                    overlay_stills,
-                    progress=progress,
-                )
+            rig = read_rig(session.calibration_toml)[0]
+            # overlays use the run's own frame (that of calibration.toml)
+            write_overlays(
+                session,
+                rig,
+                load_run(session, run_name)["joints"],
+                out_overlays,
+                overlay_stills,
+                progress=progress,
+            )
         written += _move_into_place(plots, run_dir / "plots")
         if out_overlays.is_dir():
             written += _move_into_place(out_overlays, run_dir / "overlays")
-    _print_gait(gait_out)
+    _print_gait(drawn.gait)
     return written
 
 
@@ -243,146 +278,184 @@ def _print_gait(gait: dict) -> None:
 
 
 # -- figures -----------------------------------------------------------------------------------
+# Each returns a Figure (constrained layout); legends sit outside the axes, below them.
+
+# colours of the middle joints' angles (not methods: their own set)
+_ANGLE_COLOURS = ("#332288", "#117733", "#AA4499", "#88CCEE", "#999933")
 
 
-def _plot_errors(errors: dict, legs, path: Path) -> Path:
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    methods = list(errors)
+def _figure(*args, **kwargs):
+    return _pyplot().subplots(*args, layout="constrained", **kwargs)
+
+
+def _legend_below(fig, handles, labels, ncol: int | None = None) -> None:
+    fig.legend(
+        handles,
+        labels,
+        loc="outside lower center",
+        ncol=ncol or min(len(labels), 4),
+        fontsize=8,
+        frameon=False,
+    )
+
+
+def _plot_errors(errors: dict, legs, n_joints: int):
+    fig, axes = _figure(1, 2, figsize=(11, 4.4))
+    methods = method_order([m for m in errors if m not in ("final", "joints")] or list(errors))
     width = 0.8 / max(1, len(methods))
+    names = joint_names(n_joints)
     for k, m in enumerate(methods):
         e = errors[m]
         per_leg = [e["per_leg"][leg]["mean"] if leg in e["per_leg"] else None for leg in legs]
-        joints = sorted(e["per_joint"], key=int)
-        per_joint = [e["per_joint"][j]["mean"] for j in joints]
-        x = np.arange(len(legs)) + k * width
-        axes[0].bar(x, _nan(per_leg), width, label=m)
-        axes[1].bar(np.arange(len(joints)) + k * width, _nan(per_joint), width, label=m)
+        per_joint = [e["per_joint"].get(str(j), {}).get("mean") for j in range(n_joints)]
+        style = {"color": method_colour(m), "label": method_name(m)}
+        axes[0].bar(np.arange(len(legs)) + k * width, _nan(per_leg), width, **style)
+        axes[1].bar(np.arange(n_joints) + k * width, _nan(per_joint), width, **style)
     axes[0].set_xticks(np.arange(len(legs)) + 0.4 - width / 2, legs)
+    axes[0].set_xlabel("leg")
     axes[0].set_title("mean joint error per leg")
-    axes[1].set_xticks(
-        np.arange(len(errors[methods[0]]["per_joint"])) + 0.4 - width / 2,
-        [f"joint {j}" for j in sorted(errors[methods[0]]["per_joint"], key=int)],
-    )
-    axes[1].set_title("mean joint error per joint (0 = root)")
+    axes[1].set_xticks(np.arange(n_joints) + 0.4 - width / 2, names, fontsize=8)
+    axes[1].set_xlabel("joint (root to tip)")
+    axes[1].set_title("mean joint error per joint")
     for ax in axes:
-        ax.set_ylabel("mm")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+        ax.set_ylabel("mean error against the truth (mm)")
+    _legend_below(fig, *axes[0].get_legend_handles_labels(), ncol=len(methods))
+    return fig
 
 
 def _nan(values) -> np.ndarray:
     return np.array([np.nan if v is None else v for v in values], float)
 
 
-def _plot_error_time(poses_true, truth_joints, t, path: Path) -> Path:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(10, 3.5))
+def _plot_error_time(poses_true, truth_joints, t):
+    fig, ax = _figure(figsize=(10, 3.8))
     n = min(len(truth_joints), len(t))
-    for key in sorted(k for k in poses_true if k.startswith("joints")):
-        err = np.linalg.norm(poses_true[key][:n] - truth_joints[:n], axis=-1)
+    keys = [k for k in poses_true if k.startswith("joints_")]
+    # "joints" (the run's result) is one of the methods' arrays: drawn only if it is not
+    if "joints" in poses_true and not any(
+        np.array_equal(poses_true["joints"], poses_true[k], equal_nan=True) for k in keys
+    ):
+        keys.append("joints")
+    for key in method_order([k.removeprefix("joints_") for k in keys]):
+        joints = poses_true["joints" if key == "joints" else f"joints_{key}"]
+        err = np.linalg.norm(joints[:n] - truth_joints[:n], axis=-1)
         with np.errstate(invalid="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            ax.plot(t[:n], np.nanmean(err, axis=(1, 2)), label=key.replace("joints_", "") or key)
+            mean = np.nanmean(err, axis=(1, 2))
+        ax.plot(t[:n], mean, lw=1.2, color=method_colour(key), label=method_name(key))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("mean joint error (mm)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+    ax.set_title("mean error over all joints, frame by frame")
+    _legend_below(fig, *ax.get_legend_handles_labels())
+    return fig
 
 
-def _grid(n: int):
-    plt = _pyplot()
+def _grid(n: int, height: float = 2.6):
     cols = 4 if n > 4 else n
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False, sharex=True
-    )
+    fig, axes = _figure(rows, cols, figsize=(3.3 * cols, height * rows + 0.8), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
     return fig, axes.ravel()
 
 
-def _plot_trajectories(joints, truth, t, legs, path: Path) -> Path:
+def _plot_trajectories(joints, truth, t, legs, aligned: bool):
+    """Tip x, y, z about the tip's mean; the truth as a wide pale line under the estimate."""
     fig, axes = _grid(len(legs))
     true_joints = None if truth is None else truth.get("joints")
+    if true_joints is not None and true_joints.shape[1:] != joints.shape[1:]:
+        true_joints = None
+    n = len(t) if true_joints is None else min(len(t), len(true_joints))
+    handles: dict[str, Any] = {}
     for i, leg in enumerate(legs):
         ax = axes[i]
+        tip = joints[:n, i, -1]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            centre = np.nanmean(tip, axis=0)
         for d, name in enumerate("xyz"):
-            line = ax.plot(t, joints[:, i, -1, d], lw=1, label=f"tip {name}")[0]
-            if true_joints is not None and true_joints.shape[1:] == joints.shape[1:]:
-                n = min(len(t), len(true_joints))
-                ax.plot(t[:n], true_joints[:n, i, -1, d], lw=0.8, ls="--", color=line.get_color())
-        ax.set_title(f"{leg} tip (dashed: truth)" if true_joints is not None else f"{leg} tip")
-        ax.set_xlabel("s")
-        ax.set_ylabel("mm")
-    axes[0].legend(fontsize=7)
-    for ax in axes[len(legs) :]:
-        ax.axis("off")
-    fig.tight_layout()
-    return _save(fig, path)
+            colour = AXIS_COLOURS[d]
+            if true_joints is not None:
+                (h,) = ax.plot(
+                    t[:n], true_joints[:n, i, -1, d] - centre[d], lw=4, alpha=0.3, color=colour
+                )
+                handles.setdefault("truth (wide pale line, same colour)", h)
+            (h,) = ax.plot(t[:n], tip[:, d] - centre[d], lw=1, color=colour)
+            handles.setdefault(f"{name} tracked", h)
+        ax.set_title(f"{leg} tip")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("about its mean (mm)")
+    fig.suptitle(f"leg tip positions, {frame_name(aligned)}", fontsize=10)
+    _legend_below(fig, list(handles.values()), list(handles))
+    return fig
 
 
-def _plot_tip_heights(gait, t, legs, path: Path) -> Path:
+def _plot_tip_heights(gait, t, legs):
     fig, axes = _grid(len(legs))
     height, contacts = gait["tip_height"], gait["contacts"]
     for i, leg in enumerate(legs):
         ax = axes[i]
-        ax.plot(t, height[:, i], lw=1, color="k")
+        ax.plot(t, height[:, i], lw=1, color="k", label="tip height")
+        top = np.nanmax(height[:, i]) if np.any(np.isfinite(height[:, i])) else 1
         ax.fill_between(
             t,
             0,
-            np.nanmax(height[:, i]) if np.any(np.isfinite(height[:, i])) else 1,
+            top,
             where=contacts[:, i],
-            color="tab:green",
-            alpha=0.2,
+            color="#009E73",
+            alpha=0.25,
             step="mid",
+            label="stance (detected)",
         )
-        ax.set_title(f"{leg} tip height (green: stance)")
-        ax.set_ylabel("mm above ground")
-        ax.set_xlabel("s")
-    for ax in axes[len(legs) :]:
-        ax.axis("off")
-    fig.tight_layout()
-    return _save(fig, path)
+        ax.set_title(f"{leg} tip")
+        ax.set_ylabel("above the ground (mm)")
+        ax.set_xlabel("time (s)")
+    fig.suptitle("tip height above the ground plane fitted to the tips", fontsize=10)
+    _legend_below(fig, *axes[0].get_legend_handles_labels())
+    return fig
 
 
-def _plot_gait(contacts, contacts_true, t, tracked, legs, path: Path) -> Path:
-    plt = _pyplot()
-    fig, ax = plt.subplots(
-        figsize=(10, 0.45 * len(legs) * (2 if contacts_true is not None else 1) + 1)
-    )
+def _plot_gait(contacts, contacts_true, t, tracked, legs):
+    from matplotlib.patches import Patch
+
+    with_truth = contacts_true is not None and contacts_true.shape[1] == len(legs)
+    fig, ax = _figure(figsize=(10, 0.45 * len(legs) * (2 if with_truth else 1) + 1.6))
     tt = t[tracked[0] : tracked[-1] + 1]
     dt = tt[1] - tt[0] if len(tt) > 1 else 1.0
+    tracked_colour, truth_colour = "#000000", "#999999"
     rows = []
     for i, leg in enumerate(legs):
-        rows.append((leg, contacts[:, i], "black"))
-        if contacts_true is not None and contacts_true.shape[1] == len(legs):
+        rows.append((leg, contacts[:, i], tracked_colour))
+        if with_truth:
             truth = contacts_true[tracked[0] : tracked[-1] + 1, i].astype(bool)
-            rows.append((f"{leg} truth", truth, "tab:gray"))
+            rows.append((f"{leg} truth", truth, truth_colour))
     for k, (_label, stance, colour) in enumerate(rows):
         y = len(rows) - 1 - k
         starts = np.flatnonzero(np.diff(np.concatenate([[0], stance.astype(np.int8)])) == 1)
         stops = np.flatnonzero(np.diff(np.concatenate([stance.astype(np.int8), [0]])) == -1) + 1
-        spans = [(tt[a], (b - a) * dt) for a, b in zip(starts, stops, strict=True)]
+        spans = [(tt[a] - dt / 2, (b - a) * dt) for a, b in zip(starts, stops, strict=True)]
         ax.broken_barh(spans, (y - 0.35, 0.7), color=colour)
     ax.set_yticks(range(len(rows)), [r[0] for r in rows][::-1])
     ax.set_xlabel("time (s)")
     ax.set_title("gait diagram: bars = stance (tip on the ground), gaps = swing")
-    fig.tight_layout()
-    return _save(fig, path)
+    handles = [Patch(color=tracked_colour, label="stance, tracked")]
+    if with_truth:
+        handles.append(Patch(color=truth_colour, label="stance, truth"))
+    _legend_below(fig, handles, [h.get_label() for h in handles])
+    return fig
 
 
-def _plot_angles(joints, t, legs, path: Path) -> Path:
+def _plot_angles(joints, t, legs):
     angles = joint_angles(joints)
+    names = angle_names(joints.shape[2])
     fig, axes = _grid(len(legs))
     for i, leg in enumerate(legs):
-        for j in range(angles.shape[2]):
-            axes[i].plot(t, angles[:, i, j], lw=1, label=f"joint {j + 1}")
-        axes[i].set_title(f"{leg} joint angles")
-        axes[i].set_ylabel("deg (180 = straight)")
-        axes[i].set_xlabel("s")
-    axes[0].legend(fontsize=7)
-    for ax in axes[len(legs) :]:
-        ax.axis("off")
-    fig.tight_layout()
-    return _save(fig, path)
+        for j, name in enumerate(names):
+            colour = _ANGLE_COLOURS[j % len(_ANGLE_COLOURS)]
+            axes[i].plot(t, angles[:, i, j], lw=1, color=colour, label=name)
+        axes[i].set_title(f"{leg}")
+        axes[i].set_ylabel("angle (deg)")
+        axes[i].set_xlabel("time (s)")
+    fig.suptitle("joint angles, named by the segments they join (180 deg = straight)", fontsize=10)
+    _legend_below(fig, *axes[0].get_legend_handles_labels())
+    return fig
