@@ -128,10 +128,12 @@ def test_page_geometry_matches_the_jax_core(session):
     pixels = geometry.project(points)
     np.testing.assert_allclose(pixels, np.asarray(_jitted("project_rig")(rig, points)), atol=1e-6)
     pixels[0, :5] = np.nan  # unseen in one view
-    np.testing.assert_allclose(
-        geometry.triangulate(pixels), np.asarray(_jitted("triangulate")(rig, pixels)), atol=1e-6
-    )
     np.testing.assert_allclose(geometry.triangulate(pixels), points, atol=1e-6)
+    # clicks are 1 px off: the page and the core must still give the same points
+    clicked = pixels + np.random.default_rng(0).normal(size=pixels.shape)
+    np.testing.assert_allclose(
+        geometry.triangulate(clicked), np.asarray(_jitted("triangulate")(rig, clicked)), atol=1e-6
+    )
     # the true point's image lies on the epipolar curve of its image in another view
     curves = geometry.epipolar_curves(1, pixels[1, 7], samples=200)
     for c in range(2, s.n_cams):

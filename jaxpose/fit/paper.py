@@ -17,52 +17,8 @@ from jaxtyping import Array, Float, Int
 from jaxpose.fit.data import LegContext
 from jaxpose.fit.fabrik import JointLimit, fabrik
 from jaxpose.fit.sampling import snap_by_gradient, snap_by_nearest
-from jaxpose.geometry.camera import depth, distort, project_rig, projection_matrix
-
-
-def _two_view(proj: Float[Array, "2 3 4"], xy: Float[Array, "2 2"]) -> Float[Array, " 3"]:
-    """Linear triangulation from two views, solved as a 3x3 least-squares problem.
-
-    The rows of the DLT (``x P3 - P1``, ``y P3 - P2``) with the point's last coordinate fixed
-    to 1: a 3x3 solve instead of an SVD (much faster on CPU; the same point away from
-    infinity).
-    """
-    rows = jnp.concatenate(
-        [xy[:, 0:1] * proj[:, 2, :] - proj[:, 0, :], xy[:, 1:2] * proj[:, 2, :] - proj[:, 1, :]]
-    )
-    # rows scaled to unit norm: the DLT's usual conditioning
-    rows = rows / jnp.linalg.norm(rows[:, :3], axis=1, keepdims=True)
-    a, b = rows[:, :3], -rows[:, 3]
-    return _solve3(a.T @ a, a.T @ b)
-
-
-def _solve3(m: Float[Array, "3 3"], v: Float[Array, " 3"]) -> Float[Array, " 3"]:
-    """``m⁻¹ v`` by the adjugate (elementwise; batched LAPACK calls are slow on CPU)."""
-    c0 = jnp.cross(m[1], m[2])
-    c1 = jnp.cross(m[2], m[0])
-    c2 = jnp.cross(m[0], m[1])
-    det = jnp.dot(m[0], c0)
-    det = jnp.where(jnp.abs(det) > 1e-300, det, jnp.nan)
-    # m symmetric: the adjugate's rows are the cross products
-    return jnp.stack([c0, c1, c2]).T @ v / det
-
-
-def _undistort(camera, pixels: Float[Array, "n 2"], iterations: int = 8) -> Float[Array, "n 2"]:
-    """Pixels → undistorted pixels (Gauss–Newton on the distortion, 2x2 solves in closed form)."""
-    target = (pixels - camera.center) / camera.focal
-
-    def one(t):
-        def step(xy, _):
-            r = distort(camera, xy) - t
-            j = jax.jacfwd(lambda q: distort(camera, q))(xy)
-            det = j[0, 0] * j[1, 1] - j[0, 1] * j[1, 0]
-            inv = jnp.array([[j[1, 1], -j[0, 1]], [-j[1, 0], j[0, 0]]]) / det
-            return xy - inv @ r, None
-
-        xy, _ = jax.lax.scan(step, t, None, length=iterations)
-        return xy
-
-    return jax.vmap(one)(target) * camera.focal + camera.center
+from jaxpose.geometry.camera import depth, project_rig, projection_matrix, undistort_points
+from jaxpose.geometry.triangulate import triangulate, triangulate_point
 
 
 def pairwise_centroid(
@@ -84,7 +40,7 @@ def pairwise_centroid(
         def one_pair(a, b):
             p = jnp.stack([proj[a], proj[b]])
             q = jnp.stack([xy[a], xy[b]])
-            return _two_view(p, q), w[a] * w[b]
+            return triangulate_point(p, q, jnp.ones(2)), w[a] * w[b]
 
         pts, pw = jax.vmap(one_pair)(ia, ib)
         pw = jnp.where(jnp.all(jnp.isfinite(pts), axis=-1), pw, 0.0)
@@ -148,7 +104,7 @@ def paper_correct(
     def one_round(joints, _):
         middle = joints[1:-1]
         snapped, weight = snap_views(ctx, middle, nearest, max_snap_px)
-        undist = jax.vmap(_undistort)(ctx.rig, snapped)
+        undist = jax.vmap(undistort_points)(ctx.rig, snapped)
         new = pairwise_centroid(proj, undist, weight)
         ok = jnp.all(jnp.isfinite(new), axis=-1, keepdims=True)
         return joints.at[1:-1].set(jnp.where(ok, new, middle)), None
@@ -162,28 +118,5 @@ def paper_correct(
     return out.joints
 
 
-def triangulate_ls(
-    rig, points_2d: Float[Array, "cams n 2"], weights: Float[Array, "cams n"] | None = None
-) -> Float[Array, "n 3"]:
-    """Weighted linear triangulation of many points (3x3 normal equations, no SVD).
-
-    Like :func:`jaxpose.geometry.triangulate` for points away from infinity, several times
-    faster on CPU. NaN observations (or weight 0) drop a view; NaN with fewer than two views.
-    """
-    finite = jnp.all(jnp.isfinite(points_2d), axis=-1)
-    w = jnp.ones(points_2d.shape[:-1]) if weights is None else weights
-    w = jnp.where(finite, w, 0.0)
-    undist = jax.vmap(_undistort)(rig, jnp.where(finite[..., None], points_2d, 0.0))
-    proj = jax.vmap(projection_matrix)(rig)
-
-    def one(xy, wv):
-        rows_x = xy[:, 0:1] * proj[:, 2, :] - proj[:, 0, :]
-        rows_y = xy[:, 1:2] * proj[:, 2, :] - proj[:, 1, :]
-        rows = jnp.concatenate([rows_x, rows_y])
-        rows = rows / jnp.linalg.norm(rows[:, :3], axis=1, keepdims=True)
-        ww = jnp.concatenate([wv, wv])[:, None]
-        a, b = rows[:, :3] * ww, -rows[:, 3] * ww[:, 0]
-        p = _solve3(a.T @ a, a.T @ b)
-        return jnp.where(jnp.sum(wv > 0) >= 2, p, jnp.nan)
-
-    return jax.vmap(one, in_axes=(1, 1))(undist, w)
+# the keypoint benchmark's old name for the core's triangulation (experiments/bench_keypoints.py)
+triangulate_ls = triangulate

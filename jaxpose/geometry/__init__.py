@@ -5,6 +5,7 @@ from jaxpose.geometry.camera import (
     camera_center,
     depth,
     distort,
+    distortion_jacobian,
     intrinsic_matrix,
     make_camera,
     project,
@@ -18,18 +19,23 @@ from jaxpose.geometry.camera import (
 )
 from jaxpose.geometry.rotation import compose, invert, rodrigues, rotation_to_rvec
 from jaxpose.geometry.triangulate import (
+    RobustTriangulation,
     reprojection_errors,
     triangulate,
-    triangulate_dlt,
+    triangulate_point,
+    triangulate_robust,
     triangulation_spread,
+    view_subsets,
 )
 
 __all__ = [
     "Camera",
+    "RobustTriangulation",
     "camera_center",
     "compose",
     "depth",
     "distort",
+    "distortion_jacobian",
     "intrinsic_matrix",
     "invert",
     "make_camera",
@@ -42,9 +48,11 @@ __all__ = [
     "rotation_to_rvec",
     "stack_cameras",
     "triangulate",
-    "triangulate_dlt",
+    "triangulate_point",
+    "triangulate_robust",
     "triangulation_spread",
     "undistort_normalized",
     "undistort_points",
+    "view_subsets",
     "world_to_camera",
 ]

@@ -1,5 +1,8 @@
 """Per-pixel viewing rays of a distorted camera (numpy/OpenCV; computed once per camera).
 
+The projection and the undistortion are the geometry's NumPy twin
+(:mod:`jaxpose.geometry.numpy_twin`): the renderer's workers run no JAX.
+
 Rendering through the true, distorted camera means casting, for every (sub)pixel, the ray
 that the lens maps onto it: undistort the pixel grid once, then intersect those rays with
 the scene. Sub-pixel centres of an ``ss``-times supersampled grid sit at
@@ -14,6 +17,8 @@ from functools import cached_property
 import cv2
 import numpy as np
 from scipy.interpolate import RectBivariateSpline
+
+from jaxpose.geometry.numpy_twin import project_points, undistort_normalized
 
 
 @dataclass(frozen=True)
@@ -43,11 +48,7 @@ class CameraNp:
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """World points ``(n, 3)`` → distorted pixels ``(n, 2)`` (OpenCV)."""
-        pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 1, 3)
-        if len(pts) == 0:
-            return np.zeros((0, 2))
-        out, _ = cv2.projectPoints(pts, self.rvec, self.tvec, self.matrix, self.dist)
-        return out.reshape(-1, 2)
+        return project_points(points, self.rvec, self.tvec, self.matrix, self.dist)
 
     def depth(self, points: np.ndarray) -> np.ndarray:
         return points @ self.rotation[2] + self.tvec[2]
@@ -89,27 +90,6 @@ def pixel_rays(cam: CameraNp, ss: int) -> np.ndarray:
         # world direction = R^T (x, y, 1): rows of R weighted by the camera coordinates
         out[..., k] = (x * rot[0, k] + y * rot[1, k] + rot[2, k]) * inv
     return out
-
-
-def undistort_normalized(
-    xd: np.ndarray, yd: np.ndarray, dist: np.ndarray, iterations: int = 8
-) -> tuple[np.ndarray, np.ndarray]:
-    """Invert OpenCV's distortion on normalized coordinates by Gauss–Newton (vectorized)."""
-    k1, k2, p1, p2, k3 = dist
-    x, y = xd.copy(), yd.copy()
-    for _ in range(iterations):
-        r2 = x * x + y * y
-        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        drad = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
-        ex = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
-        ey = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
-        a = rad + x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
-        b = x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
-        d = rad + y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
-        det = a * d - b * b
-        x = x - (d * ex - b * ey) / det
-        y = y - (a * ey - b * ex) / det
-    return x, y
 
 
 class RayCache:

@@ -1,0 +1,218 @@
+"""The geometry core's formulas in NumPy/OpenCV, for small point sets that change size.
+
+The front end triangulates a few dozen points per frame, their number different every frame,
+and the annotation page a few at a time: a jitted JAX function would compile for every new
+shape (``experiments/bench_triangulate.py`` measures both). These functions compute what
+:mod:`jaxpose.geometry.camera` and :mod:`jaxpose.geometry.triangulate` define, with the same
+iteration counts; ``tests/test_numpy_twin.py`` holds them to the core on noisy pixels. The
+core itself never imports this module (nor OpenCV).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from jaxpose.geometry.camera import UNDISTORT_ITERATIONS, Camera
+from jaxpose.geometry.triangulate import TRIANGULATE_ITERATIONS
+
+
+def project_points(
+    points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, K: np.ndarray, dist: np.ndarray
+) -> np.ndarray:
+    """World points ``(n, 3)`` → distorted pixels ``(n, 2)`` (``cv2.projectPoints``)."""
+    pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 1, 3)
+    if len(pts) == 0:
+        return np.zeros((0, 2))
+    out, _ = cv2.projectPoints(pts, np.asarray(rvec, float), np.asarray(tvec, float), K, dist)
+    return out.reshape(-1, 2)
+
+
+def undistort_normalized(
+    xd: np.ndarray, yd: np.ndarray, dist: np.ndarray, iterations: int = UNDISTORT_ITERATIONS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Invert OpenCV's distortion on normalized coordinates (any shape), as the core does."""
+    k1, k2, p1, p2, k3 = (float(v) for v in dist)
+    x, y = np.array(xd, dtype=float), np.array(yd, dtype=float)
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        drad = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
+        ex = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+        ey = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+        a = rad + x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
+        b = x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        d = rad + y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
+        det = a * d - b * b
+        x, y = x - (d * ex - b * ey) / det, y - (a * ey - b * ex) / det
+    return x, y
+
+
+@dataclass(frozen=True)
+class RigArrays:
+    """Per-camera K, distortion, R, t and P = K [R | t] as float64 arrays."""
+
+    K: np.ndarray  # (cams, 3, 3)
+    dist: np.ndarray  # (cams, 5)
+    R: np.ndarray  # (cams, 3, 3)
+    t: np.ndarray  # (cams, 3)
+    P: np.ndarray  # (cams, 3, 4)
+    sizes: tuple[tuple[int, int], ...]
+
+    @property
+    def n_cams(self) -> int:
+        return len(self.K)
+
+    @staticmethod
+    def from_rig(rig: Camera) -> RigArrays:
+        n = rig.n_cams
+        focal = np.asarray(rig.focal, float).reshape(n, 2)
+        center = np.asarray(rig.center, float).reshape(n, 2)
+        K = np.zeros((n, 3, 3))
+        K[:, 0, 0], K[:, 1, 1] = focal[:, 0], focal[:, 1]
+        K[:, 0, 2], K[:, 1, 2] = center[:, 0], center[:, 1]
+        K[:, 2, 2] = 1.0
+        rvec = np.asarray(rig.rvec, float).reshape(n, 3)
+        R = np.stack([cv2.Rodrigues(r)[0] for r in rvec])
+        t = np.asarray(rig.tvec, float).reshape(n, 3)
+        P = K @ np.concatenate([R, t[:, :, None]], axis=2)
+        sizes = tuple(rig.sizes) if rig.sizes else tuple((0, 0) for _ in range(n))
+        return RigArrays(K, np.asarray(rig.dist, float).reshape(n, 5), R, t, P, sizes)
+
+    def project(self, cam: int, points: np.ndarray) -> np.ndarray:
+        """World points (n, 3) → distorted pixels (n, 2) of camera ``cam``."""
+        rvec = cv2.Rodrigues(self.R[cam])[0]
+        return project_points(points, rvec, self.t[cam], self.K[cam], self.dist[cam])
+
+    def depth(self, cam: int, points: np.ndarray) -> np.ndarray:
+        """Depth (mm) of world points along camera ``cam``'s optical axis."""
+        pts = np.asarray(points, float).reshape(-1, 3)
+        return pts @ self.R[cam][2] + self.t[cam][2]
+
+    def undistort(self, cam: int, pixels: np.ndarray) -> np.ndarray:
+        """Distorted pixels (n, 2) → undistorted pixels of the same K (the core's solve)."""
+        px = np.asarray(pixels, float).reshape(-1, 2)
+        f = np.array([self.K[cam, 0, 0], self.K[cam, 1, 1]])
+        c = self.K[cam, :2, 2]
+        target = (px - c) / f
+        x, y = undistort_normalized(target[:, 0], target[:, 1], self.dist[cam])
+        return np.stack([x, y], axis=1) * f + c
+
+    def triangulate(self, pixels: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """World points ``(n, 3)`` from distorted pixels ``(cams, n, 2)``, as the core's.
+
+        NaN pixels (or weight 0) drop a view; NaN with fewer than two views.
+        """
+        pixels = np.asarray(pixels, float).reshape(self.n_cams, -1, 2)
+        n = pixels.shape[1]
+        seen = np.all(np.isfinite(pixels), axis=-1)
+        und = np.full(pixels.shape, np.nan)
+        for c in range(self.n_cams):
+            if seen[c].any():
+                und[c, seen[c]] = self.undistort(c, pixels[c, seen[c]])
+        proj = np.broadcast_to(self.P, (n, self.n_cams, 3, 4))
+        w = None if weights is None else np.asarray(weights, float).reshape(self.n_cams, n).T
+        return triangulate_views(proj, np.transpose(und, (1, 0, 2)), w)
+
+    def fundamental(self, a: int, b: int) -> np.ndarray:
+        """F with ``x_b^T F x_a = 0`` for undistorted pixels of cameras a and b."""
+        R = self.R[b] @ self.R[a].T
+        t = self.t[b] - R @ self.t[a]
+        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+        F = np.linalg.inv(self.K[b]).T @ tx @ R @ np.linalg.inv(self.K[a])
+        return F / np.linalg.norm(F)
+
+
+def epipolar_distances(
+    F: np.ndarray, xa: np.ndarray, xb: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (ka, kb) of each xb to the epipolar line of each xa, and vice versa (px)."""
+    ha = np.concatenate([xa, np.ones((len(xa), 1))], axis=1)
+    hb = np.concatenate([xb, np.ones((len(xb), 1))], axis=1)
+    lines_b = ha @ F.T  # lines in b of each xa
+    lines_a = hb @ F  # lines in a of each xb
+    num = ha @ F.T @ hb.T  # (ka, kb) = x_b^T F x_a
+    d_in_b = np.abs(num) / np.linalg.norm(lines_b[:, :2], axis=1)[:, None]
+    d_in_a = np.abs(num) / np.linalg.norm(lines_a[:, :2], axis=1)[None, :]
+    return d_in_b, d_in_a
+
+
+def _cost_and_step(P, x, w, point):
+    """Batched twin of the core's Gauss–Newton step: (n,) costs and (n, 3) steps."""
+    h = np.einsum("nvij,nj->nvi", P[..., :3], point) + P[..., 3]
+    z = h[..., 2]
+    z = np.where(np.abs(z) > 1e-12, z, 1e-12)
+    uv = h[..., :2] / z[..., None]
+    r = (x - uv) * w[..., None]
+    jac = (P[..., :2, :3] - uv[..., :, None] * P[..., 2:3, :3]) / z[..., None, None]
+    jac = jac * w[..., None, None]
+    normal = np.einsum("nvki,nvkj->nij", jac, jac)
+    grad = np.einsum("nvki,nvk->ni", jac, r)
+    return np.sum(r * r, axis=(1, 2)), _solve3(normal, grad)
+
+
+def _solve3(m: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Batched ``m⁻¹ v`` for symmetric 3x3 ``m``; NaN where singular (as the core's)."""
+    adj = np.stack(
+        [np.cross(m[:, 1], m[:, 2]), np.cross(m[:, 2], m[:, 0]), np.cross(m[:, 0], m[:, 1])],
+        axis=1,
+    )
+    det = np.einsum("ni,ni->n", m[:, 0], adj[:, 0])
+    det = np.where(np.abs(det) > 1e-300, det, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.einsum("nji,nj->ni", adj, v) / det[:, None]
+
+
+def triangulate_views(
+    P: np.ndarray,
+    points: np.ndarray,
+    weights: np.ndarray | None = None,
+    iterations: int = TRIANGULATE_ITERATIONS,
+) -> np.ndarray:
+    """A batch of points, each from its own set of views (the core's ``triangulate_point``).
+
+    Args:
+        P: (n, v, 3, 4) projection matrices of the views used for each point.
+        points: (n, v, 2) undistorted pixels; rows with NaN are left out.
+        weights: (n, v) each view's residual scale (default 1; 0 drops the view).
+        iterations: Gauss–Newton steps from the linear start.
+
+    Returns:
+        (n, 3) world points minimizing the weighted squared reprojection error; NaN with fewer
+        than two views.
+    """
+    P = np.asarray(P, float)
+    x = np.asarray(points, float)
+    if x.shape[0] == 0:
+        return np.zeros((0, 3))
+    w = np.ones(x.shape[:-1]) if weights is None else np.asarray(weights, float)
+    ok = np.all(np.isfinite(x), axis=-1) & (w > 0)
+    x = np.where(ok[..., None], x, 0.0)
+    w = np.where(ok, w, 0.0)
+    rows = np.concatenate(
+        [x[..., 0:1] * P[..., 2, :] - P[..., 0, :], x[..., 1:2] * P[..., 2, :] - P[..., 1, :]],
+        axis=-2,
+    )
+    norm = np.linalg.norm(rows[..., :3], axis=-1, keepdims=True)
+    rows = rows / np.where(norm > 0, norm, 1.0) * np.concatenate([w, w], axis=-1)[..., None]
+    a, b = rows[..., :3], -rows[..., 3]
+    point = _solve3(np.einsum("nki,nkj->nij", a, a), np.einsum("nki,nk->ni", a, b))
+    with np.errstate(invalid="ignore", over="ignore"):
+        start = point
+        for _ in range(iterations):
+            point = point + _cost_and_step(P, x, w, point)[1]
+        start_cost, cost = _cost_and_step(P, x, w, start)[0], _cost_and_step(P, x, w, point)[0]
+        point = np.where((np.isfinite(cost) & (cost <= start_cost))[:, None], point, start)
+    point[ok.sum(axis=1) < 2] = np.nan
+    return point
+
+
+__all__ = [
+    "RigArrays",
+    "epipolar_distances",
+    "project_points",
+    "triangulate_views",
+    "undistort_normalized",
+]
