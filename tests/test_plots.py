@@ -155,3 +155,52 @@ def test_figures_name_joints_by_segment_and_the_truth_is_drawn(run_session):
     widths = sorted({line.get_linewidth() for line in traj.get_lines()})
     assert len(widths) == 2 and widths[1] >= 3 * widths[0]
     assert "world frame" in drawn.figures["trajectories"].get_suptitle()
+
+
+def test_overlay_mp4_is_h264_with_even_size_and_decodes(tmp_path):
+    av = pytest.importorskip("av")
+    from jaxpose.report.overlays import H264Writer
+
+    # a smooth image of odd size (659 x 101), as a 659 px wide camera gives
+    y, x = np.mgrid[0:101, 0:659]
+    frames = [
+        np.stack([(x + 7 * k) % 256, (y * 2) % 256, np.full_like(x, 40 * k)], -1).astype(np.uint8)
+        for k in range(5)
+    ]
+    writer = H264Writer(tmp_path / "v.mp4", 70.0, 659, 101)
+    for f in frames:
+        writer.write(f)
+    writer.close()
+    with av.open(str(tmp_path / "v.mp4")) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264"
+        assert (stream.width, stream.height) == (660, 102)
+        assert stream.average_rate == 70
+        decoded = [f.to_ndarray(format="bgr24") for f in container.decode(stream)]
+    assert len(decoded) == 5
+    for got, want in zip(decoded, frames, strict=True):
+        # the picture itself, within lossy coding; the added column and row are dark (their
+        # colour is shared with the picture's edge pixels by 4:2:0 chroma)
+        assert np.mean(np.abs(got[:101, :659].astype(float) - want)) < 4.0
+        assert got[:, 659].mean() < 40 and got[101].mean() < 40
+
+
+def test_plot_overlays_are_h264(run_session, plotted):
+    av = pytest.importorskip("av")
+    path = run_session / "runs" / "r1" / "overlays" / f"{CAMERAS[0]}.mp4"
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264"
+        assert stream.width % 2 == 0 and stream.height % 2 == 0
+        assert sum(1 for _ in container.decode(stream)) == 4
+
+
+def test_overlay_key_shows_every_leg_colour():
+    from jaxpose.report.overlays import LEG_COLOURS
+
+    drawn = draw_skeleton(
+        np.zeros((120, 160, 3), np.uint8), np.full((2, 3, 2), np.nan), None, ("L1", "R1")
+    )
+    for k in range(2):
+        colour = np.array(LEG_COLOURS[k])
+        assert np.any(np.all(np.abs(drawn.astype(int) - colour) < 30, axis=-1)), k

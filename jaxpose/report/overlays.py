@@ -1,27 +1,25 @@
-"""Reprojected skeletons drawn on the recording: a few PNG frames and one MP4 per camera."""
+"""Reprojected skeletons drawn on the recording: a few PNG frames and one MP4 per camera.
+
+The MP4s are H.264 (yuv420p, even width and height: a frame of odd size is padded by one
+black pixel at its right or bottom edge) through PyAV, the format browsers play. Each frame
+carries a key of the leg colours.
+"""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from jaxpose.io.atomic import write_image
 from jaxpose.io.session import IMAGE_SUFFIXES, Session
+from jaxpose.report.style import LEG_COLOURS_BGR
 
 # BGR, one per leg (cycled): left legs warm, right legs cool
-LEG_COLOURS = (
-    (40, 40, 230),
-    (40, 140, 250),
-    (40, 220, 250),
-    (120, 230, 120),
-    (250, 160, 40),
-    (250, 80, 160),
-    (200, 60, 250),
-    (230, 230, 230),
-)
+LEG_COLOURS = LEG_COLOURS_BGR
 
 
 def project_joints(rig, joints: np.ndarray) -> np.ndarray:
@@ -43,8 +41,14 @@ def project_joints(rig, joints: np.ndarray) -> np.ndarray:
     return px.reshape((rig.n_cams,) + joints.shape[:-1] + (2,))
 
 
-def draw_skeleton(image: np.ndarray, points: np.ndarray, label: str | None = None) -> np.ndarray:
-    """Draw legs ``(legs, J, 2)`` px on a copy of a BGR (or gray) image."""
+def draw_skeleton(
+    image: np.ndarray,
+    points: np.ndarray,
+    label: str | None = None,
+    legs: tuple[str, ...] | None = None,
+) -> np.ndarray:
+    """Draw legs ``(legs, J, 2)`` px on a copy of a BGR (or gray) image (with ``legs``, their
+    colour key)."""
     import cv2
 
     canvas = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
@@ -63,6 +67,29 @@ def draw_skeleton(image: np.ndarray, points: np.ndarray, label: str | None = Non
         cv2.putText(
             canvas, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA
         )
+    if legs:
+        draw_leg_key(canvas, legs)
+    return canvas
+
+
+def draw_leg_key(canvas: np.ndarray, legs: tuple[str, ...] | list[str]) -> np.ndarray:
+    """Draw the key of the leg colours in place: a short line and the name per leg, bottom left
+    on a dark box."""
+    import cv2
+
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.4
+    row = 13
+    width = 28 + max(cv2.getTextSize(leg, font, scale, 1)[0][0] for leg in legs)
+    top = canvas.shape[0] - 6 - row * len(legs)
+    if top < 0 or width + 8 > canvas.shape[1]:
+        return canvas  # too small an image for a key
+    box = canvas[top - 4 : canvas.shape[0] - 2, 2 : width + 8]
+    box[:] = (box * 0.35).astype(canvas.dtype)
+    for k, leg in enumerate(legs):
+        y = top + row * k + 6
+        colour = LEG_COLOURS[k % len(LEG_COLOURS)]
+        cv2.line(canvas, (6, y), (20, y), colour, 2, cv2.LINE_AA)
+        cv2.putText(canvas, leg, (24, y + 4), font, scale, colour, 1, cv2.LINE_AA)
     return canvas
 
 
@@ -111,8 +138,6 @@ def write_overlays(
     Writes ``<cam>_NNNNNN.png`` for ``still_frames`` frames spread over the tracked range and,
     with ``video``, ``<cam>.mp4`` of every frame. Untracked frames are drawn bare.
     """
-    import cv2
-
     pixels = project_joints(rig, joints)
     tracked = np.flatnonzero(np.any(np.isfinite(joints), axis=(1, 2, 3)))
     if tracked.size:
@@ -122,6 +147,7 @@ def write_overlays(
     else:
         stills = set()
     fps = fps or session.recording.fps
+    legs = tuple(session.animal.legs)
     written: list[Path] = []
     names = list(rig.names)
     done, total = 0, len(session.cameras) * len(joints)
@@ -132,7 +158,6 @@ def write_overlays(
         c = names.index(cam)
         writer = None
         mp4 = out_dir / f"{cam}.mp4"
-        # the container follows the suffix, so the temporary keeps ".mp4"
         tmp = out_dir / f".{cam}.partial.mp4"
         out_dir.mkdir(parents=True, exist_ok=True)
         try:
@@ -141,7 +166,7 @@ def write_overlays(
                     break
                 if image is None:
                     continue
-                drawn = draw_skeleton(image, pixels[c, t], f"{cam} frame {t}")
+                drawn = draw_skeleton(image, pixels[c, t], f"{cam} frame {t}", legs)
                 done += 1
                 if progress is not None:
                     progress(done, total)
@@ -149,17 +174,58 @@ def write_overlays(
                     written.append(write_image(out_dir / f"{cam}_{t:06d}.png", drawn))
                 if video:
                     if writer is None:
-                        size = (drawn.shape[1], drawn.shape[0])
-                        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
-                        writer = cv2.VideoWriter(str(tmp), fourcc, fps, size)
+                        writer = H264Writer(tmp, fps, drawn.shape[1], drawn.shape[0])
                     writer.write(drawn)
             if writer is not None:
-                writer.release()
+                writer.close()
                 writer = None
                 os.replace(tmp, mp4)
                 written.append(mp4)
         finally:
             if writer is not None:
-                writer.release()
+                writer.close()
             tmp.unlink(missing_ok=True)
     return written
+
+
+class H264Writer:
+    """BGR frames to an H.264 MP4 (yuv420p, even size, +faststart) through PyAV."""
+
+    def __init__(self, path: Path, fps: float, width: int, height: int, crf: int = 18):
+        import av
+
+        self.size = (width, height)
+        # +faststart: the index first, so that a browser plays the file while it loads
+        self.container = av.open(
+            str(path), mode="w", format="mp4", container_options={"movflags": "+faststart"}
+        )
+        rate = Fraction(fps).limit_denominator(1001)
+        self.stream = self.container.add_stream("libx264", rate=rate)
+        # yuv420p halves the chroma resolution: width and height must be even
+        self.stream.width, self.stream.height = width + width % 2, height + height % 2
+        self.stream.pix_fmt = "yuv420p"
+        self.stream.options = {"crf": str(crf), "preset": "veryfast"}
+
+    def write(self, image: np.ndarray) -> None:
+        import av
+
+        h, w = image.shape[:2]
+        if image.ndim == 2:
+            image = np.repeat(image[..., None], 3, axis=2)
+        if (w, h) != (self.stream.width, self.stream.height):
+            padded = np.zeros((self.stream.height, self.stream.width, 3), np.uint8)
+            padded[: min(h, self.stream.height), : min(w, self.stream.width)] = image[
+                : self.stream.height, : self.stream.width
+            ]
+            image = padded
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="bgr24")
+        self.container.mux(self.stream.encode(frame))
+
+    def close(self) -> None:
+        if self.container is None:
+            return
+        try:
+            self.container.mux(self.stream.encode(None))
+        finally:
+            self.container.close()
+            self.container = None
