@@ -10,7 +10,7 @@ leg links as length constraints; jaxpose fits frame after frame with the keypoin
 (robust), link lengths and temporal smoothness. Prints errors against the truth (mm, and in
 units of the femur length), wall times, and the speed ratio as the last line.
 
-    python experiments/bench_keypoints.py [--frames 100] [--seed 0] [--scale 1.0]
+    python experiments/bench_keypoints.py [--frames 100] [--seed 0] [--scale 1.0] [--swap 0.01]
 """
 
 from __future__ import annotations
@@ -30,13 +30,16 @@ from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.geometry import project_rig
 
 
-def synthetic(n_frames: int, seed: int, scale: float):
+def synthetic(n_frames: int, seed: int, scale: float, swap: float | None = None):
     """The truth and the 2D keypoints of a synthetic keypoints session (jaxpose.synth's noise
     model with the generator's [keypoints] defaults), the detections below likelihood 0.5
     dropped as the session reader drops them."""
     from jaxpose.synth.keypoints import keypoint_scene
 
-    scene = keypoint_scene(n_frames, seed, overrides={"scale": scale})
+    overrides: dict = {"scale": scale}
+    if swap is not None:
+        overrides["keypoints"] = {"swap": swap}
+    scene = keypoint_scene(n_frames, seed, overrides=overrides)
     return scene.rig, scene.joints, scene.detections.kept()
 
 
@@ -166,10 +169,10 @@ def run_anipose(rig, uv):
     return out.reshape(n_frames, n_legs, n_joints, 3), time.perf_counter() - t0
 
 
-def _noise_text() -> str:
+def _noise_text(swap: float | None) -> str:
     from jaxpose.synth.config import load_config
 
-    k = load_config().keypoints
+    k = load_config(overrides=None if swap is None else {"keypoints": {"swap": swap}}).keypoints
     lo, hi = k.outlier_px
     return (
         f"{k.jitter_px:g} px noise, {k.missing:.0%} missing, {k.outliers:.0%} outliers "
@@ -189,8 +192,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--solver", default="gauss_newton")
     parser.add_argument("--scale", type=float, default=1.0, help="0.05: a fly-sized rig")
+    parser.add_argument("--swap", type=float, default=None, help="left/right swap fraction")
     args = parser.parse_args()
-    rig, truth, uv = synthetic(args.frames, args.seed, args.scale)
+    rig, truth, uv = synthetic(args.frames, args.seed, args.scale, args.swap)
     femur = float(np.median(np.linalg.norm(truth[:, :, 2] - truth[:, :, 1], axis=-1)))
     legs = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
     config = FitConfig(
@@ -219,7 +223,7 @@ def main() -> None:
     ours, t_ours, _ = run_jaxpose(rig, uv, legs, config)
     print(
         f"frames {args.frames}, cameras {rig.n_cams}, joints {len(legs) * truth.shape[2]}, "
-        f"scale {args.scale:g} (femur {femur:.3g} mm), 2D: {_noise_text()}"
+        f"scale {args.scale:g} (femur {femur:.3g} mm), 2D: {_noise_text(args.swap)}"
     )
     m, med, p95 = errors(ours, truth)
     ours_mean = m
