@@ -384,8 +384,9 @@ def track(
 
     Example: jaxpose track demo --run first
     """
+    from jaxpose.experiment.config import resolve_config
     from jaxpose.io.session import check_run_name
-    from jaxpose.track.pipeline import resolve_config, track_session
+    from jaxpose.track.pipeline import track_session
 
     with _guard("track"):
         # the run name and the config first: a typo in them is told before the session check

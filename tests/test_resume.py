@@ -42,6 +42,12 @@ def session(tmp_path, request) -> Path:
     return out
 
 
+def _config(tmp_path: Path, session: Path):
+    from jaxpose.experiment.config import resolve_config
+
+    return resolve_config(tmp_path / "exp.toml", session)
+
+
 def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -122,7 +128,7 @@ def test_a_second_run_of_a_name_is_refused_while_the_first_runs(session: Path, t
     with run_lock(run_dir):  # the first run, still going
         for force in (False, True):
             with pytest.raises(JaxposeError, match="another `jaxpose track`") as e:
-                track_session(session, tmp_path / "exp.toml", run_name="r", force=force)
+                track_session(session, _config(tmp_path, session), run_name="r", force=force)
             assert "--run" in str(e.value) and str(run_dir) in str(e.value)
     assert (run_dir / "report.md").read_text() == "the first run's report"
     assert sorted(p.name for p in run_dir.iterdir()) == [".lock", "chunks", "report.md"]
@@ -152,7 +158,7 @@ def test_read_only_session_is_named(session: Path, tmp_path: Path):
     session.chmod(0o555)
     try:
         with pytest.raises(JaxposeError, match="cannot be written") as e:
-            track_session(session, tmp_path / "exp.toml", run_name="r")
+            track_session(session, _config(tmp_path, session), run_name="r")
     finally:
         session.chmod(0o755)
     assert str(session / "runs") in str(e.value)

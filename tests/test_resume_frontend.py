@@ -50,10 +50,11 @@ def frontend_calls(monkeypatch) -> list[int]:
 
 @pytest.mark.slow
 def test_resume_makes_no_frontend_call_for_finished_frames(session, tmp_path, frontend_calls):
+    from jaxpose.experiment.config import resolve_config
     from jaxpose.track.pipeline import track_session
     from jaxpose.track.store import load_chunk
 
-    config = tmp_path / "exp.toml"
+    config = resolve_config(tmp_path / "exp.toml", session)
     track_session(session, config, run_name="whole")
     assert frontend_calls == list(range(END))
     frontend_calls.clear()
@@ -93,7 +94,7 @@ def test_a_chunk_without_a_state_is_replayed(session, tmp_path, frontend_calls):
 
     s = load_session(session)
     rig, _ = load_rig_for(s)
-    _, clicks = adapters.load_model(s, rig)
+    clicks = adapters.load_model(s, rig)[1]
     frames = adapters.open_frames(s)
     try:
         front = adapters.make_frontend(s, rig, clicks, FrontendConfig(), frames, ({}, 0, 1, None))

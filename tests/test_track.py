@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jaxpose.errors import JaxposeError
-from jaxpose.experiment.config import experiment_from_dict
+from jaxpose.experiment.config import experiment_from_dict, resolve_config
 from jaxpose.geometry.camera import make_camera
 from jaxpose.io.rigfile import write_rig
 from jaxpose.track import adapters
@@ -253,7 +253,8 @@ def tracked_synth(synth_session, tmp_path_factory):
         "[track]\nchunk_size = 5\nprogress = false\ntime_methods = false\n"
     )
     (session / "calibration.toml").write_text((session / "truth" / "calibration.toml").read_text())
-    track_session(session, config, run_name="e2e", max_chunks=1)  # "killed" after one chunk
+    # "killed" after one chunk
+    track_session(session, resolve_config(config, session), run_name="e2e", max_chunks=1)
     out = run_experiment(config)  # resumes the same run, then evaluates
     return session, out
 
@@ -297,9 +298,12 @@ def test_bilinear_sampling_matches_scipy():
 def test_track_config_file_needs_no_experiment_table(fake_session, tmp_path):
     config = tmp_path / "fit.toml"
     config.write_text("[track]\nchunk_size = 20\nprogress = false\n[fit]\nmax_steps = 4\n")
-    run = track_session(fake_session, config, run_name="cfgfile")
+    run = track_session(fake_session, resolve_config(config, fake_session), run_name="cfgfile")
     assert len(list((run / "chunks").glob("chunk_*.npz"))) == 1
     assert "max_steps = 4" in (run / "config.toml").read_text()
+    # the tracking loop takes parsed configs only (reading files is the experiment's layer)
+    with pytest.raises(TypeError, match="resolve_config"):
+        track_session(fake_session, config, run_name="cfgfile")
 
 
 def test_a_leg_found_again_restarts_from_the_rest_pose_carried_with_the_body():

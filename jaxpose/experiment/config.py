@@ -107,6 +107,11 @@ class ExperimentConfig:
     source: Path | None = None
     raw_fit: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def variants(self) -> tuple[VariantSpec, ...]:
+        """``[[experiment.variants]]`` (what the tracking loop reads of ``[experiment]``)."""
+        return self.experiment.variants
+
     def variant_fit(self, variant: VariantSpec) -> FitConfig:
         """The fit config of one variant: its overrides deep-merged onto ``[fit]``."""
         merged = deep_merge(self.raw_fit, variant.fit)
@@ -289,12 +294,30 @@ def default_config(session: str | Path = ".") -> ExperimentConfig:
     return experiment_from_dict({"experiment": {"session": str(session)}})
 
 
+def resolve_config(config: Any, session_dir: Path) -> ExperimentConfig:
+    """An ExperimentConfig from None (defaults), a config file path, or one already parsed."""
+    if config is None:
+        return default_config(session_dir)
+    if isinstance(config, ExperimentConfig):
+        return config
+    if isinstance(config, (str, Path)):
+        # a config for `jaxpose track SESSION --config C` need not name the session
+        path = Path(config).resolve()
+        data = load_raw(path)
+        experiment = data.setdefault("experiment", {})
+        if isinstance(experiment, dict):
+            experiment.setdefault("session", str(Path(session_dir).resolve()))
+        return experiment_from_dict(data, path)
+    raise TypeError(f"config must be a path or an ExperimentConfig, got {type(config).__name__}")
+
+
 __all__ = [
     "ExperimentConfig",
     "ExperimentSpec",
     "VariantSpec",
     "deep_merge",
     "default_config",
+    "resolve_config",
     "experiment_from_dict",
     "load_experiment",
     "load_raw",

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from jaxpose.config import to_dict
+from jaxpose.fit.config import FitConfig
+from jaxpose.vision.config import FrontendConfig
 
 
 @dataclass(frozen=True)
@@ -27,3 +33,60 @@ class TrackConfig:
     progress: bool = True
     flag_rms_px: float = 3.0
     time_methods: bool = False
+
+
+class TrackingSettings(Protocol):
+    """What the tracking loop reads of a parsed config (an ExperimentConfig is one).
+
+    ``variants``: the extra fits, each with a ``name`` and its ``fit`` overrides (recorded in
+    the run's manifest); ``fit_configs()``: name -> FitConfig, the main fit under ``""``;
+    ``to_dict()``: the whole config as TOML-able data (the run's config.toml).
+    """
+
+    frontend: FrontendConfig
+    fit: FitConfig
+    track: TrackConfig
+
+    @property
+    def variants(self) -> tuple[Any, ...]: ...
+
+    def fit_configs(self) -> dict[str, FitConfig]: ...
+
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """The tracking loop's settings without an experiment around them (no variants)."""
+
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    fit: FitConfig = field(default_factory=FitConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
+    variants: tuple[Any, ...] = ()
+
+    def fit_configs(self) -> dict[str, FitConfig]:
+        return {"": self.fit}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "frontend": to_dict(self.frontend),
+            "fit": to_dict(self.fit),
+            "track": to_dict(self.track),
+        }
+
+
+def tracking_config(config: Any) -> TrackingSettings:
+    """``config`` as the tracking loop takes it: None gives the defaults.
+
+    Raises:
+        TypeError: a file path (the tracking loop takes parsed configs: read the file with
+            ``jaxpose.experiment.config.resolve_config``).
+    """
+    if config is None:
+        return TrackingConfig()
+    if isinstance(config, (str, Path)):
+        raise TypeError(
+            "track_session takes a parsed config, not a file: read it with "
+            "jaxpose.experiment.config.resolve_config(path, session_dir)"
+        )
+    return config

@@ -21,17 +21,12 @@ import tomli_w
 
 import jaxpose
 from jaxpose.errors import JaxposeError
-from jaxpose.experiment.config import (
-    ExperimentConfig,
-    default_config,
-    experiment_from_dict,
-    load_raw,
-)
 from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.io.atomic import write_text
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
 from jaxpose.track import adapters
+from jaxpose.track.config import TrackingSettings, tracking_config
 from jaxpose.track.output import (
     empty_poses,
     write_poses,
@@ -50,23 +45,6 @@ from jaxpose.track.store import (
 )
 
 MAIN_METHODS = ("fabrik", "paper", "joint")
-
-
-def resolve_config(config: Any, session_dir: Path) -> ExperimentConfig:
-    """An ExperimentConfig from None (defaults), a config file path, or one already parsed."""
-    if config is None:
-        return default_config(session_dir)
-    if isinstance(config, ExperimentConfig):
-        return config
-    if isinstance(config, (str, Path)):
-        # a config for `jaxpose track SESSION --config C` need not name the session
-        path = Path(config).resolve()
-        data = load_raw(path)
-        experiment = data.setdefault("experiment", {})
-        if isinstance(experiment, dict):
-            experiment.setdefault("session", str(Path(session_dir).resolve()))
-        return experiment_from_dict(data, path)
-    raise TypeError(f"config must be a path or an ExperimentConfig, got {type(config).__name__}")
 
 
 def load_rig_for(session: Session):
@@ -104,10 +82,10 @@ class _FitSlot:
 
 
 def _manifest(
-    cfg: ExperimentConfig, session: Session, frames: tuple[int, int], n_total: int
+    cfg: TrackingSettings, session: Session, frames: tuple[int, int], n_total: int
 ) -> dict:
     track = {k: v for k, v in cfg.to_dict()["track"].items() if k != "progress"}
-    variants = [{"name": v.name, "fit": v.fit} for v in cfg.experiment.variants]
+    variants = [{"name": v.name, "fit": v.fit} for v in cfg.variants]
     return {
         "version": 1,
         "jaxpose": jaxpose.__version__,
@@ -133,7 +111,7 @@ def _keypoint_files(session: Session) -> list[str]:
     return sorted(str(p.relative_to(session.root)) for p in folder.iterdir() if p.is_file())
 
 
-def _frame_range(cfg: ExperimentConfig, init_frame: int, n_total: int, session: Session):
+def _frame_range(cfg: TrackingSettings, init_frame: int, n_total: int, session: Session):
     start = cfg.track.start_frame if cfg.track.start_frame is not None else init_frame
     end = cfg.track.end_frame if cfg.track.end_frame is not None else n_total
     end = min(end, n_total)
@@ -160,8 +138,10 @@ def track_session(
 
     Args:
         session_dir: the session folder (read only; output goes under its ``runs/``).
-        config: an experiment config file, an ExperimentConfig, or None for the defaults; its
-            ``[frontend]``, ``[fit]``, ``[track]`` and ``[[experiment.variants]]`` are used.
+        config: a parsed config (an ExperimentConfig, or any
+            :class:`~jaxpose.track.config.TrackingSettings`), or None for the defaults; its
+            ``[frontend]``, ``[fit]``, ``[track]`` and variants are used. A config file is
+            read by ``jaxpose.experiment.config.resolve_config`` (the CLI does).
         run_name: the run folder's name.
         force: start afresh even if the run folder holds a run of another config.
         max_chunks: stop after finishing this many chunks in this call (the run stays
@@ -172,7 +152,7 @@ def track_session(
         The run folder.
     """
     session = load_session(session_dir)
-    cfg = resolve_config(config, Path(session_dir))
+    cfg = tracking_config(config)
     enable_compilation_cache(cfg.fit.compilation_cache_dir)
     # one run per run folder at a time: a second (--force or not) is refused, not interleaved
     with run_lock(session.run_dir(run_name)):
@@ -183,7 +163,7 @@ def _track(session_dir, config, run_name, force, max_chunks, progress) -> Path:
     t_start = time.perf_counter()
     session_dir = Path(session_dir)
     session = load_session(session_dir)
-    cfg = resolve_config(config, session_dir)
+    cfg = tracking_config(config)
     run_dir = session.run_dir(run_name)
     rig, rig_meta = load_rig_for(session)
     model, clicks = adapters.load_model(session, rig)
@@ -366,4 +346,4 @@ def _finish(run_dir, session, cfg, bounds, n_total, fits, rig_meta, info) -> Non
     write_report(run_dir, report)
 
 
-__all__ = ["resolve_config", "track_session", "empty_poses"]
+__all__ = ["track_session", "empty_poses"]

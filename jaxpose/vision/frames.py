@@ -34,7 +34,7 @@ def _common_size(files: list[Path]) -> tuple[int, int] | None:
     """The camera's image size: the most common one in the files' headers (as `check` says)."""
     from collections import Counter
 
-    from jaxpose.io.check import image_header_size
+    from jaxpose.io.images import image_header_size
 
     sizes = Counter(s for s in map(image_header_size, files) if s is not None and min(s) > 0)
     return sizes.most_common(1)[0][0] if sizes else None
