@@ -36,6 +36,8 @@ def _points(value, n: int, file: Path, key: str) -> np.ndarray:
         raise JaxposeError(
             f"must be a list of [x, y] points, got {value!r}.", file=file, key=key
         ) from None
+    if n == 0 and arr.size == 0:
+        arr = arr.reshape(0, 2)  # `reference = []` of a session without reference marks
     if arr.shape != (n, 2):
         raise JaxposeError(
             f"must hold {n} points [x, y] (nan for unseen), got shape {list(arr.shape)}.",
