@@ -35,6 +35,13 @@ app = typer.Typer(
 )
 
 _state = {"debug": False, "command": ""}
+
+
+def _switch(default: bool, name: str, help: str) -> Any:
+    """A boolean option read ``--name/--no-name`` (no value to type, none shown in --help)."""
+    return typer.Option(default, f"--{name}/--no-{name}", help=help, metavar="")
+
+
 # OSErrors of the user's setup, not of jaxpose: no permission, read-only, disk or quota full
 _SETUP_ERRNOS = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT)
 
@@ -51,8 +58,8 @@ def _console(stderr: bool = False):
 
 @app.callback()
 def _main(
-    debug: bool = typer.Option(
-        False, "--debug", help="Show the full traceback of unexpected errors (or JAXPOSE_DEBUG=1)."
+    debug: bool = _switch(
+        False, "debug", "Show the full traceback of unexpected errors (or JAXPOSE_DEBUG=1)."
     ),
 ) -> None:
     """Multi-view 3D pose tracking of small articulated animals, differentiable, in JAX."""
@@ -164,18 +171,23 @@ def synth(
     keypoints: bool | None = typer.Option(
         None,
         "--keypoints/--no-keypoints",
+        metavar="",
         help="Write keypoints/<camera>.csv (DeepLabCut layout) with a network's errors.",
     ),
     videos: bool | None = typer.Option(
-        None, "--videos/--no-videos", help="Render the video frames (off: keypoints only)."
+        None,
+        "--videos/--no-videos",
+        metavar="",
+        help="Render the video frames (off: keypoints only).",
     ),
     boards: bool | None = typer.Option(
         None,
         "--boards/--no-boards",
+        metavar="",
         help="Render board images (off: the true rig is written as calibration.toml).",
     ),
     init: bool | None = typer.Option(
-        None, "--init/--no-init", help="Write init.toml (frame 0 clicked by hand)."
+        None, "--init/--no-init", metavar="", help="Write init.toml (frame 0 clicked by hand)."
     ),
     scale: float | None = typer.Option(
         None,
@@ -183,7 +195,8 @@ def synth(
     ),
     force: bool = typer.Option(
         False,
-        "--force",
+        "--force/--no-force",
+        metavar="",
         help="Replace a synthetic session in OUT (only the files synth wrote are deleted).",
     ),
 ) -> None:
@@ -227,7 +240,7 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
 
     Example: jaxpose check demo
     """
-    from jaxpose.io.check import check_session, errors
+    from jaxpose.io.check import blocking, check_session
 
     with _guard("check"):
         problems = check_session(session)
@@ -235,20 +248,42 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
         for p in problems:
             style = "red" if p.severity == "error" else "yellow"
             console.print(f"[{style}]{_escape(str(p))}[/]")
-        bad = errors(problems)
+        bad = blocking(problems)  # the verdict `track` and the other commands follow too
         if bad:
             _console(stderr=True).print(
                 f"[bold red]{len(bad)} problem(s):[/] {_escape(str(session))} is not usable; "
                 "fix the files named above and run `jaxpose check` again."
             )
             raise typer.Exit(code=2)
+        kinds = (
+            ("defect", "damaged-frame problem(s): tracking leaves those views out of those frames"),
+            ("warning", "warning(s)"),
+            ("advice", "advice note(s)"),
+        )
         counts = [
             f"{n} {label}"
-            for kind, label in (("warning", "warning(s)"), ("advice", "advice note(s)"))
+            for kind, label in kinds
             if (n := sum(p.severity == kind for p in problems))
         ]
         notes = f" ({', '.join(counts)})" if counts else ""
+        console.print(f"observation sources: {_sources_line(session)}")
         console.print(f"[green]{_escape(str(session))}: OK[/]{notes}")
+
+
+def _sources_line(session: Path) -> str:
+    """What `track` will observe: the videos (image front end), the keypoints, or both."""
+    from jaxpose.io.check import keypoint_files, observation_sources
+    from jaxpose.io.session import load_session
+
+    parsed = load_session(session)
+    sources = observation_sources(parsed)
+    parts = []
+    if "videos" in sources:
+        parts.append("videos (the image front end)")
+    if "keypoints" in sources:
+        cams = list(keypoint_files(parsed))
+        parts.append(f"keypoints ({len(cams)} of {parsed.n_cams} cameras: {', '.join(cams)})")
+    return " + ".join(parts) or "none"
 
 
 # what `jaxpose track` reads: board images and truth/ do not stop it
@@ -331,6 +366,9 @@ def _calibration_summary(session: Path, result: Any) -> None:
     }
     if scalars:
         _console().print(", ".join(f"{k} = {_fmt(v)}" for k, v in scalars.items()))
+    worst = metadata.get("board_worst_instants")
+    if worst:
+        _console().print(f"worst board instants: {_escape('; '.join(worst))}")
 
 
 def _per_camera_metadata(metadata: dict, cameras: tuple[str, ...]):
@@ -367,12 +405,13 @@ def track(
     session: Path = typer.Argument(..., help="Session folder."),
     config: Path | None = typer.Option(None, help="Experiment config (TOML)."),
     run: str = typer.Option("default", help="Run name: output goes to SESSION/runs/RUN/."),
-    force: bool = typer.Option(
-        False, "--force", help="Start afresh even if RUN holds a run made with other settings."
+    force: bool = _switch(
+        False, "force", "Start afresh even if RUN holds a run made with other settings."
     ),
     allow_degraded: bool = typer.Option(
         False,
-        "--allow-degraded",
+        "--allow-degraded/--no-allow-degraded",
+        metavar="",
         help="Write the poses even when the run could not do its job (most legs failed or "
         "every frame flagged); without it such a run exits 2 naming the causes.",
     ),
@@ -456,11 +495,51 @@ def evaluate(
         evaluate_run(session, run)
 
 
+def _run_batch(config: Path, scheduler: str | None, workers: int | None, force: bool) -> None:
+    """A batch config (``[experiment] sessions``): every session on Dask, one summary table."""
+    from jaxpose.experiment.batch import run_batch
+
+    out, results = run_batch(config, scheduler=scheduler, workers=workers, force=force)
+    rows = [
+        [
+            Path(r.session).name,
+            "ok" if r.ok else f"failed ({r.step})",
+            r.frames,
+            r.mean_mm,
+            r.seconds,
+            r.message or "",
+        ]
+        for r in results
+    ]
+    columns = ["session", "result", "frames", "mean error (mm)", "s", "message"]
+    _table(f"batch: {sum(r.ok for r in results)} of {len(results)} sessions", columns, rows)
+    _console().print(f"summary: {_escape(str(out / 'batch.md'))}")
+    if not all(r.ok for r in results):
+        raise typer.Exit(1)
+
+
 @app.command(name="run")
 def run_cmd(
     config: Path = typer.Argument(..., help="Experiment config (TOML)."),
-    force: bool = typer.Option(
-        False, "--force", help="Track afresh even if the run holds a run made with other settings."
+    scheduler: str | None = typer.Option(
+        None,
+        "--scheduler",
+        metavar="ADDRESS",
+        help="Run a batch ([experiment] sessions) on this Dask scheduler (default: a "
+        "LocalCluster on this machine).",
+    ),
+    workers: int | None = typer.Option(
+        None, "--workers", min=1, help="A batch's LocalCluster workers (default: one per core)."
+    ),
+    force: bool = _switch(
+        False, "force", "Track afresh even if the run holds a run made with other settings."
+    ),
+    progress: bool = _switch(True, "progress", "Say each step as it runs, with progress bars."),
+    plots: bool | None = typer.Option(
+        None,
+        "--plots/--no-plots",
+        metavar="",
+        help="Draw the run's figures after it (default: \\[experiment] plots, true).",
     ),
 ) -> None:
     """Run a whole experiment from one config: synth, calibrate, track, evaluate.
@@ -472,7 +551,11 @@ def run_cmd(
     with _guard("run"):
         if not config.is_file():
             raise JaxposeError("config file not found.", file=config, fix="Check the path.")
-        out = run_experiment(config, force=force)
+        from jaxpose.experiment.batch import is_batch
+
+        if is_batch(config):
+            return _run_batch(config, scheduler, workers, force)
+        out = run_experiment(config, force=force, progress=progress, plots=plots)
         _track_summary(Path(out))
         report = Path(out) / "report.md"
         if report.is_file():
@@ -483,7 +566,7 @@ def run_cmd(
 def plot(
     session: Path = typer.Argument(..., help="Session folder."),
     run: str = typer.Option("default", help="Run name."),
-    overlays: bool = typer.Option(True, help="Also draw the reprojected skeletons (overlays/)."),
+    overlays: bool = _switch(True, "overlays", "Also draw the reprojected skeletons (overlays/)."),
 ) -> None:
     """Draw the figures (plots/) and overlays (overlays/) of a run, with gait figures.
 
@@ -551,7 +634,7 @@ def export(
 def annotate(
     session: Path = typer.Argument(..., help="Session folder (needs calibration.toml)."),
     port: int = typer.Option(0, help="Port on 127.0.0.1 (0 = any free port)."),
-    no_browser: bool = typer.Option(False, "--no-browser", help="Do not open a browser."),
+    browser: bool = _switch(True, "browser", "Open the page in a browser."),
 ) -> None:
     """Click the first frame's joints in a local web page; writes SESSION/init.toml.
 
@@ -560,7 +643,7 @@ def annotate(
     from jaxpose.annotate.server import serve
 
     with _guard("annotate"):
-        serve(session, port=port, open_browser=not no_browser)
+        serve(session, port=port, open_browser=browser)
 
 
 def main() -> None:  # pragma: no cover

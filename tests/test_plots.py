@@ -204,3 +204,23 @@ def test_overlay_key_shows_every_leg_colour():
     for k in range(2):
         colour = np.array(LEG_COLOURS[k])
         assert np.any(np.all(np.abs(drawn.astype(int) - colour) < 30, axis=-1)), k
+
+
+@pytest.mark.parametrize("command", ["run", "plot", "track", "annotate", "synth"])
+def test_boolean_options_read_x_no_x(command):
+    result = CliRunner().invoke(app, [command, "--help"], env={"COLUMNS": "160"})
+    assert result.exit_code == 0, result.output
+    lines = [ln for ln in result.output.splitlines() if "--" in ln and "--help" not in ln]
+    assert not [ln for ln in lines if "<bool>" in ln], result.output
+    if command == "run":
+        assert "--plots" in result.output and "--no-plots" in result.output
+        assert "--no-progress" in result.output
+
+
+def test_run_config_switches_the_plots():
+    from jaxpose.experiment.config import experiment_from_dict
+
+    on = experiment_from_dict({"experiment": {"session": "s"}})
+    off = experiment_from_dict({"experiment": {"session": "s", "plots": False, "overlays": True}})
+    assert on.experiment.plots and not on.experiment.overlays
+    assert not off.experiment.plots and off.experiment.overlays

@@ -67,6 +67,8 @@ class ExperimentSpec:
         run: the run name (``SESSION/runs/RUN/``).
         force: start the run afresh even if its folder holds a run of another config.
         variants: extra fits with other fit settings on the same front-end output.
+        plots: draw the run's figures (``runs/RUN/plots/``, as `jaxpose plot`) after it.
+        overlays: with ``plots``, also the reprojected skeletons (``runs/RUN/overlays/``).
     """
 
     session: Path
@@ -82,6 +84,8 @@ class ExperimentSpec:
     run: str = "default"
     force: bool = False
     variants: tuple[VariantSpec, ...] = ()
+    plots: bool = True
+    overlays: bool = False
 
     @property
     def calibration_source(self) -> str:

@@ -8,8 +8,11 @@ there; the tracking run resumes or is reused through its own manifest.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from jaxpose.config import to_dict
@@ -69,8 +72,12 @@ def ensure_synthetic(cfg: ExperimentConfig) -> bool:
     return True
 
 
-def ensure_calibration(cfg: ExperimentConfig) -> str:
-    """Provide SESSION/calibration.toml as the config asks; returns what was done."""
+def ensure_calibration(cfg: ExperimentConfig, *, progress: bool = False) -> str:
+    """Provide SESSION/calibration.toml as the config asks; returns what was done.
+
+    ``progress``: show the board detection's progress bar whatever ``[calibration] progress``
+    says (the setting is no part of the calibration's stamp either way).
+    """
     session = cfg.experiment.session
     target = session / "calibration.toml"
     source = cfg.experiment.calibration_source
@@ -101,27 +108,65 @@ def ensure_calibration(cfg: ExperimentConfig) -> str:
         return "board (reused)"
     from jaxpose.calib.pipeline import calibrate_session
 
-    calibrate_session(session, config=cfg.calibration)
+    calib_cfg = dataclasses.replace(cfg.calibration, progress=True) if progress else cfg.calibration
+    calibrate_session(session, config=calib_cfg)
     write_text(stamp_file, json.dumps({"want": want, "digest": file_digest(target)}))
     return "board"
 
 
-def run_experiment(config_path: str | Path, *, force: bool = False) -> Path:
+@contextlib.contextmanager
+def _step(show: bool, number: int, total: int, label: str, spinner: bool) -> Iterator[None]:
+    """Say which step runs and, once it ends, how long it took (stderr); a spinner with the
+    time elapsed where the step shows no progress of its own."""
+    if not show:
+        yield
+        return
+    from rich.console import Console
+
+    console = Console(stderr=True, highlight=False)
+    t0 = time.perf_counter()
+    if spinner:
+        from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        columns = (SpinnerColumn(), TextColumn(f"[{number}/{total}] {label}"), TimeElapsedColumn())
+        with Progress(*columns, console=console, transient=True) as bar:
+            bar.add_task(label, total=None)
+            yield
+    else:
+        console.print(f"[{number}/{total}] {label}")
+        yield
+    console.print(f"[{number}/{total}] {label}: done in {time.perf_counter() - t0:.1f} s")
+
+
+def run_experiment(
+    config_path: str | Path,
+    *,
+    force: bool = False,
+    progress: bool = False,
+    plots: bool | None = None,
+) -> Path:
     """Run the experiment of one config file; returns the folder holding report.json/report.md.
 
     ``force`` (or ``[experiment] force``): track afresh even if the run folder holds a run
-    made with other settings.
+    made with other settings. ``progress``: say each step on stderr as it runs (a spinner
+    with the time elapsed while the session is synthesized, the board detection's bar, the
+    tracking bar). ``plots`` (default ``[experiment] plots``): draw the run's figures after it.
     """
     from jaxpose.experiment.evaluate import evaluate_run
     from jaxpose.track.pipeline import track_session
 
     cfg = load_experiment(config_path)
     spec = cfg.experiment
+    plots = spec.plots if plots is None else plots
+    has_truth = spec.synth or (spec.session / "truth" / "joints.npz").is_file()
+    n_steps = 3 + int(has_truth) + int(plots)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     synthesized = False
     if spec.synth:
-        synthesized = ensure_synthetic(cfg)
+        label = f"synthetic session ({spec.frames} frames, seed {spec.seed}): {spec.session}"
+        with _step(progress, 1, n_steps, label, spinner=True):
+            synthesized = ensure_synthetic(cfg)
     elif not (spec.session / "session.toml").is_file():
         raise JaxposeError(
             "the session folder has no session.toml.",
@@ -131,17 +176,32 @@ def run_experiment(config_path: str | Path, *, force: bool = False) -> Path:
         )
     timings["synth"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    calibration = ensure_calibration(cfg)
+    label = f"calibration ({spec.calibration_source})"
+    # the board detection shows its own bar; the bundle adjustment after it is quick
+    with _step(progress, 2, n_steps, label, spinner=False):
+        calibration = ensure_calibration(cfg, progress=progress)
     timings["calibrate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     # a freshly written session makes any run left in it stale
     fresh = force or spec.force or synthesized
-    run_dir = track_session(spec.session, cfg, run_name=spec.run, force=fresh)
+    with _step(progress, 3, n_steps, f"tracking run '{spec.run}'", spinner=False):
+        run_dir = track_session(spec.session, cfg, run_name=spec.run, force=fresh)
     timings["track"] = time.perf_counter() - t0
+    step = 4
     if (spec.session / "truth" / "joints.npz").is_file():
         t0 = time.perf_counter()
-        evaluate_run(spec.session, spec.run)
+        with _step(progress, step, n_steps, "evaluation against the truth", spinner=True):
+            evaluate_run(spec.session, spec.run)
         timings["evaluate"] = time.perf_counter() - t0
+        step += 1
+    if plots:
+        from jaxpose.report.plots import plot_run
+
+        t0 = time.perf_counter()
+        what = "figures and overlays" if spec.overlays else "figures"
+        with _step(progress, step, n_steps, f"{what}: {run_dir / 'plots'}", spinner=True):
+            plot_run(spec.session, spec.run, overlays=spec.overlays)
+        timings["plots"] = time.perf_counter() - t0
     report = read_report(run_dir)
     report["experiment"] = {
         "name": spec.name,
