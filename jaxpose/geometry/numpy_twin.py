@@ -139,30 +139,46 @@ def epipolar_distances(
     return d_in_b, d_in_a
 
 
-def _cost_and_step(P, x, w, point):
-    """Batched twin of the core's Gauss–Newton step: (n,) costs and (n, 3) steps."""
-    h = np.einsum("nvij,nj->nvi", P[..., :3], point) + P[..., 3]
+def _residuals(P, x, w, point):
+    """Weighted pixel residuals ``(n, v, 2)``, the projections and depths (the core's)."""
+    h = np.matmul(P[..., :3], point[:, None, :, None])[..., 0] + P[..., 3]
     z = h[..., 2]
     z = np.where(np.abs(z) > 1e-12, z, 1e-12)
     uv = h[..., :2] / z[..., None]
-    r = (x - uv) * w[..., None]
+    return (x - uv) * w[..., None], uv, z
+
+
+def _cost(P, x, w, point):
+    r = _residuals(P, x, w, point)[0]
+    return np.sum(r * r, axis=(1, 2))
+
+
+def _step(P, x, w, point):
+    """The core's Gauss–Newton step, batched: ``(n, 3)``."""
+    r, uv, z = _residuals(P, x, w, point)
     jac = (P[..., :2, :3] - uv[..., :, None] * P[..., 2:3, :3]) / z[..., None, None]
-    jac = jac * w[..., None, None]
-    normal = np.einsum("nvki,nvkj->nij", jac, jac)
-    grad = np.einsum("nvki,nvk->ni", jac, r)
-    return np.sum(r * r, axis=(1, 2)), _solve3(normal, grad)
+    jac = (jac * w[..., None, None]).reshape(len(point), -1, 3)
+    jac_t = np.swapaxes(jac, 1, 2)
+    return _solve3(np.matmul(jac_t, jac), np.matmul(jac_t, r.reshape(len(point), -1, 1))[..., 0])
 
 
 def _solve3(m: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Batched ``m⁻¹ v`` for symmetric 3x3 ``m``; NaN where singular (as the core's)."""
-    adj = np.stack(
-        [np.cross(m[:, 1], m[:, 2]), np.cross(m[:, 2], m[:, 0]), np.cross(m[:, 0], m[:, 1])],
-        axis=1,
-    )
-    det = np.einsum("ni,ni->n", m[:, 0], adj[:, 0])
+    """Batched ``m⁻¹ v`` for symmetric 3x3 ``m`` by the adjugate; NaN where singular."""
+    a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    d, e, f = m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
+    ca, cb, cc = d * f - e * e, c * e - b * f, b * e - c * d
+    cd, ce, cf = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * ca + b * cb + c * cc
     det = np.where(np.abs(det) > 1e-300, det, np.nan)
+    x, y, zz = v[:, 0], v[:, 1], v[:, 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.einsum("nji,nj->ni", adj, v) / det[:, None]
+        return (
+            np.stack(
+                [ca * x + cb * y + cc * zz, cb * x + cd * y + ce * zz, cc * x + ce * y + cf * zz],
+                axis=1,
+            )
+            / det[:, None]
+        )
 
 
 def triangulate_views(
@@ -198,13 +214,14 @@ def triangulate_views(
     norm = np.linalg.norm(rows[..., :3], axis=-1, keepdims=True)
     rows = rows / np.where(norm > 0, norm, 1.0) * np.concatenate([w, w], axis=-1)[..., None]
     a, b = rows[..., :3], -rows[..., 3]
-    point = _solve3(np.einsum("nki,nkj->nij", a, a), np.einsum("nki,nk->ni", a, b))
+    a_t = np.swapaxes(a, 1, 2)
+    point = _solve3(np.matmul(a_t, a), np.matmul(a_t, b[..., None])[..., 0])
     with np.errstate(invalid="ignore", over="ignore"):
         start = point
         for _ in range(iterations):
-            point = point + _cost_and_step(P, x, w, point)[1]
-        start_cost, cost = _cost_and_step(P, x, w, start)[0], _cost_and_step(P, x, w, point)[0]
-        point = np.where((np.isfinite(cost) & (cost <= start_cost))[:, None], point, start)
+            point = point + _step(P, x, w, point)
+        keep = np.isfinite(cost := _cost(P, x, w, point)) & (cost <= _cost(P, x, w, start))
+        point = np.where(keep[:, None], point, start)
     point[ok.sum(axis=1) < 2] = np.nan
     return point
 
