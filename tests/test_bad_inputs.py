@@ -60,7 +60,10 @@ def test_bad_input_is_refused_clearly(case: Case, template: Path, tmp_path: Path
     before = _snapshot(tmp_path)
     result = CliRunner().invoke(app, case.argv(session))
     text = " ".join(result.output.split())
-    assert result.exit_code not in (0, 1), f"exit {result.exit_code}: {result.output}"
+    if case.usable:  # the verdict `track` follows: it goes on, leaving those views out
+        assert result.exit_code == 0 and "damaged-frame" in text, result.output
+    else:
+        assert result.exit_code not in (0, 1), f"exit {result.exit_code}: {result.output}"
     assert "unexpected error" not in text and "Traceback" not in text, result.output
     for word in case.expect:
         assert word in text, f"{word!r} not in: {result.output}"

@@ -139,9 +139,14 @@ def errors(problems: list[Problem]) -> list[Problem]:
     return [p for p in problems if p.severity in ("error", "defect")]
 
 
-def blocking(problems: list[Problem], areas: tuple[str, ...]) -> list[Problem]:
-    """The errors in ``areas`` (a command's inputs) that it cannot run with."""
-    return [p for p in problems if p.severity == "error" and p.area in areas]
+def blocking(problems: list[Problem], areas: tuple[str, ...] | None = None) -> list[Problem]:
+    """The errors in ``areas`` (a command's inputs; None: all) that it cannot run with.
+
+    The one verdict: ``jaxpose check`` fails on exactly these (all areas), ``track`` and the
+    other commands on those of their areas; damaged frames ("defect") stop neither, the views
+    that have them are left out of those frames.
+    """
+    return [p for p in problems if p.severity == "error" and (areas is None or p.area in areas)]
 
 
 # -- images ---------------------------------------------------------------------------------
@@ -346,13 +351,21 @@ def _check_videos(session: Session, report: _Report) -> None:
     counts = report.frame_counts
     if len(set(counts.values())) > 1:
         listing = ", ".join(f"{c}: {n}" for c, n in counts.items())
+        longest = max(counts.values())
+        short = [c for c, n in counts.items() if n < (1 - MAX_SHORT_FRACTION) * longest]
         report.add(
             videos,
-            None,
+            ", ".join(short) or None,
             f"cameras have different frame counts ({listing}); the videos must be "
-            "frame-synchronized.",
-            "Trim them to the same frames.",
-            "defect",
+            "frame-synchronized."
+            + (
+                f" {', '.join(short)} would be missing from more than "
+                f"{MAX_SHORT_FRACTION:.0%} of the frames."
+                if short
+                else ""
+            ),
+            "Trim them to the same frames (or re-export the short ones whole).",
+            "error" if short else "defect",
         )
 
 
@@ -420,8 +433,12 @@ def _check_board_images(session: Session, report: _Report) -> None:
 # -- calibration.toml, init.toml, truth, keypoints ------------------------------------------
 
 
-def _check_rig_file(path: Path, session: Session, report: _Report):
-    """The rig of ``path`` when it is usable with the session as it is, else None."""
+def _check_rig_file(path: Path, session: Session, report: _Report, strict: bool = False):
+    """The rig of ``path`` when it is usable with the session as it is, else None.
+
+    ``strict`` (the session's own calibration.toml): its cameras must be session.toml's, in
+    its order, as every command that reads the rig requires.
+    """
     from jaxpose.io.rigfile import read_rig
 
     before = len(report.problems)
@@ -445,7 +462,17 @@ def _check_rig_file(path: Path, session: Session, report: _Report):
             None,
             f"has camera(s) {extra} that session.toml does not list.",
             "Remove them or add them to [recording] cameras.",
-            "warning",
+            "error" if strict else "warning",
+        )
+    elif strict and not missing and tuple(names) != tuple(session.cameras):
+        report.add(
+            path,
+            None,
+            f"lists its cameras in the order {names} but session.toml [recording] cameras "
+            f"in the order {list(session.cameras)}; the rig is read in session.toml's order "
+            "(two names swapped?).",
+            "Re-run `jaxpose calibrate`, or order (or rename) the [cam_N] tables of "
+            "calibration.toml to follow session.toml.",
         )
     for name, size in zip(names, rig.sizes, strict=False):
         seen = report.video_sizes.get(name)
@@ -470,7 +497,7 @@ def _check_calibration(session: Session, report: _Report):
             "warning",
         )
         return None
-    return _check_rig_file(path, session, report)
+    return _check_rig_file(path, session, report, strict=True)
 
 
 def _check_init(session: Session, report: _Report, rig) -> None:
@@ -521,6 +548,10 @@ def _check_init(session: Session, report: _Report, rig) -> None:
         _check_click_geometry(session, clicks, rig, report)
         _check_click_consistency(session, clicks, rig, report)
 
+
+# a camera shorter than the others by more than this share of the frames is an error, not a
+# few damaged frames: tracking would go on without it for much of the recording
+MAX_SHORT_FRACTION = 0.1
 
 # a clicked joint this many times less certain along its rays than across them (two views
 # whose rays meet at ~17 deg: 3.4x) gets an advice

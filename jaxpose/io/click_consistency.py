@@ -19,11 +19,12 @@ from jaxpose.annotate.geometry import RigGeometry
 # an honest click lies a few px from where the other views put it (1.5 px median, 4.4 px at
 # most on the default session); a leg clicked as another lies tens of px away.
 FLAG_PX = 10.0
-# ... or, for noisier clicks, this many times the median distance of all clicks (the honest
-# majority's scale): on the default session with 0-5 px of click noise, the worst honest leg
-# (median over its joints) lies 1.6-2.5x the median away and the worst single joint 2.3-5.4x
-LEG_RATIO = 5.0
-JOINT_RATIO = 8.0
+# ... or, for noisier clicks, this many times their own scale: the median over the joints of
+# how well the most consistent set of all views but one agree (a mistake in one view is left
+# out of that set). On the default session with 0-5 px of click noise the worst honest leg
+# (median over its joints) lies 2.4-3.7 scales away, the worst single joint 3.7-7.8.
+LEG_RATIO = 6.0
+JOINT_RATIO = 10.0
 # ... and the other views must agree this much better among themselves than with the one view
 # (otherwise the mistake may be theirs, or the joint is placed too loosely to tell)
 AGREEMENT_RATIO = 3.0
@@ -128,7 +129,8 @@ def click_findings(
     for _ in range(n_cams * n_legs):
         own, rest, cross = _distances(geometry, clicked)
         if leg_px is None:
-            scale = float(np.nanmedian(own)) if np.isfinite(own).any() else 0.0
+            best = np.where(np.isfinite(rest), rest, np.inf).min(axis=0)
+            scale = float(np.median(best[np.isfinite(best)])) if np.isfinite(best).any() else 0.0
             leg_px, joint_px = max(flag_px, LEG_RATIO * scale), max(flag_px, JOINT_RATIO * scale)
         own_leg, rest_leg = _nanmedian(own, axis=2), _nanmedian(rest, axis=2)  # (c, legs)
         with np.errstate(invalid="ignore"):

@@ -306,6 +306,18 @@ def _outside_click(root: Path) -> None:
     _edit_toml("init.toml", _set(("cam0", "L1"), [[500.0, 10.0], [10.0, 10.0], [11.0, 12.0]]))(root)
 
 
+def _swap_rig_names(root: Path) -> None:
+    def fn(data: dict) -> None:
+        data["cam_0"]["name"], data["cam_1"]["name"] = data["cam_1"]["name"], data["cam_0"]["name"]
+
+    _edit_toml("calibration.toml", fn)(root)
+
+
+def _half_the_frames(root: Path) -> None:
+    for i in range(FRAMES // 2, FRAMES):
+        (root / "videos" / "cam1" / f"{i:06d}.png").unlink()
+
+
 @dataclass(frozen=True)
 class Case:
     """One bad input: how to make it, which command must refuse it, what the message says."""
@@ -315,6 +327,8 @@ class Case:
     expect: tuple[str, ...]
     args: tuple[str, ...] = ("check", "{session}")
     needs: str | None = None  # a module the command needs (the case is skipped without it)
+    # damaged frames: usable (exit 0, the frames named); `track` leaves those views out of them
+    usable: bool = False
 
     def argv(self, session: Path) -> list[str]:
         return [a.format(session=session) for a in self.args]
@@ -416,23 +430,26 @@ CASES: tuple[Case, ...] = (
         "unreadable_image",
         _write_bytes("videos/cam0/000002.png", b"not a png at all"),
         ("000002.png", "cannot be read"),
+        usable=True,
     ),
     Case(
         "zero_byte_image",
         _write_bytes("videos/cam1/000003.png", b""),
         ("000003.png", "cannot be read"),
+        usable=True,
     ),
     Case(
         "truncated_last_image",
         _truncate("videos/cam1/000003.png", 0.4),
         ("000003.png", "cannot be read"),
+        usable=True,
     ),
     Case("truncated_video", _truncate("videos/cam2.mp4", 0.5), ("cam2.mp4",)),
     Case("garbage_video", _write_bytes("videos/cam2.mp4", b"\x00" * 64), ("cam2.mp4", "opened")),
     Case("frame_counts_differ", _extra_frame, ("frame counts", "cam0: 5")),
     Case("shorter_video", _short_video, ("frame counts", "cam2: 3")),
-    Case("frame_numbers_gap", _gap_in_frames, ("videos/cam1", "contiguous")),
-    Case("wrong_image_size_one_frame", _wrong_size_frame, ("000001.png", "60x50")),
+    Case("frame_numbers_gap", _gap_in_frames, ("videos/cam1", "contiguous"), usable=True),
+    Case("wrong_image_size_one_frame", _wrong_size_frame, ("000001.png", "60x50"), usable=True),
     Case("wrong_image_size_camera", _wrong_size_camera, ("calibration.toml", "192x144")),
     Case("board_instant_missing", _board_instant_missing, ("calibration/cam1", "0001")),
     Case("board_size_differs", _board_size_differs, ("calibration/cam2", "48x36")),
@@ -591,6 +608,19 @@ CASES: tuple[Case, ...] = (
         ("exp.toml", "track.flag_rms_px", "finite"),
         ("track", "{session}", "--config", "{session}/exp.toml"),
         "jaxpose.track.pipeline",
+    ),
+    # check and track give one verdict (the same words, both refuse); swapped clicks: the
+    # corpus's legs are a few px apart, tests/test_check.py swaps them on the default session
+    *(
+        Case(f"{prefix}{name}", mutate, expect, (command, "{session}"), needs)
+        for prefix, command, needs in (
+            ("", "check", None),
+            ("track_", "track", "jaxpose.track.pipeline"),
+        )
+        for name, mutate, expect in (
+            ("rig_cameras_swapped", _swap_rig_names, ("calibration.toml", "order", "swapped")),
+            ("camera_with_half_the_frames", _half_the_frames, ("frame counts", "cam1", "10%")),
+        )
     ),
     # a run name is a name: never a path out of SESSION/runs/
     *(
