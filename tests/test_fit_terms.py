@@ -13,8 +13,9 @@ from jaxpose.errors import JaxposeError
 from jaxpose.fit.config import FitConfig, parse_fit_config
 from jaxpose.fit.data import leg_contexts, make_frame_data, select_leg
 from jaxpose.fit.sampling import bilinear, distance_at_points
-from jaxpose.fit.terms import REGISTRY, Robust, build_loss
+from jaxpose.fit.terms import REGISTRY, build_loss
 from jaxpose.geometry import project_rig
+from jaxpose.solvers import robust_loss
 
 
 @pytest.fixture(scope="module")
@@ -97,10 +98,13 @@ def test_plane_and_coxa_terms_measure_what_they_say(scene):
     root, mid, tip = np.asarray(truth[0]), np.asarray(truth[2]), np.asarray(truth[4])
     normal = np.cross(mid - root, tip - root)
     normal /= np.linalg.norm(normal)
-    # a joint pushed 0.7 mm off the leg's plane: its residual is that distance, the rest 0
+    # a joint pushed 0.7 mm off the leg's plane: its residual is that distance in fractions
+    # of the animal's mean link, the rest 0
+    scale = float(np.mean(np.asarray(scene[3].lengths)))
+    assert float(ctx.length_scale) == pytest.approx(scale)
     off = truth.at[3].add(0.7 * normal)
     r = np.asarray(jax.jit(plane)(off, ctx))
-    np.testing.assert_allclose(np.abs(r), [0, 0, 0, 0.7, 0], atol=1e-9)
+    np.testing.assert_allclose(np.abs(r) * scale, [0, 0, 0, 0.7, 0], atol=1e-9)
     # the coxa raised by 10 degrees about the horizontal axis across it: residual l0 * d(cos)
     v = np.asarray(truth[1] - truth[0])
     up = np.asarray(ctx.body_up)
@@ -110,9 +114,9 @@ def test_plane_and_coxa_terms_measure_what_they_say(scene):
     a = np.radians(10.0)
     v_new = v * np.cos(a) + np.cross(axis, v) * np.sin(a) + axis * (axis @ v) * (1 - np.cos(a))
     raised = truth.at[1].set(truth[0] + v_new)
-    expected = np.linalg.norm(v) * (v_new @ up - v @ up) / np.linalg.norm(v)
+    expected = np.linalg.norm(v) / scale * (v_new @ up - v @ up) / np.linalg.norm(v)
     np.testing.assert_allclose(np.asarray(jax.jit(coxa)(raised, ctx)), [expected], rtol=1e-9)
-    assert abs(expected) > 0.5
+    assert abs(expected * scale) > 0.5
 
 
 def test_image_terms_small_at_truth_large_off_it(scene):
@@ -140,14 +144,14 @@ def test_linearized_sampling_is_closer_to_zero_on_the_skeleton(scene):
 def test_robust_reweighting_gives_rho(kind):
     r = jnp.asarray(np.random.default_rng(2).normal(0, 4, (50, 2)))
     s = 1.5
-    out = jax.jit(Robust(kind, s))(r)
+    out = jax.jit(robust_loss(kind, s))(r)
     z = np.sum(np.asarray(r) ** 2, axis=-1)
     if kind == "huber":
         rho = np.where(z <= s**2, z, 2 * s * np.sqrt(z) - s**2)
     else:
         rho = s**2 * np.log1p(z / s**2)
     np.testing.assert_allclose(np.sum(np.asarray(out) ** 2, axis=-1), rho, rtol=1e-12)
-    assert np.all(np.isfinite(jax.jacfwd(lambda v: Robust(kind, s)(v))(jnp.zeros((1, 2)))))
+    assert np.all(np.isfinite(jax.jacfwd(lambda v: robust_loss(kind, s)(v))(jnp.zeros((1, 2)))))
 
 
 def test_weighted_sum_is_the_weighted_total(scene):

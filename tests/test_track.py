@@ -93,14 +93,17 @@ def fake_session(tmp_path, monkeypatch):
     write_rig(root / "calibration.toml", rig)
     rest = np.arange(len(LEGS) * J * 3, dtype=float).reshape(len(LEGS), J, 3)
     model = SimpleNamespace(rest_joints=rest, n_legs=len(LEGS), n_joints=J)
-    monkeypatch.setattr(adapters, "load_model", lambda s, r: (model, SimpleNamespace(frame=0)))
+    monkeypatch.setattr(
+        adapters, "load_model", lambda s, r, kp, cfg: (model, SimpleNamespace(frame=0), None)
+    )
+    monkeypatch.setattr(adapters, "has_videos", lambda s: True)
     monkeypatch.setattr(adapters, "open_frames", lambda s: _Frames())
     monkeypatch.setattr(adapters, "make_frontend", _make_frontend)
     monkeypatch.setattr(adapters, "make_fitter", lambda *a: SimpleNamespace())
     monkeypatch.setattr(adapters, "frame_data", lambda obs, prev, kp=None: (obs, prev))
     monkeypatch.setattr(adapters, "with_prev", lambda data, prev: (data[0], prev))
     monkeypatch.setattr(adapters, "fit_data", _fake_fit)
-    monkeypatch.setattr(adapters, "load_keypoints", lambda s, n: None)
+    monkeypatch.setattr(adapters, "load_keypoints", lambda s, n, rig: None)
     return root
 
 
@@ -128,6 +131,7 @@ def test_outputs_follow_the_dataset_layout(fake_session):
         "joints_fabrik",
         "joints_paper",
         "joints_joint",
+        "joints_cov",
         "status",
         "steps",
         "cost",

@@ -13,15 +13,29 @@ METHODS = ("fabrik", "paper", "joint")
 DEFAULT_TERMS: dict[str, float] = {
     "skeleton": 1.0,
     "silhouette": 0.5,
-    "length": 10.0,
-    "tip": 20.0,
-    "root": 100.0,
-    "smooth": 0.1,
-    "keypoints": 0.0,
+    "length": 1800.0,
+    "tip": 3600.0,
+    "root": 18000.0,
+    "smooth": 18.0,
+    "keypoints": 1.0,
     "angle_limits": 0.0,
-    "plane": 10.0,
-    "coxa": 10.0,
+    "plane": 1800.0,
+    "coxa": 1800.0,
 }
+"""Default weights, in units free of the scene's scale (see :mod:`jaxpose.fit.terms`).
+
+A term's cost is its weight times its squared residuals; the image terms (``skeleton``,
+``silhouette``) and ``keypoints`` are in px, every 3D term in fractions of the animal's mean
+link length. So ``length = 1800`` prices a link 1% too long (0.01² x 1800 = 0.18) like a joint
+0.42 px off its skeleton; ``root = 18000``: a root 1% of a link away costs 1.8 px²; ``smooth =
+18``: a joint that moved 10% of a link since the last frame costs 0.18 px². The weights were
+tuned (as 10, 20, 100, 0.1, 10, 10 in mm) on the synthetic spider, whose mean link is 13.4 mm;
+expressed as fractions of a link they serve any scale. Terms without data cost nothing (no
+keypoints: the keypoint term is 0), and a session without videos drops the image terms.
+"""
+
+IMAGE_TERMS = ("skeleton", "silhouette", "tip", "root")
+"""Terms fed by the image front end (the tips and roots are its output)."""
 
 
 @dataclass(frozen=True)
@@ -46,11 +60,16 @@ class FitConfig:
             ``optimistix_lm`` (optimistix's Levenberg–Marquardt).
         mode: ``per_leg`` (legs independent, roots anchored) or ``whole_body`` (all legs as one
             problem with the roots held rigid to one another rather than anchored).
-        max_steps, rtol, atol: solver budget and convergence tolerances.
+        max_steps, rtol, atol: convergence tolerances and a step budget that is a safeguard,
+            not a stopping rule (the solve stops once converged; a run reports the leg-frames
+            that reached the budget).
         fabrik_tol, fabrik_max_iter, joint_limit: FABRIK's settings.
         paper_iterations, paper_max_snap_px: the correction's rounds and the largest snap
             (px) a view may make before it is ignored for that joint.
         compilation_cache_dir: JAX's persistent compilation cache ("" = off).
+        keypoint_threshold_px: without init.toml, the animal is measured on the detections
+            triangulated frame by frame; a view whose reprojection error exceeds this (px)
+            disagrees with the others and is left out of that joint's triangulation.
     """
 
     methods: tuple[str, ...] = METHODS
@@ -63,7 +82,7 @@ class FitConfig:
     max_bend_deg: float = 150.0
     solver: Literal["gauss_newton", "optimistix_lm"] = "gauss_newton"
     mode: Literal["per_leg", "whole_body"] = "per_leg"
-    max_steps: int = 4
+    max_steps: int = 50
     rtol: float = 1e-3
     atol: float = 1e-4
     fabrik_tol: float = 0.01
@@ -72,10 +91,20 @@ class FitConfig:
     paper_iterations: int = 3
     paper_max_snap_px: float = 15.0
     compilation_cache_dir: str = "~/.cache/jaxpose/jax"
+    keypoint_threshold_px: float = 8.0
 
     def term_weights(self) -> dict[str, float]:
         """Defaults updated by the configured weights."""
         return {**DEFAULT_TERMS, **self.terms}
+
+    def for_keypoints_only(self) -> FitConfig:
+        """The settings of a session without videos: no image terms (they would see blank
+        images), and the joint solve alone (FABRIK and the skeleton snapping need the image
+        front end's tips and skeletons)."""
+        import dataclasses
+
+        terms = {**self.terms, **{name: 0.0 for name in IMAGE_TERMS}}
+        return dataclasses.replace(self, terms=terms, methods=("joint",))
 
     def __hash__(self) -> int:
         return hash(

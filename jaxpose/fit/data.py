@@ -154,6 +154,9 @@ class LegContext(eqx.Module):
     lengths: Float[Array, " links"]
     body_up: Float[Array, " 3"]
     rest_coxa_up: Float[Array, ""]
+    length_scale: Float[Array, ""]
+    """The animal's mean link length (mm): 3D residuals are divided by it, so that the term
+    weights are fractions of a link whatever the scene's scale."""
 
 
 def body_up_axis(rest_joints: Float[Array, "legs J 3"]) -> Float[Array, " 3"]:
@@ -194,12 +197,13 @@ def leg_contexts(data: FrameData, rig: Camera, model: AnimalModel) -> LegContext
         lengths,
         up,
         rest_up,
+        jnp.mean(lengths),
     )
 
 
 def leg_axes() -> LegContext:
     """``in_axes`` for vmapping a LegContext from :func:`leg_contexts` over legs."""
-    return LegContext(None, None, None, None, 0, 0, 0, 0, 0, 0, 0, None, 0)
+    return LegContext(None, None, None, None, 0, 0, 0, 0, 0, 0, 0, None, 0, None)
 
 
 def select_leg(ctx: LegContext, leg: int) -> LegContext:
@@ -218,4 +222,5 @@ def select_leg(ctx: LegContext, leg: int) -> LegContext:
         ctx.lengths[leg],
         ctx.body_up,
         ctx.rest_coxa_up[leg],
+        ctx.length_scale,
     )

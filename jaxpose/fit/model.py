@@ -123,3 +123,88 @@ def load_model(session, rig: Camera, init_path: str | Path | None = None) -> Ani
         )
     clicks = read_init(path, session)
     return model_from_clicks(clicks, rig, tuple(session.animal.legs), file=path)
+
+
+def model_from_keypoints(
+    points_2d,
+    confidence,
+    rig: Camera,
+    legs: tuple[str, ...],
+    *,
+    threshold_px: float,
+    min_frames: int = 3,
+    file=None,
+) -> tuple[AnimalModel, np.ndarray]:
+    """The animal measured on 2D detections over the whole recording (no clicks needed).
+
+    Every frame's joints are triangulated robustly (view subsets, reprojection gating at
+    ``threshold_px``, :func:`jaxpose.geometry.triangulate.triangulate_robust`); each link's
+    length is the median of its length over the frames where both its ends triangulated;
+    the rest pose is the frame with the most joints triangulated (a leg missing there is
+    taken from the frame nearest in time where it is whole, moved onto its root if that is
+    known). The roots are the chains' first joints.
+
+    Args:
+        points_2d: ``(frames, cams, legs, J, 2)`` px, NaN = not detected.
+        confidence: ``(frames, cams, legs, J)``, 0 = not detected.
+        rig: the calibrated cameras.
+        legs: leg names.
+        threshold_px: reprojection error (px) above which a view disagrees.
+        min_frames: a link measured in fewer frames is an error.
+        file: what to name in messages (the keypoints folder).
+
+    Returns:
+        The model and the triangulated joints ``(frames, legs, J, 3)`` (NaN where no two
+        views agree).
+    """
+    from jaxpose.geometry.triangulate import triangulate_robust
+
+    points_2d = np.asarray(points_2d, float)
+    n_frames, n_cams, n_legs, n_joints, _ = points_2d.shape
+    uv = np.moveaxis(points_2d, 1, 0).reshape(n_cams, -1, 2)
+    w = np.moveaxis(np.asarray(confidence, float), 1, 0).reshape(n_cams, -1)
+    tri = jax.jit(lambda r, p, c: triangulate_robust(r, p, c, threshold_px=threshold_px))(
+        rig, jnp.asarray(uv), jnp.asarray(w)
+    )
+    joints = np.asarray(tri.points).reshape(n_frames, n_legs, n_joints, 3)
+    link = np.linalg.norm(np.diff(joints, axis=2), axis=-1)  # frames, legs, links
+    counts = np.sum(np.isfinite(link), axis=0)
+    if np.any(counts < min_frames):
+        leg, j = np.argwhere(counts < min_frames)[0]
+        raise JaxposeError(
+            f"leg {legs[leg]} joints {j} and {j + 1} are triangulated together in only "
+            f"{counts[leg, j]} of {n_frames} frames (two views that agree within "
+            f"{threshold_px:g} px are needed): their link length cannot be measured.",
+            file=file,
+            key=legs[leg],
+            fix="Check [keypoints] names those body parts in at least two cameras, lower "
+            "min_likelihood, or click the first frame (init.toml).",
+        )
+    lengths = np.nanmedian(link, axis=0)
+    if np.any(lengths < 1e-9):
+        leg, j = np.argwhere(lengths < 1e-9)[0]
+        raise JaxposeError(
+            f"leg {legs[leg]} joints {j} and {j + 1} triangulate to the same point.",
+            file=file,
+            key=legs[leg],
+            fix="Two body parts of [keypoints] name the same detection: fix the names.",
+        )
+    whole = np.all(np.isfinite(joints), axis=(-1, -2))  # frames, legs
+    best = int(np.argmax(whole.sum(axis=1)))
+    rest = joints[best].copy()
+    for leg in np.flatnonzero(~whole[best]):
+        frames = np.flatnonzero(whole[:, leg])
+        if frames.size == 0:
+            raise JaxposeError(
+                f"leg {legs[leg]} is never triangulated whole in any frame.",
+                file=file,
+                key=legs[leg],
+                fix="Check the detections of that leg (`jaxpose check` lists the body parts "
+                "that are never confident).",
+            )
+        near = joints[frames[np.argmin(np.abs(frames - best))], leg]
+        if np.all(np.isfinite(rest[leg, 0])):
+            near = near + (rest[leg, 0] - near[0])
+        rest[leg] = near
+    model = AnimalModel(jnp.asarray(lengths), jnp.asarray(rest), jnp.zeros((0, 3)), tuple(legs))
+    return model, joints

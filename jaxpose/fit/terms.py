@@ -1,8 +1,12 @@
 """Loss terms: small final Modules with one signature, ``term(joints, ctx) -> residuals``.
 
 ``joints`` is one leg's ``(J, 3)`` pose (mm), ``ctx`` its :class:`~jaxpose.fit.data.LegContext`.
-A term returns a flat residual vector whose squared sum is its cost; a :class:`WeightedSum`
-is itself a term. Adding a term = one class here plus one entry in :data:`REGISTRY`.
+Units do not depend on the scene's scale: image and keypoint terms are in px, every 3D term
+(lengths, anchors, smoothness, the leg-shape priors) in fractions of the animal's mean link
+length (``ctx.length_scale``), so one set of weights serves a spider at 3 px/mm and a fly at
+100 px/mm. A term returns a flat residual vector whose squared sum is its cost; a
+:class:`WeightedSum` is itself a term. Adding a term = one class here plus one entry in
+:data:`REGISTRY`.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ from jaxtyping import Array, Float
 from jaxpose.fit.data import LegContext
 from jaxpose.fit.sampling import distance_at_points, project_points
 from jaxpose.geometry.camera import depth
+from jaxpose.solvers.robust import AbstractRobustLoss, Linear, robust_loss
+from jaxpose.solvers.robust import safe_norm as _safe_norm
 
 Residuals = Float[Array, " n"]
 
@@ -28,34 +34,6 @@ class AbstractTerm(eqx.Module):
     @abc.abstractmethod
     def __call__(self, joints: Float[Array, "J 3"], ctx: LegContext) -> Residuals:
         """Residual vector (its squared sum is the term's cost)."""
-
-
-class Robust(eqx.Module):
-    """A robust loss as a reweighting of residuals, so the problem stays least squares.
-
-    A group of residuals ``r`` (a scalar, or a 2D keypoint error) of squared norm ``z`` becomes
-    ``r * sqrt(rho(z) / z)``, whose squared norm is ``rho(z)``: Huber
-    ``rho = z`` below ``scale^2``, ``2 scale sqrt(z) - scale^2`` above; Cauchy
-    ``rho = scale^2 log(1 + z / scale^2)``.
-    """
-
-    kind: str = eqx.field(static=True, default="none")
-    scale: float = eqx.field(static=True, default=3.0)
-
-    def __call__(self, r: Float[Array, "*n k"]) -> Float[Array, "*n k"]:
-        if self.kind == "none":
-            return r
-        s2 = self.scale**2
-        z = jnp.sum(r * r, axis=-1, keepdims=True)
-        # safe ratio: rho(z)/z -> 1 at z = 0, where the naive form is 0/0
-        zs = jnp.where(z > 1e-12, z, 1.0)
-        if self.kind == "huber":
-            ratio = jnp.where(z <= s2, 1.0, (2.0 * self.scale * jnp.sqrt(zs) - s2) / zs)
-        elif self.kind == "cauchy":
-            ratio = jnp.where(z > 1e-12, s2 * jnp.log1p(zs / s2) / zs, 1.0)
-        else:
-            raise ValueError(f"unknown robust loss {self.kind!r}")
-        return r * jnp.sqrt(ratio)
 
 
 def leg_points(joints: Float[Array, "J 3"], samples_per_link: int) -> Float[Array, "P 3"]:
@@ -86,7 +64,7 @@ class SkeletonTerm(AbstractTerm):
     """
 
     samples_per_link: int = eqx.field(static=True, default=3)
-    robust: Robust = Robust()
+    robust: AbstractRobustLoss = Linear()
     interpolation: str = eqx.field(static=True, default="linearized")
 
     def __call__(self, joints, ctx):
@@ -97,52 +75,49 @@ class SilhouetteTerm(AbstractTerm):
     """Joints and link samples inside each view's silhouette (distance to it, px; 0 inside)."""
 
     samples_per_link: int = eqx.field(static=True, default=3)
-    robust: Robust = Robust()
+    robust: AbstractRobustLoss = Linear()
     interpolation: str = eqx.field(static=True, default="bilinear")
 
     def __call__(self, joints, ctx):
         return _image_residuals(ctx.silhouette_dt, joints, ctx, self)
 
 
-def _safe_norm(v: Float[Array, "*n 3"]) -> Float[Array, "*n"]:
-    # safe norm: the gradient of |v| is NaN at v = 0
-    n2 = jnp.sum(v * v, axis=-1)
-    return jnp.where(n2 > 0, jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
-
-
 class LengthTerm(AbstractTerm):
-    """Link lengths against the model's (mm)."""
+    """Link lengths against the model's (fractions of a link)."""
 
     def __call__(self, joints, ctx):
-        return _safe_norm(joints[1:] - joints[:-1]) - ctx.lengths
+        return (_safe_norm(joints[1:] - joints[:-1]) - ctx.lengths) / ctx.length_scale
 
 
 class TipTerm(AbstractTerm):
-    """The last joint on the tip target, scaled by the tip's weight (mm)."""
+    """The last joint on the tip target, scaled by the tip's weight (fractions of a link)."""
 
     def __call__(self, joints, ctx):
-        return jnp.sqrt(jnp.maximum(ctx.tip_weight, 0.0)) * (joints[-1] - ctx.tip)
+        w = jnp.sqrt(jnp.maximum(ctx.tip_weight, 0.0))
+        return w * (joints[-1] - ctx.tip) / ctx.length_scale
 
 
 class RootTerm(AbstractTerm):
-    """The first joint on the root (mm)."""
+    """The first joint on the root (fractions of a link)."""
 
     def __call__(self, joints, ctx):
-        return joints[0] - ctx.root
+        return (joints[0] - ctx.root) / ctx.length_scale
 
 
 class SmoothTerm(AbstractTerm):
-    """Temporal smoothness: every joint near the previous frame's (mm; NaN there = no prior)."""
+    """Temporal smoothness: every joint near the previous frame's (fractions of a link; NaN
+    there = no prior)."""
 
     def __call__(self, joints, ctx):
         ok = jnp.all(jnp.isfinite(ctx.prev_joints), axis=-1, keepdims=True)
-        return jnp.where(ok, joints - jnp.where(ok, ctx.prev_joints, 0.0), 0.0).ravel()
+        step = jnp.where(ok, joints - jnp.where(ok, ctx.prev_joints, 0.0), 0.0)
+        return step.ravel() / ctx.length_scale
 
 
 class KeypointTerm(AbstractTerm):
     """Reprojection error of the joints against 2D detections, scaled by their confidence (px)."""
 
-    robust: Robust = Robust()
+    robust: AbstractRobustLoss = Linear()
 
     def __call__(self, joints, ctx):
         uv = project_points(ctx.rig, joints)
@@ -168,8 +143,8 @@ class AngleLimitTerm(AbstractTerm):
 
 
 class PlaneTerm(AbstractTerm):
-    """The leg's joints on one plane: distance (mm) of every joint from the plane through the
-    root, the middle joint and the tip.
+    """The leg's joints on one plane: distance (fractions of a link) of every joint from the
+    plane through the root, the middle joint and the tip.
 
     An arthropod leg beyond its coxa bends at hinges whose axes are near parallel, so the leg
     lies close to a plane; the prior fixes the joints that the views see poorly (the first,
@@ -184,11 +159,12 @@ class PlaneTerm(AbstractTerm):
         # the normal's length is an area (mm^2); scaled by the leg's span it is a length
         span = _safe_norm(tip - root) * _safe_norm(mid - root)
         unit = normal / jnp.maximum(n, 1e-3 * jnp.maximum(span, 1e-9))
-        return (joints - root) @ unit
+        return (joints - root) @ unit / ctx.length_scale
 
 
 class CoxaTerm(AbstractTerm):
-    """The first link (the coxa) keeps its rest angle to the body's up axis (mm at its end).
+    """The first link (the coxa) keeps its rest angle to the body's up axis (the offset at its
+    end, in fractions of a link).
 
     The joint between body and coxa of a spider or insect swings the coxa mostly forward and
     back about a near-vertical axis; its elevation changes little. The views rarely see the
@@ -199,7 +175,7 @@ class CoxaTerm(AbstractTerm):
     def __call__(self, joints, ctx):
         v = joints[1] - joints[0]
         cos_up = jnp.dot(v, ctx.body_up) / jnp.maximum(_safe_norm(v), 1e-9)
-        return ctx.lengths[:1] * (cos_up - ctx.rest_coxa_up)
+        return ctx.lengths[:1] / ctx.length_scale * (cos_up - ctx.rest_coxa_up)
 
 
 class WeightedSum(AbstractTerm):
@@ -223,8 +199,9 @@ class WeightedSum(AbstractTerm):
         }
 
 
-def _robust(config) -> Robust:
-    return Robust(config.robust, float(config.robust_scale))
+def _robust(config) -> AbstractRobustLoss:
+    # a group of residuals (a scalar, a 2D keypoint error) r becomes r sqrt(2 rho(z)/z)
+    return robust_loss(config.robust, float(config.robust_scale))
 
 
 REGISTRY: dict[str, Callable[..., AbstractTerm]] = {

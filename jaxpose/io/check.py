@@ -120,6 +120,7 @@ def check_session(path: str | Path) -> list[Problem]:
         )
     report.area = "videos"
     _check_videos(session, report)
+    _check_sources(session, report)
     report.area = "board"
     _check_board_spec(session, report)
     _check_board_images(session, report)
@@ -130,7 +131,7 @@ def check_session(path: str | Path) -> list[Problem]:
     report.area = "truth"
     _check_truth(session, report)
     report.area = "keypoints"
-    _check_keypoints(session, report)
+    _check_keypoints(session, report, rig)
     return report.problems
 
 
@@ -304,6 +305,8 @@ def _check_video_file(
 def _missing_videos(session: Session, report: _Report) -> None:
     """No videos/: a calibration-only session (board images, no recording yet) is usable for
     `jaxpose calibrate`, so that is a step still to do; without board images it is an error."""
+    if "keypoints" in observation_sources(session):
+        return  # a keypoints session: the fit observes the detections alone
     calibration_only = (session.root / "calibration").is_dir()
     report.add(
         session.root / "videos",
@@ -504,6 +507,16 @@ def _check_init(session: Session, report: _Report, rig) -> None:
     from jaxpose.io.init_file import read_init
 
     path = session.init_toml
+    if not path.is_file() and "keypoints" in observation_sources(session):
+        report.add(
+            path,
+            None,
+            "no init.toml: the animal (link lengths, rest pose) is measured on the keypoints "
+            "of every frame.",
+            "Nothing to do; click the first frame (`jaxpose annotate`) to give it by hand.",
+            "advice",
+        )
+        return
     if not path.is_file():
         report.add(
             path,
@@ -704,49 +717,67 @@ def _check_truth(session: Session, report: _Report) -> None:
         )
 
 
-def _check_keypoints(session: Session, report: _Report) -> None:
-    """Each camera's DeepLabCut/SLEAP file: readable, the named body parts, one row a frame."""
-    if session.keypoints is None:
-        return
-    from jaxpose.io.keypoints import keypoint_file, read_part_table, to_joints
+def keypoint_files(session: Session) -> dict[str, Path]:
+    """Camera → its keypoints file, for the cameras that have one."""
+    from jaxpose.io.keypoints import keypoint_file
 
-    legs, n_joints = tuple(session.animal.legs), session.animal.joints_per_leg
-    frames = max(report.frame_counts.values(), default=None)
-    found = 0
-    for cam in session.cameras:
-        path = keypoint_file(session, cam)
-        if path is None:
+    found = {cam: keypoint_file(session, cam) for cam in session.cameras}
+    return {cam: p for cam, p in found.items() if p is not None}
+
+
+def observation_sources(session: Session) -> list[str]:
+    """What the fit can observe: ``"videos"`` (the image front end), ``"keypoints"``."""
+    sources = []
+    if (session.root / "videos").is_dir():
+        sources.append("videos")
+    if session.keypoints is not None and keypoint_files(session):
+        sources.append("keypoints")
+    return sources
+
+
+def _check_sources(session: Session, report: _Report) -> None:
+    """What `track` would crash on: the image front end without reference marks."""
+    if "videos" in observation_sources(session) and session.animal.reference_points < 1:
+        report.add(
+            session.toml_path,
+            "animal.reference_points",
+            "is 0, but the image front end carries the roots with the body's reference marks "
+            "(at least one).",
+            "Set reference_points >= 1 and click the marks (`jaxpose annotate`), or track "
+            "from the keypoints alone: move videos/ out of the session.",
+        )
+
+
+def _check_keypoints(session: Session, report: _Report, rig=None) -> None:
+    """The DeepLabCut/SLEAP files, read exactly as `track` reads them (one validation)."""
+    folder = session.root / "keypoints"
+    if session.keypoints is None:
+        if folder.is_dir() and any(folder.iterdir()):
             report.add(
-                session.root / "keypoints",
-                cam,
-                f"no keypoints file for camera '{cam}' (keypoints/{cam}.csv, .h5 or "
-                ".analysis.h5); that view gets no 2D keypoint term.",
-                None,
+                session.toml_path,
+                "keypoints",
+                "keypoints/ holds files but session.toml has no [keypoints] table, so no term "
+                "uses them.",
+                "Add [keypoints] naming each leg's body parts root to tip, e.g. "
+                'L1 = ["L1_coxa", "L1_femur", ...] (or remove keypoints/).',
                 "warning",
             )
-            continue
-        found += 1
-        table = report.guard(path, lambda p=path: read_part_table(p))
-        if table is None:
-            continue
-        report.guard(
-            path, lambda t=table, p=path: to_joints(t, session.keypoints, legs, n_joints, file=p)
-        )
-        rows = table.values.shape[0]
-        if frames is not None and rows != frames:
-            report.add(
-                path,
-                cam,
-                f"has {rows} frames of detections but the videos have {frames}.",
-                "Export the detections for every frame of the video.",
-            )
-    if found == 0:
+        return
+    from jaxpose.io.keypoints import read_keypoints
+
+    if not keypoint_files(session):
         report.add(
-            session.root / "keypoints",
+            folder,
             None,
             "session.toml has [keypoints] but no camera has a keypoints file.",
             "Add keypoints/<camera>.csv (DeepLabCut) or remove [keypoints].",
         )
+        return
+    frames = max(report.frame_counts.values(), default=None)
+    sizes = None if rig is None else tuple(tuple(int(v) for v in s) for s in rig.sizes)
+    kp = report.guard(folder, lambda: read_keypoints(session, frames, sizes))
+    for note in getattr(kp, "warnings", ()):
+        report.add(folder, None, note, None, "warning")
 
 
 def _few(items: list, n: int = 5) -> str:

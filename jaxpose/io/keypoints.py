@@ -1,20 +1,31 @@
-"""2D keypoints from DeepLabCut or SLEAP: ``keypoints/<camera>.csv | .h5 | .analysis.h5``.
+"""2D keypoints from DeepLabCut, SLEAP or Lightning Pose: ``keypoints/<camera>.<suffix>``.
 
-Read into the fitter's layout: points ``(frames, cams, legs, J, 2)`` px (NaN = none) and
-confidences ``(frames, cams, legs, J)`` (0 = none), using the session's ``[keypoints]`` table
-(which body part is which joint, root→tip per leg; below ``min_likelihood`` = missing).
+Files are read by ``movement`` (the neuroinformatics toolbox's loaders: DeepLabCut CSV and
+``.h5``, SLEAP ``.slp`` and analysis ``.h5``, Lightning Pose CSV, all into one poses dataset),
+then checked here and mapped into the fitter's layout: points ``(frames, cams, legs, J, 2)``
+px (NaN = none) and confidences ``(frames, cams, legs, J)`` (0 = none), using the session's
+``[keypoints]`` table (which body part is which joint, root→tip per leg; below
+``min_likelihood`` = missing).
 """
 
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+import difflib
+import itertools
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from jaxpose.errors import JaxposeError
 from jaxpose.io.session import KeypointsSpec, Session
+
+SUFFIXES = (".csv", ".h5", ".analysis.h5", ".slp")
+"""Keypoint file suffixes, in the order they are looked for."""
+
+_COORDS = ("x", "y", "likelihood")
 
 
 @dataclass(frozen=True)
@@ -24,10 +35,13 @@ class Keypoints:
     Attributes:
         points: ``(frames, cams, legs, J, 2)`` px, NaN where not detected (or too unsure).
         confidence: ``(frames, cams, legs, J)`` in [0, 1], 0 where not detected.
+        warnings: what the reader noticed but accepted (a body part never above the
+            likelihood threshold, a camera without a file), one sentence each, file named.
     """
 
     points: np.ndarray
     confidence: np.ndarray
+    warnings: tuple[str, ...] = ()
 
     @property
     def n_frames(self) -> int:
@@ -40,180 +54,168 @@ class PartTable:
 
     parts: tuple[str, ...]
     values: np.ndarray
+    header_lines: int = 0
+    notes: tuple[str, ...] = field(default=())
 
 
-def _dlc_error(path: Path, problem: str) -> JaxposeError:
-    return JaxposeError(problem, file=path, fix="Re-export it from DeepLabCut (CSV or .h5).")
+def _software(path: Path) -> str:
+    name = path.name.lower()
+    if name.endswith(".analysis.h5") or name.endswith(".slp"):
+        return "SLEAP"
+    if name.endswith(".h5") or name.endswith(".csv"):
+        return "DeepLabCut"  # Lightning Pose writes the same CSV layout
+    raise JaxposeError(
+        f"is not a keypoint file ({', '.join(SUFFIXES)}).",
+        file=path,
+        fix="Export the detections as a DeepLabCut CSV/.h5 or a SLEAP .slp/analysis .h5.",
+    )
 
 
-def read_dlc_csv(path: str | Path) -> PartTable:
-    """A DeepLabCut CSV: header rows scorer, (individuals,) bodyparts, coords; then one row a frame.
-
-    Multi-animal files (an ``individuals`` row) keep the first individual.
-    """
-    path = Path(path)
+def _csv_header(path: Path) -> tuple[int, list[str] | None]:
+    """The number of header lines of a DeepLabCut CSV and its coords row (None: no such row)."""
     try:
         with open(path, newline="", encoding="utf-8") as f:
-            rows = [r for r in csv.reader(f) if r]
+            rows = list(itertools.islice(csv.reader(f), 4))
     except (OSError, UnicodeDecodeError) as e:
-        raise _dlc_error(path, f"cannot be read ({e}).") from e
-    heads = {}
-    for i, r in enumerate(rows[:4]):
-        name = r[0].strip().lower()
-        if name not in ("scorer", "individuals", "bodyparts", "coords"):
-            break
-        heads[name] = i
-    if "bodyparts" not in heads or "coords" not in heads:
-        raise _dlc_error(
-            path, "is not a DeepLabCut CSV: expected header rows scorer, bodyparts, coords."
-        )
-    parts_row = [c.strip() for c in rows[heads["bodyparts"]][1:]]
-    coords_row = [c.strip() for c in rows[heads["coords"]][1:]]
-    individuals = None
-    if "individuals" in heads:
-        individuals = [c.strip() for c in rows[heads["individuals"]][1:]]
-    if len(parts_row) != len(coords_row) or not set(coords_row) <= {"x", "y", "likelihood"}:
-        raise _dlc_error(path, "the coords header row must list x, y, likelihood per body part.")
-    keep = [
-        i for i in range(len(parts_row)) if individuals is None or individuals[i] == individuals[0]
-    ]
-    parts: list[str] = []
-    for i in keep:
-        if parts_row[i] not in parts:
-            parts.append(parts_row[i])
-    column = {(parts_row[i], coords_row[i]): i for i in keep}
-    body = rows[max(heads.values()) + 1 :]
-    data = np.full((len(body), len(parts), 3), np.nan)
-    for r, row in enumerate(body):
-        cells = row[1:]
-        for p, part in enumerate(parts):
-            for k, coord in enumerate(("x", "y", "likelihood")):
-                i = column.get((part, coord))
-                if i is None or i >= len(cells) or not cells[i].strip():
-                    continue
-                try:
-                    data[r, p, k] = float(cells[i])
-                except ValueError:
-                    raise _dlc_error(
-                        path, f"row {r + 1} column {i + 2} is not a number: {cells[i]!r}."
-                    ) from None
-    if not np.any(np.isfinite(data[..., 2])) and data.size:
-        data[..., 2] = np.where(np.isfinite(data[..., 0]), 1.0, np.nan)
-    return PartTable(tuple(parts), data)
-
-
-def read_dlc_h5(path: str | Path) -> PartTable:
-    """A DeepLabCut ``.h5`` (a pandas table with the CSV's column levels); needs pandas+PyTables."""
-    path = Path(path)
-    try:
-        import pandas as pd
-    except ImportError:
-        raise JaxposeError(
-            "reading DeepLabCut .h5 files needs pandas and PyTables.",
-            file=path,
-            fix="pip install pandas tables, or export the detections as CSV.",
-        ) from None
-    try:
-        frame = pd.read_hdf(path)
-    except ImportError:
-        raise JaxposeError(
-            "reading DeepLabCut .h5 files needs PyTables.",
-            file=path,
-            fix="pip install tables, or export the detections as CSV.",
-        ) from None
-    except (OSError, ValueError, KeyError) as e:
-        raise _dlc_error(path, f"cannot be read as a DeepLabCut table ({e}).") from e
-    names = list(frame.columns.names)
+        raise JaxposeError(f"cannot be read ({e}).", file=path) from e
+    names = [r[0].strip().lower() if r else "" for r in rows]
     if "bodyparts" not in names or "coords" not in names:
-        raise _dlc_error(path, "has no bodyparts/coords column levels.")
-    cols = frame.columns
-    if "individuals" in names:
-        first = cols.get_level_values("individuals")[0]
-        frame = frame.loc[:, cols.get_level_values("individuals") == first]
-        cols = frame.columns
-    parts_level = list(cols.get_level_values("bodyparts"))
-    coords_level = list(cols.get_level_values("coords"))
-    parts = list(dict.fromkeys(parts_level))
-    values = frame.to_numpy(dtype=float)
-    data = np.full((values.shape[0], len(parts), 3), np.nan)
-    for i, (part, coord) in enumerate(zip(parts_level, coords_level, strict=True)):
-        if coord in ("x", "y", "likelihood"):
-            data[:, parts.index(part), ("x", "y", "likelihood").index(coord)] = values[:, i]
-    return PartTable(tuple(parts), data)
-
-
-def read_sleap_analysis(path: str | Path) -> PartTable:
-    """A SLEAP analysis file (``tracks``, ``node_names``, ``point_scores``; first track)."""
-    path = Path(path)
-    try:
-        import h5py
-    except ImportError:
         raise JaxposeError(
-            "reading SLEAP analysis files needs h5py.",
+            "is not a DeepLabCut CSV: expected header rows scorer, bodyparts, coords.",
             file=path,
-            fix="pip install h5py, or export the detections as a DeepLabCut CSV.",
-        ) from None
-    try:
-        with h5py.File(path, "r") as f:
-            tracks = np.asarray(f["tracks"], dtype=float)  # (tracks, 2, nodes, frames)
-            names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["node_names"]]
-            scores = np.asarray(f["point_scores"], dtype=float) if "point_scores" in f else None
-    except (OSError, KeyError) as e:
-        raise JaxposeError(
-            f"is not a SLEAP analysis file ({e}).",
-            file=path,
-            fix="Export it with `sleap-convert --format analysis`.",
-        ) from e
-    if tracks.ndim != 4 or tracks.shape[1] != 2 or tracks.shape[2] != len(names):
-        raise JaxposeError(
-            f"tracks has shape {list(tracks.shape)}, expected [tracks, 2, nodes, frames].",
-            file=path,
+            fix="Export the detections from DeepLabCut (or Lightning Pose) as CSV.",
         )
-    xy = np.transpose(tracks[0], (2, 1, 0))  # frames, nodes, 2
-    if scores is None:
-        conf = np.where(np.isfinite(xy[..., 0]), 1.0, np.nan)
-    else:
-        conf = np.transpose(scores[0], (1, 0))
-    return PartTable(tuple(names), np.concatenate([xy, conf[..., None]], axis=-1))
+    coords_at = names.index("coords")
+    return coords_at + 1, [c.strip() for c in rows[coords_at][1:]]
+
+
+def read_part_table(path: str | Path) -> PartTable:
+    """Any supported keypoint file, by its suffix, through ``movement``'s loaders.
+
+    Raises:
+        JaxposeError: unreadable, not a pose file, a cell that is not a number (its file line
+            and body part named), a coordinate that is infinite, a CSV without a likelihood
+            column.
+    """
+    path = Path(path)
+    software = _software(path)
+    header_lines = 0
+    if path.suffix.lower() == ".csv":
+        header_lines, coords = _csv_header(path)
+        if coords is not None and "likelihood" not in coords:
+            raise JaxposeError(
+                "has no likelihood column (its coords row lists "
+                f"{', '.join(sorted(set(coords)))}); jaxpose needs x, y, likelihood per "
+                "body part to weigh and gate the detections.",
+                file=path,
+                key="coords",
+                fix="Export the network's predictions (they carry likelihoods), or add a "
+                "likelihood column of 1.0 per body part if every detection is to be trusted.",
+            )
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            from movement.io import load_dataset
+
+            ds = load_dataset(path, source_software=software)
+    except JaxposeError:
+        raise
+    except Exception as e:  # the loaders raise ValueError, KeyError, OSError, ...
+        raise JaxposeError(
+            f"cannot be read as a {software} pose file ({type(e).__name__}: {e}).",
+            file=path,
+            fix=f"Re-export it from {software}.",
+        ) from e
+    parts = tuple(str(p) for p in ds["keypoints"].values)
+    position = ds["position"].values[..., 0]  # (time, space, keypoints); first individual
+    confidence = ds["confidence"].values[..., 0]  # (time, keypoints)
+    position = _as_numbers(position, path, parts, header_lines, ("x", "y"), axis_coord=1)
+    confidence = _as_numbers(confidence[:, None], path, parts, header_lines, ("likelihood",), 1)
+    values = np.concatenate([np.moveaxis(position, 1, 2), np.moveaxis(confidence, 1, 2)], -1)
+    bad = np.isinf(values)
+    if bad.any():
+        t, p, k = np.argwhere(bad)[0]
+        raise JaxposeError(
+            f"{_where(t, header_lines)}, body part '{parts[p]}' {_COORDS[k]}: "
+            f"{values[t, p, k]} is not a finite number ({int(bad.sum())} such cells).",
+            file=path,
+            key=f"{parts[p]}.{_COORDS[k]}",
+            fix="Remove or blank those cells (an empty cell = not detected).",
+        )
+    return PartTable(parts, values, header_lines)
+
+
+def _where(t: int, header_lines: int) -> str:
+    """Where data row ``t`` is: a file line for CSVs, else the frame."""
+    if header_lines:
+        return f"line {t + header_lines + 1} (frame {t})"
+    return f"frame {t}"
+
+
+def _as_numbers(arr, path, parts, header_lines, coords, axis_coord) -> np.ndarray:
+    try:
+        return np.asarray(arr, dtype=float)
+    except (TypeError, ValueError):
+        pass
+    flat = np.asarray(arr, dtype=object)
+    for index in np.ndindex(flat.shape):
+        try:
+            float(flat[index])
+        except (TypeError, ValueError):
+            t, k, p = index[0], index[axis_coord], index[2]
+            raise JaxposeError(
+                f"{_where(t, header_lines)}, body part '{parts[p]}' {coords[k]}: "
+                f"{flat[index]!r} is not a number.",
+                file=path,
+                key=f"{parts[p]}.{coords[k]}",
+                fix="Fix or blank that cell (an empty cell = not detected), or re-export it.",
+            ) from None
+    return np.asarray(arr, dtype=float)  # pragma: no cover (every cell converted above)
 
 
 def keypoint_file(session: Session, camera: str) -> Path | None:
-    """``keypoints/<camera>.csv``, ``.h5`` or ``.analysis.h5``, whichever exists first."""
-    for name in (f"{camera}.csv", f"{camera}.h5", f"{camera}.analysis.h5"):
-        p = session.root / "keypoints" / name
+    """``keypoints/<camera>`` with the first suffix of :data:`SUFFIXES` that exists."""
+    for suffix in SUFFIXES:
+        p = session.root / "keypoints" / f"{camera}{suffix}"
         if p.is_file():
             return p
     return None
 
 
-def read_part_table(path: str | Path) -> PartTable:
-    """Any supported keypoint file, by its suffix."""
-    path = Path(path)
-    if path.name.endswith(".analysis.h5"):
-        return read_sleap_analysis(path)
-    if path.suffix == ".h5":
-        return read_dlc_h5(path)
-    if path.suffix == ".csv":
-        return read_dlc_csv(path)
-    raise JaxposeError("is not a keypoint file (.csv, .h5, .analysis.h5).", file=path)
-
-
 def to_joints(
-    table: PartTable, spec: KeypointsSpec, legs: tuple[str, ...], n_joints: int, file=None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Map body parts to joints: ``(frames, legs, J, 2)`` points and ``(frames, legs, J)`` conf."""
+    table: PartTable,
+    spec: KeypointsSpec,
+    legs: tuple[str, ...],
+    n_joints: int,
+    file=None,
+    image_size: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Map body parts to joints.
+
+    Returns:
+        ``(frames, legs, J, 2)`` points, ``(frames, legs, J)`` confidences and warnings.
+
+    Raises:
+        JaxposeError: a listed body part missing from the file (with the closest names), or a
+            confident detection far outside the image (``image_size`` (w, h) given).
+    """
     frames = table.values.shape[0]
     points = np.full((frames, len(legs), n_joints, 2), np.nan)
     conf = np.zeros((frames, len(legs), n_joints))
+    notes: list[str] = []
     for leg, parts in spec.parts.items():
         if leg not in legs:
             continue
         li = legs.index(leg)
         missing = [p for p in parts if p not in table.parts]
         if missing:
+            hints = []
+            for p in missing:
+                close = _closest(p, table.parts)
+                hints.append(f"'{p}'" + (f" (did you mean '{close}'?)" if close else ""))
             raise JaxposeError(
-                f"has no body part(s) {', '.join(missing)} (listed for leg {leg}); "
-                f"it has {', '.join(table.parts[:8])}{' ...' if len(table.parts) > 8 else ''}.",
+                f"has no body part {', '.join(hints)} (listed for leg {leg}); it has "
+                f"{', '.join(table.parts[:8])}{' ...' if len(table.parts) > 8 else ''}.",
                 file=file,
                 key=f"keypoints.{leg}",
                 fix="Fix the names in session.toml [keypoints].",
@@ -222,40 +224,106 @@ def to_joints(
             v = table.values[:, table.parts.index(part)]
             like = np.nan_to_num(v[:, 2], nan=0.0)
             ok = np.all(np.isfinite(v[:, :2]), axis=-1) & (like >= spec.min_likelihood)
+            if frames and not ok.any():
+                notes.append(
+                    f"{Path(file).name if file else 'keypoints'}: body part '{part}' (leg "
+                    f"{leg} joint {j}) is never detected above min_likelihood "
+                    f"{spec.min_likelihood} (best {like.max():.2f}); that view never sees it."
+                )
+            if image_size is not None:
+                _check_inside(v, ok, image_size, file, part, table.header_lines)
             points[ok, li, j] = v[ok, :2]
             conf[ok, li, j] = np.clip(like[ok], 0.0, 1.0)
-    return points, conf
+    return points, conf, notes
 
 
-def read_keypoints(session: Session, frames: int | None = None) -> Keypoints | None:
+def _closest(name: str, options: tuple[str, ...]) -> str | None:
+    """The option that differs from ``name`` only in case and punctuation, else difflib's."""
+
+    def key(s: str) -> str:
+        return "".join(ch for ch in s.lower() if ch.isalnum())
+
+    same = [o for o in options if key(o) == key(name)]
+    if same:
+        return same[0]
+    close = difflib.get_close_matches(name, options, n=1)
+    return close[0] if close else None
+
+
+def _check_inside(v, ok, image_size, file, part, header_lines) -> None:
+    """A used detection must lie near the image: a margin of one image size either side."""
+    w, h = image_size
+    x, y = v[:, 0], v[:, 1]
+    far = ok & ((x < -w) | (x > 2 * w) | (y < -h) | (y > 2 * h))
+    if far.any():
+        t = int(np.argmax(far))
+        raise JaxposeError(
+            f"{_where(t, header_lines)}, body part '{part}': ({x[t]:.6g}, {y[t]:.6g}) px lies "
+            f"far outside the {w}x{h} image ({int(far.sum())} such detections).",
+            file=file,
+            key=part,
+            fix="Check that this file belongs to this camera and is in pixels; blank bad cells.",
+        )
+
+
+def read_keypoints(
+    session: Session,
+    frames: int | None = None,
+    image_sizes: tuple[tuple[int, int], ...] | None = None,
+) -> Keypoints | None:
     """The session's keypoints for every camera (a camera without a file has none).
 
     Args:
         session: with a ``[keypoints]`` table (else None is returned).
-        frames: pad or cut to this many frames (default: the longest file).
+        frames: the recording's frame count; every file must have exactly this many rows.
+            None: every file must have as many as the first.
+        image_sizes: each camera's (width, height) (the rig's), to refuse detections far
+            outside the image.
 
     Returns:
         Keypoints, or None when session.toml has no ``[keypoints]`` or no file exists.
+
+    Raises:
+        JaxposeError: any file's problem (see :func:`read_part_table`, :func:`to_joints`), or
+            files whose frame counts differ.
     """
     spec = session.keypoints
     if spec is None:
         return None
     legs, n_joints = tuple(session.animal.legs), session.animal.joints_per_leg
     per_cam: list[tuple[np.ndarray, np.ndarray] | None] = []
-    for cam in session.cameras:
+    notes: list[str] = []
+    counts: dict[Path, int] = {}
+    for c, cam in enumerate(session.cameras):
         path = keypoint_file(session, cam)
         if path is None:
             per_cam.append(None)
             continue
-        per_cam.append(to_joints(read_part_table(path), spec, legs, n_joints, file=path))
-    if all(p is None for p in per_cam):
+        table = read_part_table(path)
+        size = None if image_sizes is None else tuple(image_sizes[c])
+        points, conf, cam_notes = to_joints(table, spec, legs, n_joints, path, size)
+        per_cam.append((points, conf))
+        notes += cam_notes
+        counts[path] = points.shape[0]
+    if not counts:
         return None
-    n = frames if frames is not None else max(p[0].shape[0] for p in per_cam if p is not None)
+    n = frames if frames is not None else next(iter(counts.values()))
+    wrong = {p: k for p, k in counts.items() if k != n}
+    if wrong:
+        listing = ", ".join(f"{p.name}: {k}" for p, k in counts.items())
+        what = "the videos' frame count" if frames is not None else "one another"
+        raise JaxposeError(
+            f"keypoint files disagree with {what} ({n} frames expected; {listing}).",
+            file=next(iter(wrong)),
+            fix="Export the detections of every camera for every frame of the recording "
+            "(one row a frame, no frame skipped).",
+        )
+    for cam, p in zip(session.cameras, per_cam, strict=True):
+        if p is None:
+            notes.append(f"camera '{cam}' has no keypoints file: that view adds no keypoints.")
     points = np.full((n, session.n_cams, len(legs), n_joints, 2), np.nan)
     conf = np.zeros((n, session.n_cams, len(legs), n_joints))
     for c, p in enumerate(per_cam):
-        if p is None:
-            continue
-        k = min(n, p[0].shape[0])
-        points[:k, c], conf[:k, c] = p[0][:k], p[1][:k]
-    return Keypoints(points, conf)
+        if p is not None:
+            points[:, c], conf[:, c] = p
+    return Keypoints(points, conf, tuple(notes))

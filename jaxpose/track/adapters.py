@@ -14,13 +14,47 @@ import numpy as np
 from jaxpose.errors import JaxposeError
 
 
-def load_model(session, rig):
-    """The animal model measured on init.toml, and the clicks (``clicks.frame`` = its frame)."""
+def load_model(session, rig, keypoints=None, fit_config=None):
+    """The animal model, the clicks it came from, and the detections' triangulation.
+
+    With init.toml: measured on its clicks (``clicks.frame`` = its frame), no triangulation.
+    Without, where the session has keypoints: measured on the detections of every frame
+    (:func:`jaxpose.fit.model.model_from_keypoints`); clicks None, triangulated joints
+    ``(frames, legs, J, 3)``. Neither: init.toml's missing-file error.
+    """
     from jaxpose.fit.model import load_model as _load_model
+    from jaxpose.fit.model import model_from_keypoints
     from jaxpose.io.init_file import read_init
 
-    model = _load_model(session, rig)  # a missing init.toml is its JaxposeError
-    return model, read_init(session.init_toml, session)
+    if session.init_toml.is_file() or keypoints is None:
+        model = _load_model(session, rig)  # a missing init.toml is its JaxposeError
+        return model, read_init(session.init_toml, session), None
+    threshold = 8.0 if fit_config is None else fit_config.keypoint_threshold_px
+    model, joints = model_from_keypoints(
+        keypoints.points,
+        keypoints.confidence,
+        rig,
+        tuple(session.animal.legs),
+        threshold_px=threshold,
+        file=session.root / "keypoints",
+    )
+    return model, None, joints
+
+
+def first_pose(model, triangulated, frame: int) -> np.ndarray:
+    """Where the fits start: the rest pose (the clicked frame's), or where the detections
+    triangulate whole at ``frame``, that leg's triangulation."""
+    rest = np.asarray(model.rest_joints, float)
+    if triangulated is None:
+        return rest
+    tri = np.asarray(triangulated[frame], float)
+    whole = np.all(np.isfinite(tri), axis=(-1, -2))
+    return np.where(whole[:, None, None], tri, rest)
+
+
+def has_videos(session) -> bool:
+    """Whether the session has a videos/ folder (the image front end runs on it)."""
+    return (session.root / "videos").is_dir()
 
 
 class Frames:
@@ -105,11 +139,75 @@ def frame_data(obs, prev_joints, keypoints=None):
     return jax.block_until_ready(data)
 
 
-def load_keypoints(session, n_frames: int):
-    """The session's DeepLabCut/SLEAP detections (``keypoints/``), or None."""
+def load_keypoints(session, n_frames: int | None, rig=None):
+    """The session's DeepLabCut/SLEAP detections (``keypoints/``), checked against the
+    recording's frame count and the rig's image sizes, or None."""
     from jaxpose.io.keypoints import read_keypoints
 
-    return read_keypoints(session, n_frames)
+    sizes = None if rig is None else tuple(tuple(int(v) for v in s) for s in rig.sizes)
+    return read_keypoints(session, n_frames, sizes)
+
+
+def track_keypoints(
+    fitter, prev_joints, keypoints, a: int, b: int, size: int | None = None
+) -> dict[str, np.ndarray]:
+    """Fit frames ``a..b`` from the detections alone, in one compiled loop started from
+    ``prev_joints``; returns ``joints`` ``(n, legs, J, 3)``, ``status``, ``steps``, ``cost``.
+
+    ``size``: the loop's length (>= b - a; the frames past ``b`` are blank and dropped), so
+    that every chunk of a run, the last one too, reuses one compiled loop.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from jaxpose.fit.data import make_frame_data
+
+    n = b - a
+    size = n if size is None else max(size, n)
+    n_cams = keypoints.points.shape[1]
+    prev = np.asarray(prev_joints, float)
+    one = make_frame_data(prev, skeleton_dt=np.zeros((n_cams, 2, 2), np.float32))
+    batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (size, *x.shape)), one)
+    points = np.full((size, *keypoints.points.shape[1:]), np.nan)
+    conf = np.zeros((size, *keypoints.confidence.shape[1:]))
+    points[:n], conf[:n] = keypoints.points[a:b], keypoints.confidence[a:b]
+    res = fitter.track(_with_keypoints(batch, points, conf), follow_roots=True)
+    return {
+        "joints": np.asarray(res.joints, float)[:n],
+        "status": np.asarray(res.status, np.int64)[:n],
+        "steps": np.asarray(res.steps, np.int64)[:n],
+        "cost": np.asarray(res.cost, float)[:n],
+        "joints_cov": np.asarray(res.joints_cov, float)[:n],
+    }
+
+
+def _with_keypoints(batch, points, confidence):
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    return eqx.tree_at(
+        lambda d: (d.keypoints_2d, d.keypoint_conf),
+        batch,
+        (jnp.asarray(points, float), jnp.asarray(confidence, float)),
+    )
+
+
+def keypoint_residuals(rig, joints, keypoints, a: int, b: int):
+    """Per frame and camera: the sum of squared reprojection errors (px²) of the fitted
+    joints against the detections used, and their number."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxpose.geometry.camera import project_rig
+
+    pts = np.asarray(joints, float)
+    finite = np.all(np.isfinite(pts), axis=-1)
+    uv = np.asarray(jax.jit(project_rig)(rig, jnp.asarray(np.where(finite[..., None], pts, 0))))
+    uv = np.moveaxis(uv, 0, 1)  # frames, cams, legs, J, 2
+    seen = (keypoints.confidence[a:b] > 0) & finite[:, None]
+    d2 = np.sum((uv - np.nan_to_num(keypoints.points[a:b])) ** 2, axis=-1)
+    sq = np.sum(np.where(seen, d2, 0.0), axis=(2, 3))
+    return sq, np.sum(seen, axis=(2, 3)).astype(np.int64)
 
 
 def start_pose(fitter, prev_joints, obs) -> np.ndarray:
@@ -165,6 +263,9 @@ def normalize_result(res: Any) -> dict[str, np.ndarray]:
     out["status"] = np.asarray(getattr(res, "status", np.zeros(legs)), np.int64).reshape(legs)
     out["steps"] = np.asarray(getattr(res, "steps", np.zeros(legs)), np.int64).reshape(legs)
     out["cost"] = np.asarray(getattr(res, "cost", np.full(legs, np.nan)), float).reshape(legs)
+    cov = getattr(res, "joints_cov", None)
+    shape = (*out["joints"].shape, 3)
+    out["joints_cov"] = np.full(shape, np.nan) if cov is None else np.asarray(cov, float)
     return out
 
 

@@ -25,6 +25,9 @@ class TrackConfig:
             run's median are flagged in the report.
         time_methods: also run the fit stopped after FABRIK and after the paper's correction
             on every frame, to report each method's time per frame (costs their compiles).
+        allow_degraded: write the poses of a run that could not do its job (more than half
+            of the leg-frames without a pose or with a failed solve, or every frame flagged)
+            rather than exit non-zero with the causes (``--allow-degraded``).
     """
 
     chunk_size: int = 25
@@ -33,6 +36,7 @@ class TrackConfig:
     progress: bool = True
     flag_rms_px: float = 3.0
     time_methods: bool = False
+    allow_degraded: bool = False
 
 
 class TrackingSettings(Protocol):

@@ -84,7 +84,10 @@ class _FitSlot:
 def _manifest(
     cfg: TrackingSettings, session: Session, frames: tuple[int, int], n_total: int
 ) -> dict:
-    track = {k: v for k, v in cfg.to_dict()["track"].items() if k != "progress"}
+    # how a run is shown or judged is not part of what it computes
+    track = {
+        k: v for k, v in cfg.to_dict()["track"].items() if k not in ("progress", "allow_degraded")
+    }
     variants = [{"name": v.name, "fit": v.fit} for v in cfg.variants]
     return {
         "version": 1,
@@ -133,6 +136,7 @@ def track_session(
     force: bool = False,
     max_chunks: int | None = None,
     progress: bool | None = None,
+    allow_degraded: bool | None = None,
 ) -> Path:
     """Track every joint through a session; writes ``SESSION/runs/RUN/``.
 
@@ -147,29 +151,49 @@ def track_session(
         max_chunks: stop after finishing this many chunks in this call (the run stays
             resumable; poses.npz is written only once every chunk is done).
         progress: show the progress bar (default: ``[track] progress``).
+        allow_degraded: write the poses of a run that could not do its job (most legs
+            failed, or every frame flagged) instead of refusing (default: ``[track]
+            allow_degraded``).
 
     Returns:
         The run folder.
+
+    Raises:
+        JaxposeError: bad input, or a degraded run (its report.json is written, naming the
+            causes; its poses are not).
     """
     session = load_session(session_dir)
     cfg = tracking_config(config)
     enable_compilation_cache(cfg.fit.compilation_cache_dir)
     # one run per run folder at a time: a second (--force or not) is refused, not interleaved
     with run_lock(session.run_dir(run_name)):
-        return _track(session_dir, cfg, run_name, force, max_chunks, progress)
+        return _track(session_dir, cfg, run_name, force, max_chunks, progress, allow_degraded)
 
 
-def _track(session_dir, config, run_name, force, max_chunks, progress) -> Path:
+def _track(session_dir, config, run_name, force, max_chunks, progress, allow_degraded) -> Path:
     t_start = time.perf_counter()
     session_dir = Path(session_dir)
     session = load_session(session_dir)
     cfg = tracking_config(config)
     run_dir = session.run_dir(run_name)
     rig, rig_meta = load_rig_for(session)
-    model, clicks = adapters.load_model(session, rig)
-    init_frame = int(clicks.frame)
-    reader = adapters.open_frames(session)
-    n_total = reader.n_frames
+    images = adapters.has_videos(session)
+    reader = adapters.open_frames(session) if images else None
+    try:
+        keypoints = adapters.load_keypoints(session, reader and reader.n_frames, rig)
+        if reader is None and keypoints is None:
+            raise JaxposeError(
+                "has neither videos/ nor keypoints: there is nothing to track.",
+                file=session.root,
+                fix="Add videos/<camera>.mp4, or keypoints/<camera>.csv with a [keypoints] "
+                "table in session.toml.",
+            )
+        n_total = reader.n_frames if reader is not None else keypoints.n_frames
+        model, clicks, triangulated = adapters.load_model(session, rig, keypoints, cfg.fit)
+    except BaseException:
+        getattr(reader, "close", lambda: None)()
+        raise
+    init_frame = int(clicks.frame) if clicks is not None else 0
     start, end = _frame_range(cfg, init_frame, n_total, session)
     chunk = cfg.track.chunk_size
     bounds = [(a, min(a + chunk, end)) for a in range(start, end, chunk)]
@@ -179,26 +203,33 @@ def _track(session_dir, config, run_name, force, max_chunks, progress) -> Path:
     t_setup = time.perf_counter() - t_start
 
     fits = []
+    first = adapters.first_pose(model, triangulated, start)
     for name, fit_cfg in cfg.fit_configs().items():
+        if reader is None:
+            fit_cfg = fit_cfg.for_keypoints_only()
         timers = {}
-        if cfg.track.time_methods and not name:
+        if cfg.track.time_methods and not name and reader is not None:
             timers = adapters.timing_fitters(model, rig, fit_cfg)
         fitter = adapters.make_fitter(model, rig, fit_cfg)
-        fits.append(_FitSlot(name, fitter, np.asarray(model.rest_joints, float), timers))
+        fits.append(_FitSlot(name, fitter, first, timers))
     if done < len(bounds):
         saved = _restore(run_dir, done - 1, fits, start) if done > 0 else None
-        frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
-        try:
-            reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
-            show = cfg.track.progress if progress is None else progress
-            todo = bounds[done:] if max_chunks is None else bounds[done : done + max_chunks]
-            keypoints = adapters.load_keypoints(session, n_total)
-            _loop(run_dir, todo, done, fits, frontend, reader, reproj, keypoints, show)
-        finally:
-            adapters.close_frontend(frontend)
-            getattr(reader, "close", lambda: None)()
+        show = cfg.track.progress if progress is None else progress
+        todo = bounds[done:] if max_chunks is None else bounds[done : done + max_chunks]
+        if reader is None:
+            _loop(run_dir, todo, done, fits, None, None, None, keypoints, show)
+        else:
+            frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
+            try:
+                reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
+                _loop(run_dir, todo, done, fits, frontend, reader, reproj, keypoints, show)
+            finally:
+                adapters.close_frontend(frontend)
+                getattr(reader, "close", lambda: None)()
         if max_chunks is not None and done + len(todo) < len(bounds):
             return run_dir
+    elif reader is not None:
+        getattr(reader, "close", lambda: None)()
     _finish(
         run_dir,
         session,
@@ -208,6 +239,7 @@ def _track(session_dir, config, run_name, force, max_chunks, progress) -> Path:
         fits,
         rig_meta,
         {"setup": t_setup, "resumed": resumed, "chunks_before": done},
+        cfg.track.allow_degraded if allow_degraded is None else allow_degraded,
     )
     return run_dir
 
@@ -250,9 +282,48 @@ def _loop(run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints,
     )
     with Progress(*columns, disable=not show, transient=False) as bar:
         task = bar.add_task("frames", total=total)
+        size = max(b - a for a, b in todo)
         for k, (a, b) in enumerate(todo, start=first_index):
-            arrays, meta = _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task)
+            if frontend is None:
+                arrays, meta = _keypoint_chunk(a, b, fits, keypoints, size)
+                bar.advance(task, b - a)
+            else:
+                arrays, meta = _track_chunk(
+                    a, b, fits, frontend, reader, reproj, keypoints, bar, task
+                )
             save_chunk(run_dir, k, arrays, meta)
+
+
+def _keypoint_chunk(a, b, fits, keypoints, size):
+    """Frames ``a..b`` of a session without videos: each fit tracks them from the detections
+    in one compiled loop (frame t starts from t-1; the roots are the chains' first joints)."""
+    n = b - a
+    out: dict[str, np.ndarray] = {"frames": np.arange(a, b)}
+    for key in ("read", "frontend", "prepare"):
+        out[f"time_{key}"] = np.zeros(n)
+    for f in fits:
+        t0 = time.perf_counter()
+        res = adapters.track_keypoints(f.fitter, f.prev, keypoints, a, b, size)
+        out[f"time_fit_{f.tag}"] = np.full(n, (time.perf_counter() - t0) / n)
+        final = res["joints"]
+        for key in ("status", "steps", "cost"):
+            out[f"{key}_{f.tag}"] = res[key]
+        if f.name:
+            out[f"joints_{f.name}"] = final
+            scored = {f.name: final}
+        else:
+            out["joints"] = final
+            out["joints_cov"] = res["joints_cov"]
+            for m in MAIN_METHODS:
+                out[f"joints_{m}"] = final if m == "joint" else np.full_like(final, np.nan)
+            scored = {"joint": final, "final": final}
+        for m, joints in scored.items():
+            sq, cnt = adapters.keypoint_residuals(f.fitter.rig, joints, keypoints, a, b)
+            out[f"ksq_{m}"], out[f"kcnt_{m}"] = sq, cnt
+        ok = np.all(np.isfinite(final[-1]), axis=(-1, -2))
+        f.prev = np.where(ok[:, None, None], final[-1], f.prev)
+        out[f"carry_{f.tag}"] = f.prev
+    return out, {"first_frame": a, "last_frame": b - 1, "flags": {}}
 
 
 def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
@@ -302,6 +373,7 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
                 scored = {f.name: final}
             else:
                 put("joints", final)
+                put("joints_cov", res["joints_cov"])
                 nan = np.full_like(final, np.nan)
                 scored = {m: res.get(f"joints_{m}", nan) for m in MAIN_METHODS}
                 for m, joints in scored.items():
@@ -324,8 +396,10 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
     return arrays, meta
 
 
-def _finish(run_dir, session, cfg, bounds, n_total, fits, rig_meta, info) -> None:
-    from jaxpose.track.summary import assemble, run_report
+def _finish(
+    run_dir, session, cfg, bounds, n_total, fits, rig_meta, info, allow_degraded=False
+) -> None:
+    from jaxpose.track.summary import assemble, degradation, run_report
 
     t0 = time.perf_counter()
     chunks = [load_chunk(run_dir, k) for k in range(len(bounds))]
@@ -339,9 +413,21 @@ def _finish(run_dir, session, cfg, bounds, n_total, fits, rig_meta, info) -> Non
         variant_names,
     )
     methods = [*MAIN_METHODS, *variant_names]
+    report = run_report(chunks, extra, poses, session, cfg, rig_meta, info)
+    causes = degradation(report, poses)
+    report["degraded"] = causes
+    if causes and not allow_degraded:
+        # the diagnosis is kept (report.json), the poses that look fine but are not are not
+        write_report(run_dir, report)
+        raise JaxposeError(
+            "the run could not do its job: " + " ".join(causes),
+            file=run_dir / "report.json",
+            fix="Fix the leading cause (`jaxpose check` on the session; the flagged frames "
+            "are listed in report.json), or rerun with --allow-degraded to write the poses "
+            "anyway (the finished chunks are reused).",
+        )
     write_poses(run_dir, poses)
     write_poses_csv(run_dir, poses, session.animal.legs, methods)
-    report = run_report(chunks, extra, poses, session, cfg, rig_meta, info)
     report["timings_s"]["write"] = time.perf_counter() - t0
     write_report(run_dir, report)
 

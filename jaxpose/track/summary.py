@@ -21,6 +21,8 @@ def assemble(
     for arrays, _meta in chunks:
         frames = arrays["frames"]
         poses["joints"][frames] = arrays["joints"]
+        if "joints_cov" in arrays:  # chunks written before covariances were kept have none
+            poses["joints_cov"][frames] = arrays["joints_cov"]
         for m in methods:
             poses[f"joints_{m}"][frames] = arrays[f"joints_{m}"]
         for v in variants:
@@ -29,7 +31,9 @@ def assemble(
         poses["steps"][frames] = arrays["steps_main"]
         poses["cost"][frames] = arrays["cost_main"]
         for k, v in arrays.items():
-            if k.startswith(("time_", "rsq_", "rcnt_", "status_", "steps_", "cost_")):
+            if k.startswith(
+                ("time_", "rsq_", "rcnt_", "ksq_", "kcnt_", "status_", "steps_", "cost_")
+            ):
                 extra.setdefault(k, []).append(v)
         extra.setdefault("frames", []).append(frames)
     return poses, {k: np.concatenate(v) for k, v in extra.items()}
@@ -121,11 +125,13 @@ def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, 
     if cal:
         rms["calibration"] = cal
     for k in extra:
-        if not k.startswith("rsq_"):
+        if not k.startswith(("rsq_", "ksq_")):
             continue
         name = k[len("rsq_") :]
-        sq, cnt = extra[k].sum(0), extra[f"rcnt_{name}"].sum(0)
-        rms[f"skeleton_{name}"] = {
+        # rsq: distance to the skeletons (image runs); ksq: to the 2D detections used
+        source, count = ("skeleton", "rcnt") if k.startswith("rsq_") else ("keypoints", "kcnt")
+        sq, cnt = extra[k].sum(0), extra[f"{count}_{name}"].sum(0)
+        rms[f"{source}_{name}"] = {
             c: float(np.sqrt(sq[i] / cnt[i])) if cnt[i] else float("nan")
             for i, c in enumerate(cams)
         }
@@ -136,6 +142,7 @@ def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, 
         codes, counts = np.unique(st, return_counts=True)
         convergence[tag] = {
             "solved": int(np.sum(st == 0)),
+            "at_step_budget": int(np.sum(st == _max_steps_code())),
             "total": int(st.size),
             "mean_steps": float(np.mean(sp)) if sp.size else 0.0,
             "max_steps": int(np.max(sp)) if sp.size else 0,
@@ -182,3 +189,39 @@ def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, 
         "convergence": convergence,
         "flagged_frames": [{"frame": t, "flags": fl} for t, fl in sorted(flagged.items())],
     }
+
+
+def degradation(report: dict[str, Any], poses: dict[str, np.ndarray]) -> list[str]:
+    """Why a finished run cannot be trusted, one cause a line (empty: it did its job).
+
+    A run is degraded when more than half of its leg-frames have no pose or a failed solve,
+    or when every frame is flagged. The causes are the leading flags (as report.json counts
+    them, numbers and leg names folded) and the solver's failure statuses.
+    """
+    import re
+    from collections import Counter
+
+    frames = np.arange(*report["frames"])
+    joints = poses["joints"][frames]
+    status = poses["status"][frames]
+    lost = ~np.all(np.isfinite(joints), axis=(-1, -2))
+    failed = lost | ((status != 0) & (status != _max_steps_code()))
+    n_flagged = len(report["flagged_frames"])
+    bad_legs = failed.mean() > 0.5 if failed.size else True
+    every_frame = n_flagged >= report["n_frames"] > 0
+    if not (bad_legs or every_frame):
+        return []
+    causes = [
+        f"{int(failed.sum())} of {failed.size} leg-frames have no pose or a failed solve; "
+        f"{n_flagged} of {report['n_frames']} frames are flagged."
+    ]
+    counter: Counter[str] = Counter()
+    for item in report["flagged_frames"]:
+        for flag in set(item["flags"]):
+            counter[re.sub(r"\d+(\.\d+)?", "#", re.sub(r"\b[LR]\d\b", "<leg>", flag))] += 1
+    for flag, count in counter.most_common(3):
+        causes.append(f"{count} frames: {flag}")
+    codes, counts = np.unique(status[failed & ~lost], return_counts=True)
+    for code, count in sorted(zip(codes, counts, strict=True), key=lambda x: -x[1])[:2]:
+        causes.append(f"{count} leg-frames: solver {_status_name(int(code))}")
+    return causes

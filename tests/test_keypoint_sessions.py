@@ -1,0 +1,132 @@
+"""Keypoint sessions: no videos, no init.toml, no reference marks, tracked from the CLI at two
+scales (the synthetic spider and the same scene shrunk 20x, a fly-sized rig)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from jaxpose.cli import app
+from jaxpose.errors import JaxposeError
+from jaxpose.io.check import check_session, errors, observation_sources
+from jaxpose.io.session import load_session
+from jaxpose.synth.writer import write_synthetic_session
+
+KEYPOINTS_ONLY = {
+    "output": {"videos": False, "boards": False, "init": False, "keypoints": True},
+    "animal": {"reference_mm": []},
+}
+SCALES = (1.0, 0.05)
+
+
+@pytest.fixture(scope="module", params=SCALES, ids=lambda s: f"scale{s}")
+def tracked(request, tmp_path_factory):
+    """A 12-frame keypoints-only session at one scale, tracked with the CLI's defaults."""
+    scale = request.param
+    root = tmp_path_factory.mktemp(f"kp{scale}") / "session"
+    write_synthetic_session(root, frames=12, seed=3, overrides={**KEYPOINTS_ONLY, "scale": scale})
+    result = CliRunner().invoke(app, ["track", str(root), "--run", "k"])
+    return scale, root, result
+
+
+def test_a_keypoints_session_is_valid_without_videos_or_init(tracked):
+    _, root, _ = tracked
+    session = load_session(root)
+    assert not (root / "videos").exists() and not (root / "init.toml").exists()
+    assert session.animal.reference_points == 0
+    assert observation_sources(session) == ["keypoints"]
+    problems = check_session(root)
+    assert errors(problems) == []
+    assert any("measured on the keypoints" in p.message for p in problems)
+
+
+def test_cli_tracks_it_to_the_truth_at_both_scales(tracked):
+    scale, root, result = tracked
+    assert result.exit_code == 0, result.output
+    run = root / "runs" / "k"
+    poses = np.load(run / "poses.npz")
+    truth = np.load(root / "truth" / "joints.npz")["joints"]
+    err = np.linalg.norm(poses["joints"] - truth, axis=-1)
+    assert np.all(np.isfinite(err))
+    # errors scale with the scene: judged per mm of the full-size spider
+    assert err.mean() / scale < 0.3, err.mean()
+    report = json.loads((run / "report.json").read_text())
+    conv = report["convergence"]["main"]
+    assert conv["at_step_budget"] == 0 and conv["solved"] == conv["total"]
+    assert report["degraded"] == []
+    assert np.isfinite(report["reprojection_rms_px"]["keypoints_final"]["cam0"])
+
+
+def test_link_lengths_come_from_the_detections(tracked):
+    scale, root, _ = tracked
+    from jaxpose.fit.model import model_from_keypoints
+    from jaxpose.io.keypoints import read_keypoints
+    from jaxpose.io.rigfile import read_rig
+
+    session = load_session(root)
+    rig, _ = read_rig(root / "calibration.toml")
+    kp = read_keypoints(session)
+    model, joints = model_from_keypoints(
+        kp.points, kp.confidence, rig, session.animal.legs, threshold_px=8.0
+    )
+    truth = np.load(root / "truth" / "joints.npz")["joints"]
+    true_lengths = np.linalg.norm(np.diff(truth[0], axis=1), axis=-1)
+    np.testing.assert_allclose(np.asarray(model.lengths), true_lengths, rtol=0.05)
+    # the robust triangulation drops the swapped and outlying views: few joints far off
+    far = np.linalg.norm(joints - truth, axis=-1) > 2.0 * scale
+    assert far.mean() < 0.02
+
+
+def test_a_degraded_run_exits_non_zero_and_writes_no_poses(tracked, monkeypatch):
+    _, root, _ = tracked
+    from jaxpose.track import summary
+
+    causes = ["400 of 480 leg-frames have no pose or a failed solve.", "9 frames: tip lost"]
+    monkeypatch.setattr(summary, "degradation", lambda report, poses: causes)
+    result = CliRunner().invoke(app, ["track", str(root), "--run", "bad"])
+    assert result.exit_code == 2
+    assert "tip lost" in result.output and "--allow-degraded" in result.output
+    run = root / "runs" / "bad"
+    assert not (run / "poses.npz").exists()
+    assert json.loads((run / "report.json").read_text())["degraded"] == causes
+    result = CliRunner().invoke(app, ["track", str(root), "--run", "bad", "--allow-degraded"])
+    assert result.exit_code == 0, result.output
+    assert (run / "poses.npz").exists()
+
+
+def test_degradation_names_the_leading_causes():
+    from jaxpose.track.summary import degradation
+
+    n, legs = 10, 4
+    poses = {
+        "joints": np.zeros((n, legs, 3, 3)),
+        "status": np.zeros((n, legs), np.int64),
+    }
+    report = {"frames": [0, n], "n_frames": n, "flagged_frames": []}
+    assert degradation(report, poses) == []
+    poses["joints"][:, :3] = np.nan  # 3 of 4 legs lost in every frame
+    report["flagged_frames"] = [
+        {"frame": t, "flags": [f"tip L{t % 3 + 1} lost for 2.5 frames"]} for t in range(6)
+    ]
+    causes = degradation(report, poses)
+    assert causes[0].startswith("30 of 40 leg-frames")
+    assert causes[1] == "6 frames: tip <leg> lost for # frames"
+    # every frame flagged, every leg fine: degraded too
+    poses["joints"][:] = 0.0
+    report["flagged_frames"] = [{"frame": t, "flags": ["skeleton RMS 9.1 px"]} for t in range(n)]
+    assert degradation(report, poses)[1] == "10 frames: skeleton RMS # px"
+
+
+def test_nothing_to_track_is_an_error(tmp_path):
+    root = tmp_path / "s"
+    write_synthetic_session(root, frames=3, seed=0, overrides=KEYPOINTS_ONLY)
+    for f in (root / "keypoints").iterdir():
+        f.unlink()
+    from jaxpose.track.pipeline import track_session
+
+    with pytest.raises(JaxposeError, match="neither videos/ nor keypoints"):
+        track_session(root, run_name="x")
+    assert not (root / "runs" / "x" / "config.toml").exists()
