@@ -255,7 +255,7 @@ def main() -> None:
             compile_s,
             rms_of(p, data),
             centre_error(p.cams, truth),
-            int(info.iterations),
+            int(info.steps),
         )
     )
     t_struct = warm
@@ -270,7 +270,7 @@ def main() -> None:
                 compile_s,
                 rms_of(p, data),
                 centre_error(p.cams, truth),
-                int(info.iterations),
+                int(info.steps),
             )
         )
         print(

@@ -15,6 +15,8 @@ from jaxpose.calib.observations import pack_views
 from jaxpose.calib.pipeline import bundle_adjust_views
 from jaxpose.calib.simulate import ring_rig, synthetic_boards
 from jaxpose.geometry.align import align_rig
+from jaxpose.solvers import robust_loss
+from jaxpose.solvers.schur import damped_step, normal_equations
 
 
 @pytest.fixture(scope="module")
@@ -92,8 +94,9 @@ def test_schur_step_equals_dense_solve(problem):
 
     @jax.jit
     def schur(start, data):
-        ne = B._normal_equations(start, data, jnp.asarray(free), "linear", 1.0)
-        return B._damped_step(ne, jnp.asarray(lam), jnp.asarray(free))
+        problem = B.structured_problem(data, jnp.asarray(free))
+        ne = normal_equations(problem, start.cams, start.boards)
+        return damped_step(ne, jnp.asarray(lam), jnp.asarray(free))
 
     dc, db = schur(start, data)
 
@@ -167,9 +170,10 @@ def test_robust_loss_terms(loss):
 
     @jax.jit
     def terms(s):
-        rho = B.robust_cost_terms(s, loss, scale)
-        drho = jax.vmap(jax.grad(lambda x: B.robust_cost_terms(x, loss, scale)))(s)
-        return rho, drho, B.irls_weights(s, loss, scale), B._lsq_factor(s, loss, scale)
+        rl = robust_loss(loss, scale)
+        rho = rl.cost(s * s)
+        drho = jax.vmap(jax.grad(lambda x: rl.cost(x * x)))(s)
+        return rho, drho, rl.weight(s * s), jnp.sqrt(rl.ratio(s * s))
 
     rho, drho, w, f = terms(s)
     np.testing.assert_allclose(np.asarray(w[1:] * s[1:]), np.asarray(drho[1:]), rtol=1e-12)

@@ -7,14 +7,15 @@ seeing one board instant): ``corners (views, n_corners, 2)`` with a 0/1 mask, st
 
 Two solvers minimise the same cost ``sum_i rho(|r_i|)`` over corner residuals ``r_i`` (px):
 
-- :func:`solve_structured`: Levenberg–Marquardt on the sparse structure. Each view's residual
-  touches one camera and one board, so per-view Jacobian blocks (``jacfwd`` under ``vmap``) are
-  assembled into the normal equations, the 6x6 board blocks are eliminated by the Schur
-  complement, the small dense camera system is solved and the boards back-substituted. Robust
-  losses enter as IRLS weights ``w = rho'(s)/s`` recomputed at every linearisation; steps are
-  accepted or rejected (Nielsen's damping update) inside one ``lax.while_loop``.
+- :func:`solve_structured`: :class:`jaxpose.solvers.StructuredLM` on the sparse structure.
+  Each view's residual touches one camera and one board, so the cameras are the solver's
+  global groups and the board poses its local blocks, eliminated by the Schur complement.
+  Robust losses (:mod:`jaxpose.solvers.robust`) enter as IRLS weights ``w = rho'(s)/s``.
 - :func:`solve_optimistix`: ``optimistix.LevenbergMarquardt`` (dense) on the residual scaled by
   ``sqrt(2 rho(s)/s^2)``, whose squared norm is the same robust cost: the reference path.
+
+Both return the solution and the solver family's :class:`jaxpose.solvers.SolveResult` (status
+codes of :data:`jaxpose.solvers.STATUS_NAMES`).
 
 Fixed parameters (the reference camera's pose, distortion terms not freed, all intrinsics when
 they are not refined) are given by a 0/1 ``free`` mask of shape ``(cams, 15)``.
@@ -27,11 +28,12 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Float, Int
 
 from jaxpose.geometry.camera import Camera, project
 from jaxpose.geometry.rotation import rodrigues
+from jaxpose.solvers import OptimistixLM, SolveResult, StructuredLM, robust_loss, safe_norm
+from jaxpose.solvers.schur import AbstractBlockResidual, StructuredProblem, normal_equations
 
 N_CAM = 15
 N_BOARD = 6
@@ -72,16 +74,6 @@ class BundleParams(eqx.Module):
 
     cams: Float[Array, "cams 15"]
     boards: Float[Array, "boards 6"]
-
-
-class SolveInfo(eqx.Module):
-    """What a solve did: final cost, iterations, accepted steps, and a status (0 = converged)."""
-
-    cost: Float[Array, ""]
-    initial_cost: Float[Array, ""]
-    iterations: Int[Array, ""]
-    accepted: Int[Array, ""]
-    status: Int[Array, ""]
 
 
 def camera_from_params(p: Float[Array, "15"]) -> Camera:
@@ -131,147 +123,45 @@ def residuals(params: BundleParams, data: BundleData) -> Float[Array, "views n 2
     )
 
 
-def _safe_norm(r: Float[Array, "*n 2"]) -> Float[Array, "*n"]:
-    # safe norm: the gradient of |r| is NaN at 0 (masked corners are exactly 0)
-    s2 = jnp.sum(r * r, axis=-1)
-    return jnp.where(s2 > 0, jnp.sqrt(jnp.where(s2 > 0, s2, 1.0)), 0.0)
+class _ViewResidual(AbstractBlockResidual):
+    """One view's flat corner residuals as a block of the structured problem."""
+
+    board_points: Float[Array, "n 3"]
+
+    def __call__(self, cam, board, block):
+        corners, mask = block
+        return view_residual(cam, board, self.board_points, corners, mask).reshape(-1)
 
 
-def robust_cost_terms(s: Float[Array, "*n"], loss: Loss, scale: float) -> Float[Array, "*n"]:
-    """Per-corner cost ``rho(s)`` of a residual norm ``s``; ``rho(s) = s^2/2`` near 0."""
-    if loss == "linear":
-        return 0.5 * s * s
-    if loss == "huber":
-        return jnp.where(s <= scale, 0.5 * s * s, scale * s - 0.5 * scale * scale)
-    if loss == "soft_l1":
-        return scale * scale * (jnp.sqrt(1.0 + (s / scale) ** 2) - 1.0)
-    raise ValueError(f"unknown loss {loss!r}")
-
-
-def irls_weights(s: Float[Array, "*n"], loss: Loss, scale: float) -> Float[Array, "*n"]:
-    """IRLS weights ``rho'(s)/s``."""
-    if loss == "linear":
-        return jnp.ones_like(s)
-    if loss == "huber":
-        return jnp.where(s <= scale, 1.0, scale / jnp.maximum(s, scale))
-    if loss == "soft_l1":
-        return 1.0 / jnp.sqrt(1.0 + (s / scale) ** 2)
-    raise ValueError(f"unknown loss {loss!r}")
-
-
-def _lsq_factor(s: Float[Array, "*n"], loss: Loss, scale: float) -> Float[Array, "*n"]:
-    """``sqrt(2 rho(s) / s^2)``, written so that it is smooth at ``s = 0``."""
-    if loss == "linear":
-        return jnp.ones_like(s)
-    if loss == "huber":
-        big = jnp.maximum(s, scale)
-        return jnp.where(s <= scale, 1.0, jnp.sqrt(2.0 * scale * big - scale * scale) / big)
-    if loss == "soft_l1":
-        x = (s / scale) ** 2
-        return jnp.sqrt(2.0 / (jnp.sqrt(1.0 + x) + 1.0))
-    raise ValueError(f"unknown loss {loss!r}")
+def structured_problem(
+    data: BundleData, free: Float[Array, "cams 15"], loss: Loss = "linear", scale: float = 1.0
+) -> StructuredProblem:
+    """The bundle adjustment as a :class:`~jaxpose.solvers.schur.StructuredProblem`: cameras
+    are the global groups, board instants the eliminated local blocks, corners the robust
+    groups of two residuals."""
+    return StructuredProblem(
+        _ViewResidual(data.board_points),
+        (data.corners, data.mask),
+        data.view_cam,
+        data.view_board,
+        free,
+        robust_loss(loss, scale),
+        data.n_cams,
+        data.n_boards,
+        2,
+    )
 
 
 def total_cost(
     params: BundleParams, data: BundleData, loss: Loss = "linear", scale: float = 1.0
 ) -> Float[Array, ""]:
-    """The cost both solvers minimise: ``sum rho(|r_i|)`` over observed corners."""
-    s = _safe_norm(residuals(params, data))
-    return jnp.sum(robust_cost_terms(s, loss, scale) * data.mask)
+    """The cost both solvers minimise: ``sum rho(|r_i|^2)`` over observed corners."""
+    z = jnp.sum(residuals(params, data) ** 2, axis=-1)
+    return jnp.sum(robust_loss(loss, scale).cost(z) * data.mask)
 
 
-class _Normal(eqx.Module):
-    u: Float[Array, "cams 15 15"]
-    v: Float[Array, "boards 6 6"]
-    w: Float[Array, "cams boards 15 6"]
-    gc: Float[Array, "cams 15"]
-    gb: Float[Array, "boards 6"]
-
-
-def _normal_equations(
-    params: BundleParams, data: BundleData, free: Float[Array, "cams 15"], loss: Loss, scale: float
-) -> _Normal:
-    """Blocks of ``J^T W J`` and ``J^T W r`` from per-view Jacobians."""
-
-    def one(cam, board, corners, mask):
-        def f(c, b):
-            return view_residual(c, b, data.board_points, corners, mask).reshape(-1)
-
-        r = f(cam, board)
-        jc, jb = jax.jacfwd(f, argnums=(0, 1))(cam, board)
-        return r, jc, jb
-
-    r, jc, jb = jax.vmap(one)(
-        params.cams[data.view_cam], params.boards[data.view_board], data.corners, data.mask
-    )
-    n_views = r.shape[0]
-    s = _safe_norm(r.reshape(n_views, -1, 2))
-    sw = jnp.repeat(jnp.sqrt(irls_weights(s, loss, scale)), 2, axis=1)
-    r = r * sw
-    jc = jc * sw[..., None] * free[data.view_cam][:, None, :]
-    jb = jb * sw[..., None]
-    seg = jax.ops.segment_sum
-    u = seg(jnp.einsum("vri,vrj->vij", jc, jc), data.view_cam, data.n_cams)
-    v = seg(jnp.einsum("vri,vrj->vij", jb, jb), data.view_board, data.n_boards)
-    gc = seg(jnp.einsum("vri,vr->vi", jc, r), data.view_cam, data.n_cams)
-    gb = seg(jnp.einsum("vri,vr->vi", jb, r), data.view_board, data.n_boards)
-    w = jnp.zeros((data.n_cams, data.n_boards, N_CAM, N_BOARD), r.dtype)
-    w = w.at[data.view_cam, data.view_board].add(jnp.einsum("vri,vrj->vij", jc, jb))
-    return _Normal(u, v, w, gc, gb)
-
-
-def _diag(m: Float[Array, "... k k"]) -> Float[Array, "... k"]:
-    return jnp.diagonal(m, axis1=-2, axis2=-1)
-
-
-def _damped_step(
-    ne: _Normal, lam: Float[Array, ""], free: Float[Array, "cams 15"]
-) -> tuple[Float[Array, "cams 15"], Float[Array, "boards 6"]]:
-    """Solve ``(H + lam D) delta = -g`` by eliminating the boards (Schur complement)."""
-    n_cams, n_boards = ne.gc.shape[0], ne.gb.shape[0]
-    # Marquardt scaling: damping proportional to the curvature keeps px, mm and rad comparable
-    dc = jnp.clip(_diag(ne.u), 1e-6, 1e32)
-    db = jnp.clip(_diag(ne.v), 1e-6, 1e32)
-    eye_c, eye_b = jnp.eye(N_CAM), jnp.eye(N_BOARD)
-    u = ne.u + eye_c * (lam * dc + (1.0 - free))[:, :, None]
-    v = ne.v + eye_b * (lam * db)[:, :, None]
-    v_inv = jnp.linalg.inv(v)
-    y = jnp.einsum("cbik,bkj->cbij", ne.w, v_inv)
-    s = -jnp.einsum("cbik,dbjk->cidj", y, ne.w)
-    idx = jnp.arange(n_cams)
-    s = s.at[idx, :, idx, :].add(u)
-    rhs = -ne.gc + jnp.einsum("cbik,bk->ci", y, ne.gb)
-    n = n_cams * N_CAM
-    delta_c = jnp.linalg.solve(s.reshape(n, n), rhs.reshape(n)).reshape(n_cams, N_CAM)
-    delta_c = delta_c * free
-    rhs_b = -ne.gb - jnp.einsum("cbik,ci->bk", ne.w, delta_c)
-    delta_b = jnp.einsum("bij,bj->bi", v_inv, rhs_b)
-    del n_boards
-    return delta_c, delta_b
-
-
-class _LMState(eqx.Module):
-    params: BundleParams
-    cost: Float[Array, ""]
-    ne: _Normal
-    fresh: Bool[Array, ""]
-    lam: Float[Array, ""]
-    nu: Float[Array, ""]
-    iteration: Int[Array, ""]
-    accepted: Int[Array, ""]
-    done: Bool[Array, ""]
-    status: Int[Array, ""]
-
-
-def _zeros_normal(n_cams: int, n_boards: int, dtype) -> _Normal:
-    z = jnp.zeros
-    return _Normal(
-        z((n_cams, N_CAM, N_CAM), dtype),
-        z((n_boards, N_BOARD, N_BOARD), dtype),
-        z((n_cams, n_boards, N_CAM, N_BOARD), dtype),
-        z((n_cams, N_CAM), dtype),
-        z((n_boards, N_BOARD), dtype),
-    )
+def _with_params(result: SolveResult, params: BundleParams) -> SolveResult:
+    return eqx.tree_at(lambda r: r.params, result, params)
 
 
 @eqx.filter_jit
@@ -286,87 +176,29 @@ def solve_structured(
     xtol: float = 1e-12,
     gtol: float = 1e-10,
     lam0: float = 1e-3,
-) -> tuple[BundleParams, SolveInfo]:
-    """Levenberg–Marquardt with the board poses eliminated by Schur complement.
+) -> tuple[BundleParams, SolveResult]:
+    """Levenberg–Marquardt with the board poses eliminated by Schur complement
+    (:class:`jaxpose.solvers.StructuredLM`).
 
-    Returns the solution and a :class:`SolveInfo`; ``status`` 0 = converged (relative cost
-    change < ftol, relative step < xtol or gradient < gtol), 1 = iteration cap, 2 = damping
-    blew up (no step reduces the cost).
+    Returns the solution and the :class:`~jaxpose.solvers.SolveResult`; ``status`` 0 =
+    converged (relative cost change < ftol, relative step < xtol or gradient < gtol),
+    ``MAX_STEPS`` = iteration cap, ``DIVERGED`` = damping blew up (no step reduces the cost).
     """
-    free = jnp.asarray(free, params.cams.dtype)
-    cost0 = total_cost(params, data, loss, scale)
-    state = _LMState(
-        params,
-        cost0,
-        _zeros_normal(data.n_cams, data.n_boards, params.cams.dtype),
-        jnp.asarray(False),
-        jnp.asarray(lam0),
-        jnp.asarray(2.0),
-        jnp.asarray(0),
-        jnp.asarray(0),
-        jnp.asarray(False),
-        jnp.asarray(1),
-    )
-
-    def cond(st: _LMState):
-        return (~st.done) & (st.iteration < max_iterations)
-
-    def body(st: _LMState):
-        # one linearisation per accepted point: a rejected step only raises the damping
-        ne = jax.lax.cond(
-            st.fresh,
-            lambda: st.ne,
-            lambda: _normal_equations(st.params, data, free, loss, scale),
-        )
-        dc, db = _damped_step(ne, st.lam, free)
-        cand = BundleParams(st.params.cams + dc, st.params.boards + db)
-        cost_new = total_cost(cand, data, loss, scale)
-        # predicted decrease of the (IRLS-weighted) Gauss–Newton model: (lam D d - g).d / 2
-        dcd = jnp.clip(_diag(ne.u), 1e-6, 1e32)
-        dbd = jnp.clip(_diag(ne.v), 1e-6, 1e32)
-        pred = 0.5 * (
-            jnp.sum(dc * (st.lam * dcd * dc - ne.gc)) + jnp.sum(db * (st.lam * dbd * db - ne.gb))
-        )
-        actual = st.cost - cost_new
-        rho = actual / jnp.where(pred > 0, pred, 1.0)
-        ok = jnp.isfinite(cost_new) & (actual > 0) & (pred > 0)
-        params_new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), cand, st.params)
-        lam_ok = st.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-        lam = jnp.where(ok, jnp.maximum(lam_ok, 1e-15), st.lam * st.nu)
-        nu = jnp.where(ok, 2.0, st.nu * 2.0)
-        x_norm = jnp.sqrt(jnp.sum(st.params.cams**2) + jnp.sum(st.params.boards**2))
-        step_norm = jnp.sqrt(jnp.sum(dc**2) + jnp.sum(db**2))
-        g_max = jnp.maximum(jnp.max(jnp.abs(ne.gc)), jnp.max(jnp.abs(ne.gb)))
-        small_f = ok & (actual <= ftol * st.cost)
-        small_x = step_norm <= xtol * (x_norm + xtol)
-        small_g = g_max <= gtol
-        converged = small_f | small_x | small_g
-        blown = lam > 1e16
-        status = jnp.where(converged, 0, jnp.where(blown, 2, 1))
-        return _LMState(
-            params_new,
-            jnp.where(ok, cost_new, st.cost),
-            ne,
-            ~ok,
-            lam,
-            nu,
-            st.iteration + 1,
-            st.accepted + ok.astype(int),
-            converged | blown,
-            status,
-        )
-
-    out = jax.lax.while_loop(cond, body, state)
-    info = SolveInfo(out.cost, cost0, out.iteration, out.accepted, out.status)
-    return out.params, info
+    problem = structured_problem(data, jnp.asarray(free, params.cams.dtype), loss, scale)
+    solver = StructuredLM(max_iterations, ftol, xtol, gtol, lam0)
+    result = solver.solve(problem, (params.cams, params.boards))
+    out = BundleParams(*result.params)
+    return out, _with_params(result, out)
 
 
 def parameter_scales(
     params: BundleParams, data: BundleData, free: Float[Array, "cams 15"]
 ) -> BundleParams:
     """Jacobi scaling ``1/sqrt(diag(J^T J))`` per unknown (1 where a column is empty)."""
-    ne = _normal_equations(params, data, jnp.asarray(free, params.cams.dtype), "linear", 1.0)
-    dc, db = _diag(ne.u), _diag(ne.v)
+    problem = structured_problem(data, jnp.asarray(free, params.cams.dtype))
+    ne = normal_equations(problem, params.cams, params.boards)
+    dc = jnp.diagonal(ne.u, axis1=-2, axis2=-1)
+    db = jnp.diagonal(ne.v, axis1=-2, axis2=-1)
     sc = jnp.where(dc > 0, 1.0 / jnp.sqrt(jnp.where(dc > 0, dc, 1.0)), 1.0)
     sb = jnp.where(db > 0, 1.0 / jnp.sqrt(jnp.where(db > 0, db, 1.0)), 1.0)
     return BundleParams(sc, sb)
@@ -382,7 +214,7 @@ def solve_optimistix(
     max_iterations: int = 100,
     rtol: float = 1e-10,
     atol: float = 1e-10,
-) -> tuple[BundleParams, SolveInfo]:
+) -> tuple[BundleParams, SolveResult]:
     """Dense ``optimistix.LevenbergMarquardt`` on the same cost (reference path).
 
     Unknowns are Jacobi-scaled (``x = x0 + scale * y``) so that one damping fits px, mm and rad.
@@ -395,20 +227,17 @@ def solve_optimistix(
         boards = params.boards + scales.boards * y[1]
         return BundleParams(cams, boards)
 
+    robust = robust_loss(loss, scale)
+
     def fn(y, _):
-        r = residuals(unpack(y), data)
-        factor = _lsq_factor(_safe_norm(r), loss, scale)
-        return (r * factor[..., None]).reshape(-1)
+        # reweighted residuals: their squared norm is 2 rho, so ½|r|² is the robust cost
+        return robust(residuals(unpack(y), data)).reshape(-1)
 
     y0 = (jnp.zeros_like(params.cams), jnp.zeros_like(params.boards))
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    sol = optx.least_squares(fn, solver, y0, max_steps=max_iterations, throw=False)
-    out = unpack(sol.value)
-    cost = total_cost(out, data, loss, scale)
-    status = jnp.where(sol.result == optx.RESULTS.successful, 0, 1)
-    steps = sol.stats["num_steps"]
-    info = SolveInfo(cost, total_cost(params, data, loss, scale), steps, steps, status)
-    return out, info
+    solver = OptimistixLM(max_iterations, rtol, atol, cholesky=False)
+    result = solver.solve(fn, y0)
+    out = unpack(result.params)
+    return out, _with_params(result, out)
 
 
 def solve(
@@ -419,7 +248,7 @@ def solve(
     loss: Loss = "linear",
     scale: float = 1.0,
     max_iterations: int = 100,
-) -> tuple[BundleParams, SolveInfo]:
+) -> tuple[BundleParams, SolveResult]:
     """Run the chosen solver (see the module docstring)."""
     if solver == "structured":
         return solve_structured(params, data, free, loss, scale, max_iterations)
@@ -440,4 +269,4 @@ def view_rms(params: BundleParams, data: BundleData) -> Float[Array, " views"]:
 @eqx.filter_jit
 def corner_errors(params: BundleParams, data: BundleData) -> Float[Array, "views n"]:
     """Corner error norms (px), NaN where not observed."""
-    return jnp.where(data.mask > 0, _safe_norm(residuals(params, data)), jnp.nan)
+    return jnp.where(data.mask > 0, safe_norm(residuals(params, data)), jnp.nan)

@@ -223,7 +223,7 @@ def bundle_adjust_views(
             config.max_iterations,
         )
         jax.block_until_ready(params)
-        total_iter += int(info.iterations)
+        total_iter += int(info.steps)
         if round_ == config.rejection_rounds:
             break
         errs = np.asarray(bundle.corner_errors(params, with_mask(data, base)))

@@ -1,0 +1,68 @@
+"""The Gauss–Newton covariance of a least-squares solution.
+
+At a minimum ``x`` of ``½|r(x)|²`` the parameters' covariance is approximated by
+``σ² (JᵀJ)⁻¹`` (the Gauss–Newton approximation of the Hessian; a robust loss applied as a
+reweighting of ``r`` is part of ``J``). The residuals are weighted so that each is in units of
+its own noise up to one common factor ``σ²``, which is estimated from the residuals themselves:
+``σ² = |r|² / (m − n)``, where ``m`` counts the residuals that depend on ``x`` at all (a masked
+view or an empty term adds neither information nor degrees of freedom).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+from jaxtyping import Array, Float, PyTree
+
+
+class Covariance(eqx.Module):
+    """The covariance of the flattened parameters and the noise estimate behind it.
+
+    Attributes:
+        cov: ``σ² (JᵀJ)⁻¹``, ``(n, n)`` in the order of ``ravel_pytree(params)``.
+        sigma2: the residuals' common variance factor ``|r|² / dof``.
+        dof: degrees of freedom ``m − n`` (at least 1).
+    """
+
+    cov: Float[Array, "n n"]
+    sigma2: Float[Array, ""]
+    dof: Float[Array, ""]
+
+
+def gauss_newton_covariance(
+    residuals: Callable[[PyTree, PyTree], Float[Array, " m"]],
+    params: PyTree,
+    args: PyTree = None,
+    sigma2: Float[Array, ""] | float | None = None,
+) -> Covariance:
+    """``σ² (JᵀJ)⁻¹`` at ``params`` (unbatched; ``vmap`` over problems).
+
+    Args:
+        residuals: ``(params, args) -> (m,)``, as given to the solver.
+        params: the solution.
+        args: data passed through to ``residuals``.
+        sigma2: the noise factor; None estimates it from the residuals (see the module).
+
+    Returns:
+        :class:`Covariance`; directions the residuals do not constrain get a large variance
+        (the normal matrix is regularised by ``1e-12`` of its largest diagonal entry).
+    """
+    x, unravel = ravel_pytree(params)
+
+    def fn(v):
+        return residuals(unravel(v), args)
+
+    jac, r = jax.jacfwd(lambda v: (fn(v), fn(v)), has_aux=True)(x)
+    n = x.shape[0]
+    h = jac.T @ jac
+    h = h + jnp.eye(n) * (1e-12 * jnp.max(jnp.diag(h)) + 1e-30)
+    used = jnp.sum(jnp.any(jac != 0, axis=1))
+    dof = jnp.maximum(used - n, 1).astype(x.dtype)
+    if sigma2 is None:
+        sigma2 = jnp.sum(r * r) / dof
+    cov = jnp.asarray(sigma2, x.dtype) * jnp.linalg.inv(h)
+    return Covariance(0.5 * (cov + cov.T), jnp.asarray(sigma2, x.dtype), dof)
