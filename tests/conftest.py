@@ -24,11 +24,16 @@ def shared_data() -> Path:
 
 @pytest.fixture(scope="session")
 def synth_session(tmp_path_factory) -> Path:
-    """A small synthetic session (12 frames, seed 0), written once and shared read-only."""
+    """A small synthetic session (12 frames, seed 0), written once and shared read-only.
+
+    Its annotator is configs/floor_clicks.toml's (the roots clicked in the floor views only):
+    the tests of `jaxpose check`'s advice on narrowly clicked joints need one.
+    """
     from jaxpose.synth.writer import write_synthetic_session
 
     out = tmp_path_factory.mktemp("synth") / "session"
-    return write_synthetic_session(out, frames=12, seed=0)
+    floor_clicks = {"noise": {"hidden_click_px": 0.0}}
+    return write_synthetic_session(out, frames=12, seed=0, overrides=floor_clicks)
 
 
 os.environ.setdefault("JAXPOSE_TEST", "1")

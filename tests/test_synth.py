@@ -615,3 +615,55 @@ def test_keypoint_scene_is_what_the_session_holds(keypoint_sessions):
     np.testing.assert_array_equal(scene.joints, truth["joints"])
     rig, _ = read_rig(out / "calibration.toml")
     np.testing.assert_allclose(np.asarray(scene.rig.tvec), np.asarray(rig.tvec), rtol=1e-12)
+
+
+def _clicks_of(cfg, visible_cams):
+    """init.toml's clicks of 40 joints in 4 views, each joint visible in ``visible_cams``;
+    in view 3 every joint of leg 0 projects outside the image."""
+    from jaxpose.synth.writer import _init_clicks
+
+    rng = np.random.default_rng(1)
+    j2 = rng.uniform([20, 20], [600, 450], (4, 1, 8, 5, 2))
+    j2[3, 0, 0] = [-40.0, 100.0]
+    visible = np.zeros((4, 1, 8, 5), bool)
+    visible[list(visible_cams)] = True
+    vis = {
+        "joints_2d": j2,
+        "visible": visible,
+        "reference_2d": rng.uniform(20, 400, (4, 1, 2, 2)),
+        "reference_visible": np.ones((4, 1, 2), bool),
+    }
+    clicks, _ = _init_clicks(vis, cfg, seed=3)
+    return clicks - j2[:, 0]
+
+
+def test_the_default_annotator_guesses_hidden_joints_in_every_view():
+    """Visible joints clicked with 1 px of noise, hidden ones guessed with 2 px wherever they
+    fall inside the image; configs/floor_clicks.toml's annotator leaves them out."""
+    err = _clicks_of(load_config(), (0, 1))
+    assert np.all(np.isfinite(err[:3])) and np.all(np.isfinite(err[3, 1:]))
+    assert np.all(np.isnan(err[3, 0]))  # outside the image: not guessed
+    assert 0.8 < err[:2].std() < 1.2
+    assert 1.6 < np.nanstd(err[2:]) < 2.4
+    floor = load_config(overrides={"noise": {"hidden_click_px": 0.0}})
+    err = _clicks_of(floor, (0, 1))
+    assert np.all(np.isfinite(err[:2])) and np.all(np.isnan(err[2:]))
+
+
+def test_init_without_videos_or_reference_marks(tmp_path):
+    """No videos: frame 0's clicks come from its depth buffer alone; no marks: none clicked."""
+    from jaxpose.synth.writer import write_synthetic_session
+
+    over = {
+        "rig": {"lateral_cameras": 2, "lateral_azimuth_deg": [60.0, 240.0]},
+        "animal": {"reference_mm": []},
+        "output": {"videos": False, "boards": False},
+    }
+    out = write_synthetic_session(tmp_path / "s", frames=2, seed=1, overrides=over)
+    s = load_session(out)
+    clicks = read_init(out / "init.toml", s)
+    assert clicks.reference_2d.shape == (4, 0, 2)
+    truth = np.load(out / "truth" / "joints.npz")
+    assert "visible" not in truth and truth["in_image"].shape == (4, 2, 8, 5)
+    d = np.linalg.norm(clicks.joints_2d - truth["joints_2d"][:, 0], axis=-1)
+    assert np.all(np.isfinite(d).sum(axis=0) >= 2) and np.nanmax(d) < 10.0

@@ -147,7 +147,13 @@ class BadFrames:
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    """Sensor noise, outline noise for silhouette tests, and the hand clicks of init.toml."""
+    """Sensor noise, outline noise for silhouette tests, and the hand clicks of init.toml.
+
+    The annotator is a careful one: visible joints clicked with ``click_px`` of noise, hidden
+    ones guessed with ``hidden_click_px`` in every view where they fall inside the image
+    (0: a joint fewer than two views show is clicked in the two that show it best only, the
+    annotator of ``configs/floor_clicks.toml``).
+    """
 
     sensor_sigma: float = 2.0
     boundary_px: float = 0.0
@@ -155,7 +161,7 @@ class NoiseConfig:
     hairs: int = 0
     hair_length_px: tuple[float, float] = (3.0, 9.0)
     click_px: float = 1.0
-    hidden_click_px: float = 0.0
+    hidden_click_px: float = 2.0
     bad_frames: tuple[BadFrames, ...] = ()
 
 
