@@ -62,7 +62,8 @@ def ensure_session(out: Path, frames: int, seed: int) -> Path:
         return session
     t0 = time.perf_counter()
     overrides = {"gait": {"hide": want["hide"]}, "board": {"instants": 2}}
-    write_synthetic_session(session, frames=frames, seed=seed, overrides=overrides)
+    # force: replace the session an earlier run of this script wrote (its own scratch)
+    write_synthetic_session(session, frames=frames, seed=seed, overrides=overrides, force=True)
     shutil.copy(session / "truth" / "calibration.toml", session / "calibration.toml")
     stamp.write_text(json.dumps(want))
     print(f"wrote the {frames}-frame session in {time.perf_counter() - t0:.0f} s")
