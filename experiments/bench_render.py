@@ -91,12 +91,17 @@ def main() -> None:
         return t.user + t.system + t.children_user + t.children_system
 
     t0, c0 = time.perf_counter(), cpu_now()
-    session = write_synthetic_session(root / "pool", frames=args.frames, seed=0)
+    # force: a reused --out folder holds this script's sessions of an earlier run
+    session = write_synthetic_session(root / "pool", frames=args.frames, seed=0, force=True)
     timings["pool"], cpu["pool"] = time.perf_counter() - t0, cpu_now() - c0
     if not args.no_serial:
         t0, c0 = time.perf_counter(), cpu_now()
         write_synthetic_session(
-            root / "serial", frames=args.frames, seed=0, overrides={"render": {"workers": 1}}
+            root / "serial",
+            frames=args.frames,
+            seed=0,
+            overrides={"render": {"workers": 1}},
+            force=True,
         )
         timings["serial"], cpu["serial"] = time.perf_counter() - t0, cpu_now() - c0
     n_video = args.frames * 6
