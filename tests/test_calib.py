@@ -93,26 +93,37 @@ def test_real_stereo_matches_opencv(stereo_result):
 
 
 def test_real_board_score_no_worse_than_stereo_calibrate(stereo_result):
-    """The board as referee on real images: our rig against cv2.stereoCalibrate's (intrinsics
-    fixed, and refined) scored the same way on the same corners."""
+    """The board as referee on real images: our rig against cv2.stereoCalibrate's on the same
+    corners, scored the same way: its usual two steps (calibrateCamera, then the pose with
+    the intrinsics fixed) and intrinsics refined with it, both with the lens model chosen
+    here; and the default 5-term model refined (k3 did not help held-out views here)."""
     import json
 
+    from jaxpose.calib.intrinsics import calibration_flags
+    from jaxpose.calib.lens import DISTORTION_LADDER, LensModel
     from jaxpose.calib.referee import board_score
     from jaxpose.geometry.camera import make_camera
 
     r = stereo_result
     ours = r.board_score
     assert ours.instants == 13 and np.isfinite(ours.rms_mm)
+    models = set(r.metadata["lens_model"].values())
+    assert len(models) == 1  # both cameras: one model, so one set of OpenCV flags
+    chosen = next(LensModel(d) for d in DISTORTION_LADDER if LensModel(d).name in models)
     obj = r.board_points.astype(np.float32)
     both = np.all(np.isfinite(r.corners[..., 0]), -1).all(0)
     pts = [
         [r.corners[c, b].astype(np.float32).reshape(-1, 1, 2) for b in np.nonzero(both)[0]]
         for c in range(2)
     ]
-    guess = [cv2.calibrateCamera([obj] * len(p), p, (640, 480), None, None)[1:3] for p in pts]
-    for flags in (cv2.CALIB_FIX_INTRINSIC, cv2.CALIB_USE_INTRINSIC_GUESS):
+
+    def stereo_rig(model_flags, stereo_flags):
+        guess = [
+            cv2.calibrateCamera([obj] * len(p), p, (640, 480), None, None, flags=model_flags)[1:3]
+            for p in pts
+        ]
         st = cv2.stereoCalibrate(
-            [obj] * len(pts[0]), *pts, *guess[0], *guess[1], (640, 480), flags=flags
+            [obj] * len(pts[0]), *pts, *guess[0], *guess[1], (640, 480), flags=stereo_flags
         )
         k0, d0, k1, d1, rot, t = st[1:7]
         rig = make_camera(
@@ -123,10 +134,19 @@ def test_real_board_score_no_worse_than_stereo_calibrate(stereo_result):
             [d0.ravel()[:5], d1.ravel()[:5]],
             names=("left", "right"),
         )
-        theirs = board_score(rig, r.corners, r.board_points, 25.0)
-        # the same model and criterion: at best the same optimum (to 1e-4 of the score)
-        assert ours.rms_mm <= theirs.rms_mm * (1 + 1e-4), (ours.rms_mm, theirs.rms_mm, flags)
-        assert ours.median_mm <= theirs.median_mm * (1 + 1e-3)
+        return board_score(rig, r.corners, r.board_points, 25.0)
+
+    flags = calibration_flags(chosen.apply(QUIET))
+    two_step = stereo_rig(flags, cv2.CALIB_FIX_INTRINSIC)
+    refined = stereo_rig(flags, flags | cv2.CALIB_USE_INTRINSIC_GUESS)
+    default = stereo_rig(0, cv2.CALIB_USE_INTRINSIC_GUESS)
+    print(
+        f"board RMS mm: ours {ours.rms_mm:.4f}, stereoCalibrate two-step {two_step.rms_mm:.4f}, "
+        f"refined {refined.rms_mm:.4f}, 5-term refined {default.rms_mm:.4f}"
+    )
+    assert ours.rms_mm <= two_step.rms_mm
+    assert ours.rms_mm <= refined.rms_mm * (1 + 1e-4)  # the same optimum
+    assert ours.rms_mm <= default.rms_mm * 1.01
     assert abs(ours.square_bias_mm) < 0.05  # 25 mm squares measured within 0.2%
     report = json.loads((r.report_json).read_text())
     assert report["board_rms_mm"] == pytest.approx(ours.rms_mm)

@@ -21,6 +21,10 @@ class CalibrationConfig:
         fallback: try the other chessboard detector where the first finds nothing.
         detector: which chessboard detector goes first: "classic" (findChessboardCorners +
             cornerSubPix) or "sb" (findChessboardCornersSB); the other is the fallback.
+        lens_model: "auto": each camera's distortion terms and principal point are chosen
+            by cross-validation over its board instants (:mod:`jaxpose.calib.lens`);
+            "config": ``distortion`` and ``fix_principal_point`` as given for every camera
+            (the default as soon as a config sets either of them).
         distortion: the distortion terms left free (OpenCV names); the others are fixed at 0.
             ``p1`` and ``p2`` go together.
         fix_principal_point: keep (cx, cy) at the image centre.
@@ -40,7 +44,9 @@ class CalibrationConfig:
         rejection_rounds: how many times to reject and re-solve.
         min_corners: fewest corners for a view to count (ChArUco views may be partial).
         min_views: fewest board views a camera needs.
-        workers: detection threads.
+        workers: detection threads (0: one per CPU).
+        compilation_cache_dir: JAX's persistent compilation cache ("" = off): a second
+            calibration on the machine compiles nothing.
         cache: keep detections in calibration/.cache/ so a re-run does not detect again.
         video_step: with calibration/<camera>.mp4, use every n-th frame.
         report_png: draw calibration_report.png.
@@ -50,6 +56,7 @@ class CalibrationConfig:
     reference_camera: str | None = None
     detector: Literal["classic", "sb"] = "classic"
     fallback: bool = True
+    lens_model: Literal["auto", "config"] = "auto"
     distortion: tuple[str, ...] = DISTORTION_TERMS
     fix_principal_point: bool = False
     fix_aspect_ratio: bool = False
@@ -64,7 +71,8 @@ class CalibrationConfig:
     rejection_rounds: int = 2
     min_corners: int = 6
     min_views: int = 3
-    workers: int = 2
+    workers: int = 0
+    compilation_cache_dir: str = "~/.cache/jaxpose/jax"
     cache: bool = True
     video_step: int = 1
     report_png: bool = True
@@ -87,9 +95,9 @@ def check_config(config: CalibrationConfig, file: Path | None = None) -> Calibra
             key="calibration.distortion",
             fix='List both or neither, e.g. distortion = ["k1", "k2", "p1", "p2"].',
         )
-    if config.loss_scale_px <= 0 or config.max_iterations < 1 or config.workers < 1:
+    if config.loss_scale_px <= 0 or config.max_iterations < 1 or config.workers < 0:
         raise JaxposeError(
-            "loss_scale_px, max_iterations and workers must be positive.",
+            "loss_scale_px and max_iterations must be positive, workers 0 (one per CPU) or more.",
             file=file,
             key="calibration",
         )
@@ -103,6 +111,8 @@ def load_calibration_config(config: str | Path | CalibrationConfig | None) -> Ca
     if isinstance(config, CalibrationConfig):
         return check_config(config)
     path = Path(config)
-    table = read_toml(path).get("calibration", {})
+    table = dict(read_toml(path).get("calibration", {}))
+    if "lens_model" not in table and ({"distortion", "fix_principal_point"} & set(table)):
+        table["lens_model"] = "config"  # a lens model written down is a lens model forced
     parsed = parse_section(CalibrationConfig, table, file=path, section="calibration")
     return check_config(parsed, path)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -336,7 +337,8 @@ def detect_session(session: Session, config: CalibrationConfig | None = None) ->
 
     with Progress(disable=not config.progress or not todo, transient=True) as bar:
         task = bar.add_task(f"detecting boards in {len(todo)} images", total=len(jobs))
-        with ThreadPoolExecutor(max_workers=config.workers) as pool:
+        workers = config.workers or os.cpu_count() or 1
+        with ThreadPoolExecutor(max_workers=min(workers, max(len(todo), 1))) as pool:
             for k, res in enumerate(pool.map(work, jobs)):
                 results[k] = res
                 bar.advance(task)

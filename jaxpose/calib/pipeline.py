@@ -11,7 +11,9 @@ reference_camera``, default the first camera): x right, y down, z along its opti
 from __future__ import annotations
 
 import datetime
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +26,7 @@ from jaxpose.calib.config import CalibrationConfig, load_calibration_config
 from jaxpose.calib.detect import Detections, detect_session
 from jaxpose.calib.extrinsics import connection_table, init_extrinsics
 from jaxpose.calib.intrinsics import Intrinsics, calibrate_intrinsics, free_distortion_mask
+from jaxpose.calib.lens import LensChoice, LensModel, choose_lens_model
 from jaxpose.calib.observations import pack_views, with_mask
 from jaxpose.calib.referee import BoardScore, board_score
 from jaxpose.calib.symmetry import board_symmetries
@@ -170,16 +173,24 @@ def check_detections(det: Detections, session: Session, config: CalibrationConfi
             )
 
 
-def free_mask(n_cams: int, reference: int, config: CalibrationConfig) -> np.ndarray:
-    """``(cams, 15)`` 1 where a bundle-adjustment unknown is free."""
+def free_mask(
+    n_cams: int,
+    reference: int,
+    config: CalibrationConfig,
+    per_camera: list[CalibrationConfig] | None = None,
+) -> np.ndarray:
+    """``(cams, 15)`` 1 where a bundle-adjustment unknown is free (``per_camera``: each
+    camera's lens model, else ``config``'s for all)."""
     free = np.ones((n_cams, bundle.N_CAM))
     free[reference, :6] = 0.0
     if not config.refine_intrinsics:
         free[:, 6:] = 0.0
-    else:
-        free[:, 10:] = free_distortion_mask(config)[None]
-        if config.fix_principal_point:
-            free[:, 8:10] = 0.0
+        return free
+    for c in range(n_cams):
+        lens = per_camera[c] if per_camera is not None else config
+        free[c, 10:] = free_distortion_mask(lens)
+        if lens.fix_principal_point:
+            free[c, 8:10] = 0.0
     return free
 
 
@@ -288,6 +299,29 @@ def rig_rms_on(rig: Camera, corners: np.ndarray, board_points: np.ndarray, min_c
     return float(np.sqrt(np.sum(r**2) / np.sum(np.asarray(data.mask))))
 
 
+class _Clock:
+    """Seconds per step of the command (into [metadata] seconds)."""
+
+    def __init__(self) -> None:
+        self.laps: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str) -> float:
+        t = time.perf_counter()
+        self.laps[name] = round(t - self._t, 3)
+        self._t = t
+        return self.laps[name]
+
+
+def _compilation_cache(directory: str) -> None:
+    """JAX's persistent compilation cache for the bundle adjustment (process-wide: the entry
+    point sets it). Its kernels compile in well under the 0.5 s the tracker's cache asks."""
+    from jaxpose.fit.solve import enable_compilation_cache
+
+    if enable_compilation_cache(directory) is not None:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
 def calibrate_session(session_dir, config=None) -> CalibrationResult:
     """Calibrate the rig of a session from its board images; writes calibration.toml.
 
@@ -301,12 +335,15 @@ def calibrate_session(session_dir, config=None) -> CalibrationResult:
     """
     session = load_session(session_dir)
     cfg = load_calibration_config(config)
+    _compilation_cache(cfg.compilation_cache_dir)
     result = calibrate(session, cfg)
     from jaxpose.calib.report import draw_report, write_report_json
 
     png = None
+    clock = _Clock()
     if cfg.report_png:
         png = draw_report(session.root / "calibration_report.png", result)
+    result.metadata["seconds"]["report"] = clock.lap("report")
     report = write_report_json(session.root / "calibration_report.json", result)
     path = write_rig(session.calibration_toml, result.rig, result.metadata)
     if cfg.progress:
@@ -326,20 +363,29 @@ def calibrate_session(session_dir, config=None) -> CalibrationResult:
 def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
     """The calibration itself, writing nothing (see :func:`calibrate_session`)."""
     ref = reference_index(session, cfg)
+    clock = _Clock()
     det = detect_session(session, cfg)
+    clock.lap("detection")
     check_detections(det, session, cfg)
     names = det.cameras
     n_cams, n_inst = det.found.shape
     folder = session.root / "calibration"
 
-    intr = []
-    for c, cam in enumerate(names):
+    lens_choices: dict[str, LensChoice] = {}
+    workers = cfg.workers or os.cpu_count() or 1
+
+    def camera_intrinsics(c: int) -> tuple[CalibrationConfig, Intrinsics]:
+        cam = names[c]
         try:
-            intr.append(
-                calibrate_intrinsics(
-                    det.corners[c], det.board_points, tuple(det.image_sizes[c]), cfg
+            size = tuple(int(v) for v in det.image_sizes[c])
+            lens_cfg = cfg
+            if cfg.lens_model == "auto":
+                choice = choose_lens_model(
+                    det.corners[c], det.board_points, size, cfg, pool=model_pool
                 )
-            )
+                lens_choices[cam] = choice
+                lens_cfg = choice.model.apply(cfg)
+            return lens_cfg, calibrate_intrinsics(det.corners[c], det.board_points, size, lens_cfg)
         except Exception as e:  # OpenCV raises cv2.error on degenerate view sets
             raise JaxposeError(
                 f"camera '{cam}': calibrateCamera failed ({e}).",
@@ -347,6 +393,17 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
                 key=cam,
                 fix="Take board views at varied tilts and positions across the image.",
             ) from e
+
+    # cameras side by side, and each camera's candidate models side by side (cv2 releases
+    # the GIL): two pools, so that a camera's thread never waits on its own pool
+    with (
+        ThreadPoolExecutor(max_workers=min(workers, n_cams)) as camera_pool,
+        ThreadPoolExecutor(max_workers=workers) as model_pool,
+    ):
+        fitted = list(camera_pool.map(camera_intrinsics, range(n_cams)))
+    lens_cfgs = [f[0] for f in fitted]
+    intr = [f[1] for f in fitted]
+    clock.lap("lens models and intrinsics")
     rv, tv, valid, err = _board_poses_per_view(intr, n_inst)
     syms = board_symmetries(session.board, det.board_points)
     ext = init_extrinsics(names, rv, tv, valid, err, ref, syms, file=folder)
@@ -378,8 +435,10 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         axis=1,
     )
     params0 = bundle.BundleParams(jnp.asarray(cams0), jnp.asarray(ext.board_poses[used_inst]))
-    free = free_mask(n_cams, ref, cfg)
+    free = free_mask(n_cams, ref, cfg, lens_cfgs)
+    clock.lap("chaining")
     params, mask, figures = bundle_adjust_views(params0, data, free, cfg)
+    clock.lap("bundle adjustment")
 
     # figures under the final rig
     errs = np.asarray(bundle.corner_errors(params, data))
@@ -430,6 +489,7 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
     used_corners[vcam, vinst] = np.where(mask[..., None], obs, np.nan)
     boards_used = np.unique(vb[used_view])
     score = board_score(rig, used_corners, det.board_points, session.board.square_mm, det.instants)
+    clock.lap("board score")
     board_poses = np.full((n_inst, 6), np.nan)
     board_poses[used_inst[boards_used]] = np.asarray(params.boards)[boards_used]
     metadata = {
@@ -449,7 +509,15 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         "views_rejected": len(rejected),
         "rejected": [f"{r.camera}/{r.instant}: {r.reason}" for r in rejected],
         "solver": figures,
-        "distortion_free": list(cfg.distortion),
+        "lens_model": {
+            cam: LensModel(lc.distortion, lc.fix_principal_point).name
+            for cam, lc in zip(names, lens_cfgs, strict=True)
+        },
+        "lens_model_chosen_by": "cross-validation over instants"
+        if cfg.lens_model == "auto"
+        else "[calibration] config",
+        "lens_heldout_rms_px": {cam: ch.heldout_rms_px for cam, ch in lens_choices.items()},
+        "seconds": clock.laps,
     }
     return CalibrationResult(
         rig=rig,

@@ -1,0 +1,185 @@
+"""The lens model of each camera, chosen by the data: cross-validation over board instants.
+
+A model is the set of free distortion terms (k1; k1 k2; k1 k2 p1 p2; k1 k2 p1 p2 k3) and
+whether the principal point is free. For each model, ``cv2.calibrateCamera`` is fitted on all
+instants but one fold and judged on the held-out views (each view's board pose fitted by
+``solvePnP`` with the model's intrinsics: the pose is a nuisance, the lens is what is judged).
+A term the lens does not have only fits noise and gains nothing on held-out views; a term it
+has lowers their error. The simplest model whose held-out error is within one standard error
+of the best (paired over the held-out views; the "one-standard-error rule") is chosen.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Executor
+from dataclasses import dataclass
+
+import numpy as np
+
+from jaxpose.calib.config import CalibrationConfig
+
+DISTORTION_LADDER: tuple[tuple[str, ...], ...] = (
+    ("k1",),
+    ("k1", "k2"),
+    ("k1", "k2", "p1", "p2"),
+    ("k1", "k2", "p1", "p2", "k3"),
+)
+
+
+@dataclass(frozen=True)
+class LensModel:
+    """Free distortion terms and whether the principal point stays at the image centre."""
+
+    distortion: tuple[str, ...]
+    fix_principal_point: bool = False
+
+    @property
+    def name(self) -> str:
+        return " ".join(self.distortion) + (
+            ", centred principal point" if self.fix_principal_point else ""
+        )
+
+    @property
+    def n_free(self) -> int:
+        """Free intrinsics besides the focal lengths."""
+        return len(self.distortion) + (0 if self.fix_principal_point else 2)
+
+    def apply(self, config: CalibrationConfig) -> CalibrationConfig:
+        """The config with this model's settings."""
+        import dataclasses
+
+        return dataclasses.replace(
+            config, distortion=self.distortion, fix_principal_point=self.fix_principal_point
+        )
+
+
+@dataclass(frozen=True)
+class LensChoice:
+    """The chosen model and every candidate's held-out RMS (px)."""
+
+    model: LensModel
+    heldout_rms_px: dict[str, float]
+    folds: int
+
+    def summary(self) -> dict:
+        return {"model": self.model.name, "heldout_rms_px": self.heldout_rms_px}
+
+
+def candidates() -> list[LensModel]:
+    """The models compared: the distortion ladder with a free principal point, and each
+    with the principal point at the image centre."""
+    return [LensModel(d, fixed) for fixed in (False, True) for d in DISTORTION_LADDER]
+
+
+def _flags(model: LensModel) -> int:
+    import cv2
+
+    from jaxpose.calib.intrinsics import calibration_flags
+
+    return calibration_flags(model.apply(CalibrationConfig())) | cv2.CALIB_USE_INTRINSIC_GUESS
+
+
+def _initial_matrix(size: tuple[int, int], obj, img) -> np.ndarray:
+    import cv2
+
+    k = cv2.initCameraMatrix2D(obj, img, (int(size[0]), int(size[1])))
+    k[0, 2], k[1, 2] = (size[0] - 1) / 2, (size[1] - 1) / 2
+    return k
+
+
+def heldout_errors(
+    model: LensModel,
+    obj: list[np.ndarray],
+    img: list[np.ndarray],
+    size: tuple[int, int],
+    folds: np.ndarray,
+) -> np.ndarray:
+    """``(views,)`` summed squared held-out corner error (px²) of each view under a model."""
+    import cv2
+
+    out = np.zeros(len(obj))
+    flags = _flags(model)
+    k0 = _initial_matrix(size, obj, img)
+    for f in np.unique(folds):
+        train = np.nonzero(folds != f)[0]
+        _, k, d, _, _ = cv2.calibrateCamera(
+            [obj[i] for i in train],
+            [img[i] for i in train],
+            (int(size[0]), int(size[1])),
+            k0.copy(),
+            np.zeros(5),
+            flags=flags,
+        )
+        for i in np.nonzero(folds == f)[0]:
+            _, r, t = cv2.solvePnP(obj[i], img[i], k, d)
+            # refine the held-out pose on its own corners (the lens stays as trained)
+            r, t = cv2.solvePnPRefineLM(obj[i], img[i], k, d, r, t)
+            proj, _ = cv2.projectPoints(obj[i], r, t, k, d)
+            out[i] = float(np.sum((proj.reshape(-1, 2) - img[i].reshape(-1, 2)) ** 2))
+    return out
+
+
+def choose_lens_model(
+    corners: np.ndarray,
+    board_points: np.ndarray,
+    image_size: tuple[int, int],
+    config: CalibrationConfig | None = None,
+    n_folds: int = 5,
+    models: list[LensModel] | None = None,
+    pool: Executor | None = None,
+) -> LensChoice:
+    """Choose one camera's lens model by cross-validation over its board views.
+
+    Args:
+        corners: ``(instants, n_corners, 2)`` px, NaN where not detected.
+        board_points: ``(n_corners, 3)`` mm.
+        image_size: ``(width, height)``.
+        config: ``min_corners``.
+        n_folds: folds over the views (interleaved in instant order).
+        models: the candidates (default: the distortion ladder with a free principal point,
+            then the chosen rung with a centred one).
+        pool: threads to fit the models on (OpenCV releases the GIL), else one by one.
+    """
+    config = config or CalibrationConfig()
+    ok = np.all(np.isfinite(corners), axis=-1)
+    views = np.nonzero(ok.sum(1) >= max(config.min_corners, 6))[0]
+    obj = [board_points[ok[v]].astype(np.float32) for v in views]
+    img = [corners[v][ok[v]].astype(np.float32).reshape(-1, 1, 2) for v in views]
+    n_folds = int(min(n_folds, len(views)))
+    folds = np.arange(len(views)) % n_folds
+    n_points = sum(len(o) for o in obj)
+    cache: dict[LensModel, np.ndarray] = {}
+
+    def fit(todo: list[LensModel]) -> None:
+        todo = [m for m in todo if m not in cache]
+        run = pool.map if pool is not None else map
+        found = run(lambda m: heldout_errors(m, obj, img, image_size, folds), todo)
+        cache.update(zip(todo, found, strict=True))
+
+    def errors_of(m: LensModel) -> np.ndarray:
+        fit([m])
+        return cache[m]
+
+    if models is None:
+        # the distortion ladder with a free principal point, then the chosen rung with the
+        # principal point at the centre (a centred point is a claim to test, not a default)
+        free = [LensModel(d) for d in DISTORTION_LADDER]
+        fit(free)
+        rung = _one_se_choice(free, [errors_of(m) for m in free])
+        models = free + [LensModel(rung.distortion, True)]
+    fit(models)
+    errs = [errors_of(m) for m in models]
+    chosen = _one_se_choice(models, errs)
+    rms = {m.name: float(np.sqrt(e.sum() / n_points)) for m, e in zip(models, errs, strict=True)}
+    return LensChoice(chosen, rms, n_folds)
+
+
+def _one_se_choice(models: list[LensModel], errs: list[np.ndarray]) -> LensModel:
+    """The simplest model within one standard error (paired over views) of the best."""
+    errs_a = np.stack(errs)
+    best = int(np.argmin(errs_a.sum(1)))
+    diff = errs_a - errs_a[best]
+    # the standard error of a sum of paired differences over the views
+    se = diff.std(axis=1, ddof=1) * np.sqrt(errs_a.shape[1])
+    order = sorted(range(len(models)), key=lambda m: (models[m].n_free, errs_a[m].sum()))
+    return models[next(m for m in order if diff[m].sum() <= se[m])]
