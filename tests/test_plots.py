@@ -31,6 +31,8 @@ def run_session(tmp_path_factory) -> Path:
         session / "runs" / "r1" / "poses.npz",
         joints=noisy,
         joints_fabrik=noisy + 0.5,
+        # the covariance of joints: no method, drawn in no figure
+        joints_cov=np.broadcast_to(0.04 * np.eye(3), joints.shape + (3,)).copy(),
         status=np.zeros(joints.shape[:2], int),
     )
     return session

@@ -2,7 +2,9 @@
 
 C3D stores coordinates as 32-bit floats (to ~2e-5 mm at 300 mm from the origin). A joint not
 estimated in a frame is written as C3D marks a missing marker: residual -1 (its coordinates
-0); ezc3d reads it back as NaN.
+0); ezc3d reads it back as NaN. Where the run kept each joint's covariance, a known marker's
+residual is the joint's RMS standard deviation ``sqrt(trace(C) / 3)`` in mm, to within 1/255 of
+the largest (a C3D residual is one byte times ``POINT:SCALE``).
 """
 
 from __future__ import annotations
@@ -32,8 +34,16 @@ def write(data: ExportData, path: str | Path) -> Path:
     points = np.ones((4, flat.shape[1], flat.shape[0]))
     points[:3] = np.where(known[..., None], flat, 0.0).transpose(2, 1, 0)
     c3d["data"]["points"] = points
-    # residual 0 = a measured marker, -1 = missing (the C3D convention)
-    residuals = np.where(known, 0.0, -1.0).T[None]
+    # residual: -1 = missing (the C3D convention); else the joint's RMS standard deviation
+    # (mm, from the run's covariance; 0 where the run has none)
+    std = data.rms_std()
+    quality = np.zeros(known.shape) if std is None else np.where(np.isfinite(std), std, 0.0)
+    residuals = np.where(known, quality, -1.0).T[None]
+    if quality[known].max(initial=0.0) > 0:
+        # a float C3D keeps a residual as one byte times |POINT:SCALE| (the coordinates are
+        # floats, only the scale's sign marks them so): 255 steps up to the largest
+        step = float(quality[known].max()) / 255.0
+        c3d["parameters"]["POINT"]["SCALE"]["value"] = [-step]
     c3d["data"]["meta_points"] = {
         "residuals": residuals,
         "camera_masks": np.zeros((7,) + residuals.shape[1:], bool),

@@ -34,6 +34,8 @@ class ExportData:
         rig: ``{camera: {"K", "R", "t", "dist", "size"}}`` (world to camera) or None.
         session_name, run_name, method: where the poses came from (``method`` = the
             poses.npz key).
+        cov: ``(frames, legs, J, 3, 3)`` mm², each joint's covariance (the run's
+            ``joints_cov``, the uncertainty of ``joints``), or None where the run has none.
     """
 
     joints: np.ndarray
@@ -44,6 +46,7 @@ class ExportData:
     run_name: str
     method: str
     source: Path
+    cov: np.ndarray | None = None
 
     @property
     def n_joints(self) -> int:
@@ -63,6 +66,18 @@ class ExportData:
         """Joints as ``(frames, keypoints, 3)``, keypoints in :attr:`keypoints` order."""
         return self.joints.reshape(len(self.joints), -1, 3)
 
+    def flat_cov(self) -> np.ndarray | None:
+        """Covariances as ``(frames, keypoints, 3, 3)`` mm² (None without them)."""
+        return None if self.cov is None else self.cov.reshape(len(self.cov), -1, 3, 3)
+
+    def rms_std(self) -> np.ndarray | None:
+        """Each joint's RMS standard deviation ``sqrt(trace(C) / 3)`` (frames, keypoints) mm."""
+        cov = self.flat_cov()
+        if cov is None:
+            return None
+        with np.errstate(invalid="ignore"):
+            return np.sqrt(np.trace(cov, axis1=-2, axis2=-1) / 3.0)
+
 
 def load_export_data(session_dir: str | Path, run_name: str, method: str = "joints") -> ExportData:
     """Read a run's poses and the session's metadata for the exports."""
@@ -71,8 +86,8 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
     session = load_session(session_dir)
     poses = load_run(session, run_name)
     source = session.run_dir(run_name) / "poses.npz"
-    if method not in poses or not method.startswith("joints"):
-        have = ", ".join(k for k in poses if k.startswith("joints"))
+    if method not in poses or not method.startswith("joints") or method == "joints_cov":
+        have = ", ".join(k for k in poses if k.startswith("joints") and k != "joints_cov")
         raise JaxposeError(
             f"holds no array '{method}' (it has {have}).",
             file=source,
@@ -88,7 +103,11 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
             key=method,
             fix="Re-run `jaxpose track` with --force (the run does not match session.toml).",
         )
+    cov = poses.get("joints_cov") if method == "joints" else None
+    if cov is not None and (cov.shape != joints.shape + (3,) or not np.isfinite(cov).any()):
+        cov = None
     return ExportData(
+        cov=None if cov is None else np.asarray(cov, np.float64),
         joints=joints,
         legs=tuple(legs),
         fps=float(session.recording.fps),

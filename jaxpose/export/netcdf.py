@@ -2,7 +2,8 @@
 
 Dims ``(time, space, keypoints, individuals)``; ``position`` in mm (world frame of
 calibration.toml), ``confidence`` NaN (the run has none; movement's value for "not given");
-time in seconds at the capture rate; attrs ``fps``, ``time_unit``, ``source_software``,
+``position_std`` (mm, where the run kept each joint's covariance); time in seconds at the
+capture rate; attrs ``fps``, ``time_unit``, ``source_software``,
 ``ds_type`` as movement writes them. ``xarray.open_dataset(path)`` gives the dataset.
 """
 
@@ -29,8 +30,18 @@ def to_dataset(data: ExportData):
     confidence_da = xr.DataArray(
         np.full((n, position.shape[2], 1), np.nan), dims=("time", "keypoints", "individuals")
     )
+    data_vars = {"position": position_da, "confidence": confidence_da}
+    cov = data.flat_cov()
+    if cov is not None:
+        with np.errstate(invalid="ignore"):
+            std = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))  # (frames, keypoints, 3)
+        data_vars["position_std"] = xr.DataArray(
+            std.transpose(0, 2, 1)[..., None],
+            dims=("time", "space", "keypoints", "individuals"),
+            attrs={"units": "mm", "description": "standard deviation of each coordinate"},
+        )
     return xr.Dataset(
-        data_vars={"position": position_da, "confidence": confidence_da},
+        data_vars=data_vars,
         coords={
             "time": np.arange(n, dtype=np.float64) / data.fps,
             "space": ["x", "y", "z"],

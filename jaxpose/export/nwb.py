@@ -5,8 +5,9 @@ Layout: ``processing["behavior"]`` holds a ``Skeletons`` container and a
 whose series are named by keypoint (``L1_0`` ..), data ``(frames, 3)`` in mm in the world
 frame of calibration.toml, at the capture rate; its ``pose_estimations`` hold one
 ``PoseEstimation`` per camera view, linked to that camera's ``CalibratedCamera`` device (K,
-world-to-camera R and t, OpenCV distortion). The run carries no per-joint confidence, so the
-series have none; NaN = a joint not estimated in that frame.
+world-to-camera R and t, OpenCV distortion). NaN = a joint not estimated in that frame. The
+fit gives no confidence (a probability), so the series have none; where the run kept each
+joint's covariance (``joints_cov``) it is the TimeSeries ``behavior/PoseCovariance`` (mm²).
 """
 
 from __future__ import annotations
@@ -98,6 +99,21 @@ def write(data: ExportData, path: str | Path) -> Path:
     behavior = nwbfile.create_processing_module(name="behavior", description="3D poses")
     behavior.add(Skeletons(skeletons=[skeleton]))
     behavior.add(estimation)
+    cov = data.flat_cov()
+    if cov is not None:
+        behavior.add(
+            pynwb.TimeSeries(
+                name="PoseCovariance",
+                data=cov,
+                unit="mm^2",
+                rate=data.fps,
+                starting_time=0.0,
+                description=(
+                    "covariance (frames, keypoints, 3, 3) of each joint's 3D position, in the "
+                    "order of the skeleton's nodes: " + " ".join(data.keypoints)
+                ),
+            )
+        )
     with atomic_path(path, suffix=".nwb") as tmp:
         with pynwb.NWBHDF5IO(str(tmp), mode="w") as io:
             io.write(nwbfile)

@@ -106,9 +106,19 @@ def _to_truth_frame(session: Session, poses: dict[str, np.ndarray]) -> dict[str,
         use_orientations=False,
     ).similarity
     return {
-        k: (sim.apply(np.asarray(v, float)) if k.startswith("joints") else v)
+        k: (sim.apply(np.asarray(v, float)) if k in _method_keys(poses) or k == "joints" else v)
         for k, v in poses.items()
     }
+
+
+def _method_keys(poses: dict[str, np.ndarray]) -> list[str]:
+    """The ``joints_<method>`` arrays of a run (not ``joints_cov``, the covariance of joints)."""
+    shape = poses["joints"].shape if "joints" in poses else None
+    return [
+        k
+        for k, v in poses.items()
+        if k.startswith("joints_") and (shape is None or np.shape(v) == shape)
+    ]
 
 
 def _errors(report: dict, poses_true: dict, truth: dict, legs) -> dict[str, dict]:
@@ -116,11 +126,12 @@ def _errors(report: dict, poses_true: dict, truth: dict, legs) -> dict[str, dict
     evaluation = report.get("evaluation", {}).get("methods")
     if evaluation:
         return evaluation
-    from jaxpose.experiment.evaluate import error_summary, joint_errors, methods_in
+    from jaxpose.experiment.evaluate import error_summary, joint_errors
 
     out = {}
-    for m in methods_in(poses_true):
-        out[m] = error_summary(joint_errors(poses_true[f"joints_{m}"], truth["joints"]), legs)
+    for key in _method_keys(poses_true):
+        errors = joint_errors(poses_true[key], truth["joints"])
+        out[key.removeprefix("joints_")] = error_summary(errors, legs)
     return out
 
 
@@ -293,7 +304,7 @@ def _legend_below(fig, handles, labels, ncol: int | None = None) -> None:
         handles,
         labels,
         loc="outside lower center",
-        ncol=ncol or min(len(labels), 4),
+        ncol=ncol or min(len(labels), 5),
         fontsize=8,
         frameon=False,
     )
@@ -330,7 +341,7 @@ def _nan(values) -> np.ndarray:
 def _plot_error_time(poses_true, truth_joints, t):
     fig, ax = _figure(figsize=(10, 3.8))
     n = min(len(truth_joints), len(t))
-    keys = [k for k in poses_true if k.startswith("joints_")]
+    keys = _method_keys(poses_true)
     # "joints" (the run's result) is one of the methods' arrays: drawn only if it is not
     if "joints" in poses_true and not any(
         np.array_equal(poses_true["joints"], poses_true[k], equal_nan=True) for k in keys
