@@ -159,14 +159,16 @@ def run_experiment(
     spec = cfg.experiment
     plots = spec.plots if plots is None else plots
     has_truth = spec.synth or (spec.session / "truth" / "joints.npz").is_file()
-    n_steps = 3 + int(has_truth) + int(plots)
+    n_steps = int(spec.synth) + 2 + int(has_truth) + int(plots)
+    step = 1
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     synthesized = False
     if spec.synth:
         label = f"synthetic session ({spec.frames} frames, seed {spec.seed}): {spec.session}"
-        with _step(progress, 1, n_steps, label, spinner=True):
+        with _step(progress, step, n_steps, label, spinner=True):
             synthesized = ensure_synthetic(cfg)
+        step += 1
     elif not (spec.session / "session.toml").is_file():
         raise JaxposeError(
             "the session folder has no session.toml.",
@@ -178,16 +180,17 @@ def run_experiment(
     t0 = time.perf_counter()
     label = f"calibration ({spec.calibration_source})"
     # the board detection shows its own bar; the bundle adjustment after it is quick
-    with _step(progress, 2, n_steps, label, spinner=False):
+    with _step(progress, step, n_steps, label, spinner=False):
         calibration = ensure_calibration(cfg, progress=progress)
+    step += 1
     timings["calibrate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     # a freshly written session makes any run left in it stale
     fresh = force or spec.force or synthesized
-    with _step(progress, 3, n_steps, f"tracking run '{spec.run}'", spinner=False):
+    with _step(progress, step, n_steps, f"tracking run '{spec.run}'", spinner=False):
         run_dir = track_session(spec.session, cfg, run_name=spec.run, force=fresh)
     timings["track"] = time.perf_counter() - t0
-    step = 4
+    step += 1
     if (spec.session / "truth" / "joints.npz").is_file():
         t0 = time.perf_counter()
         with _step(progress, step, n_steps, "evaluation against the truth", spinner=True):
