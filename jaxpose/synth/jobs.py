@@ -80,6 +80,15 @@ def init_worker(scene: Scene) -> None:
     cv2.setNumThreads(1)
 
 
+def release_worker() -> None:
+    """Drop the scene and the caches (ray maps are tens of MB a camera) of this process."""
+    global _SCENE
+    _SCENE = None
+    _RAYS.clear()
+    _BACKDROPS.clear()
+    _NOISE.clear()
+
+
 def _ray_file(scene: Scene, cam: int, ss: int) -> Path:
     return scene.scratch / f"rays_{cam}_{ss}.npy"
 

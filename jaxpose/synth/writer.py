@@ -281,10 +281,17 @@ def _run_jobs(scene: jobs.Scene, cfg: SynthConfig, n_frames: int) -> list[dict]:
                 RuntimeWarning,
                 stacklevel=3,
             )
-    jobs.init_worker(scene)  # rays are computed on first use, in memory
-    results = [jobs.video_job(*t) for t in video_tasks]
-    for t in board_tasks:
-        jobs.board_job(*t)
+    import cv2
+
+    threads = cv2.getNumThreads()  # the worker setup makes OpenCV single-threaded
+    try:
+        jobs.init_worker(scene)  # rays are computed on first use, in memory
+        results = [jobs.video_job(*t) for t in video_tasks]
+        for t in board_tasks:
+            jobs.board_job(*t)
+    finally:
+        jobs.release_worker()
+        cv2.setNumThreads(threads)
     return results
 
 
@@ -415,6 +422,7 @@ def _first_frame_visibility(scene: jobs.Scene) -> dict[str, np.ndarray]:
         jobs.init_worker(scene)
         infos = [jobs.frame_visibility(c, 0) for c in range(len(scene.cameras))]
     finally:
+        jobs.release_worker()
         cv2.setNumThreads(threads)
     return {k: np.stack([i[k] for i in infos])[:, None] for k in infos[0]}
 
@@ -427,9 +435,11 @@ def _projections(scene: jobs.Scene) -> dict[str, np.ndarray]:
         w, h = cam.size
         for pts, px_key, in_key in ((joints, "j2", "jin"), (reference, "r2", "rin")):
             flat = pts.reshape(-1, 3)
-            p = cam.project(flat) if len(flat) else np.zeros((0, 2))
-            inside = np.all((p >= 0) & (p <= np.array([w - 1, h - 1])), axis=-1)
-            inside &= cam.depth(flat) > 0 if len(flat) else inside
+            p, inside = np.zeros((0, 2)), np.zeros(0, bool)
+            if len(flat):  # a session may have no reference marks
+                p = cam.project(flat)
+                inside = np.all((p >= 0) & (p <= np.array([w - 1, h - 1])), axis=-1)
+                inside &= cam.depth(flat) > 0
             out[px_key].append(p.reshape(pts.shape[:-1] + (2,)))
             out[in_key].append(inside.reshape(pts.shape[:-1]))
     return {k: np.stack(v) for k, v in out.items()}
