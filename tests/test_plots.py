@@ -230,25 +230,27 @@ def test_run_config_switches_the_plots():
 
 @pytest.mark.parametrize("plots", [True, False])
 def test_run_says_each_step_and_draws_the_plots(run_session, tmp_path, monkeypatch, capsys, plots):
-    """`run` on a tracked session (tracking and evaluation stubbed: their own tests cover them)."""
+    """`run` on a tracked session (tracking, evaluation and drawing stubbed: their own tests
+    cover them)."""
     import jaxpose.experiment.evaluate as evaluate
+    import jaxpose.report.plots as report_plots
     import jaxpose.track.pipeline as pipeline
     from jaxpose.experiment.run import run_experiment
 
     run_dir = run_session / "runs" / "r1"
+    drawn = []
     monkeypatch.setattr(pipeline, "track_session", lambda session, cfg, **kw: run_dir)
     monkeypatch.setattr(evaluate, "evaluate_run", lambda session, run: {})
+    monkeypatch.setattr(report_plots, "plot_run", lambda *a, **kw: drawn.append((a, kw)))
     config = tmp_path / "e.toml"
     config.write_text(
         f'[experiment]\nsession = "{run_session.as_posix()}"\nsynth = false\n'
         f'calibrate = "existing"\nrun = "r1"\nplots = {str(plots).lower()}\n'
     )
-    stale = run_dir / "plots" / "errors.png"
-    stale.unlink(missing_ok=True)
     run_experiment(config, progress=True)
     err = capsys.readouterr().err
     total = 4 if plots else 3  # no synth: calibration, tracking, evaluation (, figures)
     assert f"[1/{total}] calibration (existing): done in" in err
     assert f"[2/{total}] tracking run 'r1': done in" in err
-    assert stale.is_file() == plots
+    assert drawn == ([((run_session, "r1"), {"overlays": False})] if plots else [])
     assert ("figures" in err) == plots
