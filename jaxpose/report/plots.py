@@ -173,6 +173,9 @@ def draw_figures(
     n_joints = joints.shape[2]
     if truth is not None and "joints" in truth:
         errors = _errors(report, poses_true, truth, legs)
+        # only the run's methods (an evaluation may hold other entries)
+        known = {k.removeprefix("joints_") for k in _method_keys(poses_true)}
+        errors = {m: e for m, e in errors.items() if m in known} or errors
         figures["errors"] = _plot_errors(errors, legs, n_joints)
         figures["errors_over_time"] = _plot_error_time(poses_true, truth["joints"], t)
     figures["trajectories"] = _plot_trajectories(joints, truth, t, legs, aligned)
