@@ -444,8 +444,8 @@ def track(
 
 
 def _track_needs(session: Path) -> tuple[str, ...]:
-    """The files whose absence stops `track`: a keypoints session needs neither videos nor
-    init.toml (the animal is measured on the detections)."""
+    """The files whose absence stops `track`: a keypoints session without videos needs
+    neither videos nor init.toml (the animal is measured on the detections)."""
     from jaxpose.io.check import observation_sources
     from jaxpose.io.session import load_session
 
@@ -453,8 +453,9 @@ def _track_needs(session: Path) -> tuple[str, ...]:
         sources = observation_sources(load_session(session))
     except JaxposeError:
         sources = []  # session.toml's own error is listed by the check
-    if "keypoints" in sources:
+    if sources == ["keypoints"]:
         return ("calibration.toml",)
+    # the image front end starts from the clicked reference marks
     return ("videos", "init.toml", "calibration.toml")
 
 

@@ -507,7 +507,7 @@ def _check_init(session: Session, report: _Report, rig) -> None:
     from jaxpose.io.init_file import read_init
 
     path = session.init_toml
-    if not path.is_file() and "keypoints" in observation_sources(session):
+    if not path.is_file() and observation_sources(session) == ["keypoints"]:
         report.add(
             path,
             None,

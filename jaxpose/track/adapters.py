@@ -18,7 +18,7 @@ def load_model(session, rig, keypoints=None, fit_config=None):
     """The animal model, the clicks it came from, and the detections' triangulation.
 
     With init.toml: measured on its clicks (``clicks.frame`` = its frame), no triangulation.
-    Without, where the session has keypoints: measured on the detections of every frame
+    Without, in a session of keypoints and no videos: measured on the detections of every frame
     (:func:`jaxpose.fit.model.model_from_keypoints`); clicks None, triangulated joints
     ``(frames, legs, J, 3)``. Neither: init.toml's missing-file error.
     """
@@ -26,7 +26,8 @@ def load_model(session, rig, keypoints=None, fit_config=None):
     from jaxpose.fit.model import model_from_keypoints
     from jaxpose.io.init_file import read_init
 
-    if session.init_toml.is_file() or keypoints is None:
+    if session.init_toml.is_file() or keypoints is None or has_videos(session):
+        # the image front end starts from the clicks (its reference marks)
         model = _load_model(session, rig)  # a missing init.toml is its JaxposeError
         return model, read_init(session.init_toml, session), None
     threshold = 8.0 if fit_config is None else fit_config.keypoint_threshold_px
