@@ -156,6 +156,13 @@ def parse_section(cls: type[T], data: dict[str, Any] | None, *, file=None, secti
     """
     file = None if file is None else Path(file)
     data = {} if data is None else data
+    if not isinstance(data, dict):
+        raise JaxposeError(
+            f"must be a table ([{section}] with its keys), got {data!r}.",
+            file=file,
+            key=section or None,
+            fix="Write it as a table of keys.",
+        )
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:

@@ -571,19 +571,30 @@ MAX_SHORT_FRACTION = 0.1
 SPREAD_WARN_RATIO = 3.0
 
 
+_SPREAD = {}
+
+
+def _spread(fn):
+    """``fn`` vmapped over points and jitted once per process (the checks reuse it)."""
+    if "fn" not in _SPREAD:
+        import jax
+
+        _SPREAD["fn"] = jax.jit(jax.vmap(fn, in_axes=(None, 0, 1)))
+    return _SPREAD["fn"]
+
+
 def _check_click_geometry(session: Session, clicks, rig, report: _Report) -> None:
     """Advise on clicked joints whose views meet too narrowly to place them in depth."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxpose.geometry.triangulate import triangulate, triangulation_spread
+    from jaxpose.geometry.triangulate import triangulation_spread
+    from jaxpose.vision.cameras import RigArrays
 
     if tuple(rig.names) != tuple(session.cameras):
         return  # the clicks follow session.toml's camera order
-    pts2d = jnp.asarray(clicks.joints_2d)
-    points = triangulate(rig, pts2d)
-    seen = jnp.all(jnp.isfinite(pts2d), axis=-1).astype(float)  # (cams, legs, joints)
-    worst, best = jax.vmap(triangulation_spread, in_axes=(None, 0, 1))(
+    pts2d = np.asarray(clicks.joints_2d, float)
+    # the numpy twin: the core's triangulate traced under vmap took 3 s of every check
+    points = RigArrays.from_rig(rig).triangulate(pts2d.reshape(pts2d.shape[0], -1, 2))
+    seen = np.all(np.isfinite(pts2d), axis=-1).astype(float)  # (cams, legs, joints)
+    worst, best = _spread(triangulation_spread)(
         rig, points.reshape(-1, 3), seen.reshape(seen.shape[0], -1)
     )
     spread = np.asarray(worst).reshape(seen.shape[1:])

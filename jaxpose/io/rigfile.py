@@ -83,7 +83,14 @@ def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, A
             )
         if k[0, 0] <= 0 or k[1, 1] <= 0:
             raise JaxposeError("focal lengths must be positive.", file=file, key=f"{key}.matrix")
-        d = np.asarray(table["distortions"], dtype=float).ravel()
+        try:
+            d = np.asarray(table["distortions"], dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise JaxposeError(
+                f"must be 1 to 5 numbers (k1 k2 p1 p2 k3), got {table['distortions']!r}.",
+                file=file,
+                key=f"{key}.distortions",
+            ) from None
         if d.size > 5 or d.size == 0:
             raise JaxposeError(
                 f"needs 1 to 5 distortion terms (k1 k2 p1 p2 k3), got {d.size}.",

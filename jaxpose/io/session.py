@@ -213,6 +213,8 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
         raise JaxposeError("must be a table.", file=file, key="silhouette")
     keypoints = None
     if "keypoints" in data:
+        if not isinstance(data["keypoints"], dict):
+            raise JaxposeError("must be a table of legs.", file=file, key="keypoints")
         table = dict(data["keypoints"])
         min_likelihood = table.pop("min_likelihood", 0.5)
         for leg in table:
