@@ -43,3 +43,16 @@ def test_failed_write_leaves_neither_file_nor_temporary(tmp_path):
             tmp.write_text("half")
             raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_folder_that_cannot_be_written_names_the_target(tmp_path, monkeypatch):
+    import errno
+    import tempfile
+
+    def denied(*args, **kwargs):
+        raise PermissionError(errno.EACCES, "Permission denied", "/x/.report.md.abc.tmp")
+
+    monkeypatch.setattr(tempfile, "mkstemp", denied)
+    with pytest.raises(PermissionError) as e:
+        write_text(tmp_path / "report.md", "x")
+    assert e.value.filename == str(tmp_path / "report.md") and e.value.errno == errno.EACCES
