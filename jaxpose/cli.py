@@ -341,12 +341,26 @@ def calibrate(
 
     Example: jaxpose calibrate demo
     """
+    from jaxpose.calib.config import load_calibration_config
     from jaxpose.calib.pipeline import calibrate_session
 
     with _guard("calibrate"):
+        cfg = load_calibration_config(config)
+        _calibration_compilation_cache(cfg.compilation_cache_dir)
         with _console().status("calibrating (board detection, then bundle adjustment) ..."):
-            result = calibrate_session(session, config=config)
+            result = calibrate_session(session, config=cfg)
         _calibration_summary(Path(session), result)
+
+
+def _calibration_compilation_cache(directory: str) -> None:
+    """JAX's persistent compilation cache for `calibrate` (process-wide: the entry point sets
+    it). The bundle adjustment's kernels compile in less than the 0.5 s the tracker's asks."""
+    import jax
+
+    from jaxpose.fit.solve import enable_compilation_cache
+
+    if enable_compilation_cache(directory) is not None:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def _calibration_summary(session: Path, result: Any) -> None:

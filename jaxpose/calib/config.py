@@ -45,8 +45,8 @@ class CalibrationConfig:
         min_corners: fewest corners for a view to count (ChArUco views may be partial).
         min_views: fewest board views a camera needs.
         workers: detection threads (0: one per CPU).
-        compilation_cache_dir: JAX's persistent compilation cache ("" = off): a second
-            calibration on the machine compiles nothing.
+        compilation_cache_dir: JAX's persistent compilation cache ("" = off; turned on by
+            the entry point, `jaxpose calibrate`): a second calibration compiles nothing.
         cache: keep detections in calibration/.cache/ so a re-run does not detect again.
         video_step: with calibration/<camera>.mp4, use every n-th frame.
         report_png: draw calibration_report.png.

@@ -313,15 +313,6 @@ class _Clock:
         return self.laps[name]
 
 
-def _compilation_cache(directory: str) -> None:
-    """JAX's persistent compilation cache for the bundle adjustment (process-wide: the entry
-    point sets it). Its kernels compile in well under the 0.5 s the tracker's cache asks."""
-    from jaxpose.fit.solve import enable_compilation_cache
-
-    if enable_compilation_cache(directory) is not None:
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-
-
 def calibrate_session(session_dir, config=None) -> CalibrationResult:
     """Calibrate the rig of a session from its board images; writes calibration.toml.
 
@@ -335,7 +326,6 @@ def calibrate_session(session_dir, config=None) -> CalibrationResult:
     """
     session = load_session(session_dir)
     cfg = load_calibration_config(config)
-    _compilation_cache(cfg.compilation_cache_dir)
     result = calibrate(session, cfg)
     from jaxpose.calib.report import draw_report, write_report_json
 
