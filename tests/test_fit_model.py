@@ -81,6 +81,19 @@ def test_paper_and_joint_move_toward_the_truth(fitted):
     assert result.status.shape == (8,) and result.status.dtype == jnp.int32
 
 
+@pytest.mark.slow
+def test_joint_covariances_are_proper(fitted):
+    """Each joint's covariance from the joint solve: symmetric, positive definite, and the
+    anchored root surer than the knees that only the images place."""
+    _, _, _, result = fitted
+    cov = np.asarray(result.joints_cov)
+    assert cov.shape == (8, 5, 3, 3)
+    np.testing.assert_allclose(cov, np.swapaxes(cov, -1, -2), atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    trace = np.trace(cov, axis1=-2, axis2=-1)
+    assert np.all(trace[:, 0] < trace[:, 2])
+
+
 def test_track_in_one_compiled_loop_equals_frame_by_frame():
     """2D keypoints only (no images): the scanned sequence gives the Python loop's poses."""
     import jax

@@ -98,3 +98,44 @@ def test_status_returned_without_raising_under_vmap():
         assert all(0 <= s < len(STATUS_NAMES) for s in status)
     gn = jax.jit(jax.vmap(lambda x, a: least_squares(residuals, x, a, max_steps=8)))(x0, args)
     assert int(gn.status[1]) == NONFINITE and int(gn.status[2]) == MAX_STEPS
+
+
+def test_gauss_newton_covariance_matches_the_linearised_reference_and_covers():
+    """A joint triangulated from noisy keypoints: the covariance is σ̂²(JᵀJ)⁻¹ of a numpy
+    reference, and its 90% ellipsoid holds the truth as often as the F distribution says (σ²
+    estimated from the residuals)."""
+    from scipy import stats
+
+    from jaxpose.solvers import GaussNewton, gauss_newton_covariance
+
+    rig, motion = world()
+    truth = jnp.asarray(motion.joints[0, 0, 2])  # one joint: a knee
+    clean = project_rig(rig, truth)
+    n_draws, noise = 400, 0.5
+    observed = clean + noise * jax.random.normal(jax.random.PRNGKey(0), (n_draws, *clean.shape))
+
+    def residuals(p, obs):
+        return (project_rig(rig, p) - obs).ravel()
+
+    solver = GaussNewton(max_steps=20, rtol=1e-10, atol=1e-10)
+
+    @jax.jit
+    @jax.vmap
+    def fit(obs):
+        sol = solver.solve(residuals, truth + 0.5, obs)
+        cov = gauss_newton_covariance(residuals, sol.params, obs)
+        return sol.params, cov.cov, cov.sigma2, cov.dof
+
+    est, cov, sigma2, dof = map(np.asarray, fit(observed))
+    # numpy reference for the first draw: finite-difference Jacobian, RSS / (m - n)
+    r = lambda p: np.asarray(residuals(jnp.asarray(p), observed[0]))  # noqa: E731
+    jac = np.stack([(r(est[0] + h) - r(est[0] - h)) / 2e-6 for h in 1e-6 * np.eye(3)], axis=1)
+    m = jac.shape[0]
+    s2 = np.sum(r(est[0]) ** 2) / (m - 3)
+    np.testing.assert_allclose(cov[0], s2 * np.linalg.inv(jac.T @ jac), rtol=1e-5)
+    assert dof[0] == m - 3
+    assert abs(np.sqrt(np.median(sigma2)) - noise) < 0.1
+    e = est - np.asarray(truth)
+    d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e)
+    expected = stats.f.cdf(stats.chi2.ppf(0.9, 3) / 3, 3, m - 3)
+    assert abs(np.mean(d2 <= stats.chi2.ppf(0.9, 3)) - expected) < 0.05

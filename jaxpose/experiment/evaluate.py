@@ -3,7 +3,8 @@
 The run's poses live in the world frame of the session's own calibration; the truth in that of
 ``truth/calibration.toml``. The two frames are related by a similarity transform, estimated from
 the camera centres of the two rigs, which maps the run into the true frame before errors are
-measured.
+measured. Where the run kept each joint's covariance (``joints_cov``), the evaluation also
+reports its coverage: how often the true joint lies inside the joint's 90% ellipsoid.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import Similarity, align_rig
@@ -58,6 +60,49 @@ def joint_errors(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """Euclidean distance per frame, leg and joint (NaN where either side is unknown)."""
     n = min(len(pred), len(truth))
     return np.linalg.norm(pred[:n] - truth[:n], axis=-1)
+
+
+def coverage(
+    pred: np.ndarray,
+    cov: np.ndarray,
+    truth: np.ndarray,
+    sim: Similarity,
+    level: float = 0.9,
+) -> dict[str, Any]:
+    """How often the true joints lie inside their ``level`` covariance ellipsoids.
+
+    A joint is inside when its squared Mahalanobis distance ``eᵀ C⁻¹ e`` is within the
+    chi-square (3 dof) quantile of ``level``; ``pred`` (frames, legs, J, 3) and ``cov``
+    (frames, legs, J, 3, 3) are in the run's frame and are mapped into the truth's by ``sim``
+    (``C -> s² R C Rᵀ``). Joints without a finite pose or covariance are left out.
+
+    Returns:
+        ``level``, ``all`` (the fraction inside over every joint), ``n``, ``per_joint`` (joint
+        index → fraction), and ``median_mahalanobis2`` (3 dof: 2.37 when calibrated).
+    """
+    n = min(len(pred), len(truth), len(cov))
+    x = apply_similarity(pred[:n], sim)
+    c = sim.scale**2 * np.einsum("ij,...jk,lk->...il", sim.rotation, cov[:n], sim.rotation)
+    e = np.asarray(truth[:n], float) - x
+    ok = np.all(np.isfinite(e), -1) & np.all(np.isfinite(c), (-1, -2))
+    ok &= np.linalg.det(np.where(ok[..., None, None], c, np.eye(3))) > 0
+    c = np.where(ok[..., None, None], c, np.eye(3))
+    d2 = np.einsum(
+        "...i,...i->...", e, np.linalg.solve(c, np.where(ok[..., None], e, 0)[..., None])[..., 0]
+    )
+    inside = d2 <= stats.chi2.ppf(level, 3)
+
+    def frac(mask):
+        k = int(mask.sum())
+        return float(inside[mask].mean()) if k else float("nan")
+
+    return {
+        "level": level,
+        "all": frac(ok),
+        "n": int(ok.sum()),
+        "per_joint": {str(j): frac(ok[:, :, j]) for j in range(ok.shape[2])},
+        "median_mahalanobis2": float(np.median(d2[ok])) if ok.any() else float("nan"),
+    }
 
 
 def methods_in(poses: dict[str, np.ndarray]) -> list[str]:
@@ -142,6 +187,10 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
         read_rig(session.calibration_toml)[0], read_rig(true_rig_file)[0]
     )
     methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
+    cov = poses.get("joints_cov")
+    cover = None
+    if cov is not None and np.isfinite(cov).any():
+        cover = coverage(poses["joints"], cov, truth_joints, alignment["similarity"])
     status = poses.get("status")
     report_file = run_dir / "report.json"
     report = json.loads(report_file.read_text()) if report_file.is_file() else {}
@@ -157,6 +206,7 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
         },
         "reprojection_rms_px": report.get("reprojection_rms_px"),
         "ms_per_frame": report.get("ms_per_frame"),
+        "coverage": cover,
     }
     report["evaluation"] = evaluation
     write_text(report_file, json.dumps(_finite(report), indent=1))
@@ -200,3 +250,10 @@ def print_table(evaluation: dict, title: str = "joint error vs truth (mm)") -> N
             "-" if t is None else f"{t:.2f}",
         )
     Console().print(table)
+    cover = evaluation.get("coverage")
+    if cover:
+        per = ", ".join(f"{v:.2f}" for v in cover["per_joint"].values())
+        Console().print(
+            f"{cover['level']:.0%} ellipsoids of the final joints hold the truth in "
+            f"{cover['all']:.3f} of {cover['n']} joints (per joint, root to tip: {per})"
+        )

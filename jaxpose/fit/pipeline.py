@@ -22,6 +22,7 @@ from jaxpose.fit.paper import paper_correct
 from jaxpose.fit.solve import SolveResult, least_squares
 from jaxpose.fit.terms import WeightedSum, build_loss
 from jaxpose.geometry.camera import Camera
+from jaxpose.solvers.covariance import gauss_newton_covariance
 
 
 class FitResult(eqx.Module):
@@ -35,6 +36,10 @@ class FitResult(eqx.Module):
         steps: ``(legs,)`` solver steps (FABRIK iterations when no solve ran).
         cost: ``(legs,)`` final ½|r|² of the loss (evaluated also when no solve ran).
         fabrik_iterations: ``(legs,)`` iterations of the first FABRIK.
+        joints_cov: ``(legs, J, 3, 3)`` mm², each joint's covariance from the joint solve's
+            normal equations at its solution (Gauss–Newton, robust weights included, noise
+            scale from the residuals: :func:`jaxpose.solvers.gauss_newton_covariance`); NaN
+            when no ``joint`` method ran.
     """
 
     joints: Float[Array, "legs J 3"]
@@ -43,6 +48,14 @@ class FitResult(eqx.Module):
     steps: Int[Array, " legs"]
     cost: Float[Array, " legs"]
     fabrik_iterations: Int[Array, " legs"]
+    joints_cov: Float[Array, "legs J 3 3"]
+
+
+def _joint_blocks(cov: Float[Array, "*b n n"], n_joints: int) -> Float[Array, "*b J 3 3"]:
+    """The 3x3 diagonal blocks of a covariance over ``(J, 3)`` joints flattened row-major."""
+    c = cov.reshape(*cov.shape[:-2], n_joints, 3, n_joints, 3)
+    idx = jnp.arange(n_joints)
+    return jnp.moveaxis(c[..., idx, :, idx, :], 0, -3)
 
 
 def _limit(config: FitConfig, prev: Float[Array, "J 3"]) -> JointLimit:
@@ -111,6 +124,10 @@ def fit_frame(
         sol = jax.vmap(lambda j, c: _solve(config, loss, j, c), in_axes=(0, leg_axes()))(start, ctx)
         poses["joint"] = sol.params
         status, steps, cost = sol.status, sol.steps, sol.cost
+        cov = jax.vmap(
+            lambda j, c: gauss_newton_covariance(loss, j, c).cov, in_axes=(0, leg_axes())
+        )
+        joints_cov = _joint_blocks(cov(sol.params, ctx), start.shape[1])
     elif "joint" in methods:
         rest_roots = model.rest_joints[:, 0]
         pairs = list(itertools.combinations(range(n_legs), 2))
@@ -127,6 +144,8 @@ def fit_frame(
 
         sol = _solve(config, whole, start, ctx)
         poses["joint"] = sol.params
+        cov = gauss_newton_covariance(whole, sol.params, ctx).cov
+        joints_cov = _joint_blocks(cov, n_legs * start.shape[1]).reshape(*start.shape, 3)
         status = jnp.full(n_legs, sol.status)
         steps = jnp.full(n_legs, sol.steps)
         cost = leg_cost(sol.params, ctx)
@@ -134,9 +153,10 @@ def fit_frame(
         status = jnp.zeros(n_legs, jnp.int32)
         steps = fab_it.astype(jnp.int32)
         cost = leg_cost(poses[methods[-1]], ctx)
+        joints_cov = jnp.full((*start.shape, 3), jnp.nan)
 
     by_method = {m: poses[m] for m in methods}
-    return FitResult(by_method[methods[-1]], by_method, status, steps, cost, fab_it)
+    return FitResult(by_method[methods[-1]], by_method, status, steps, cost, fab_it, joints_cov)
 
 
 class FrameFitter:

@@ -13,16 +13,29 @@ import numpy as np
 from jaxpose.io.atomic import save_npz, write_text
 
 # poses.npz: these keys per DATASET.md, plus joints_<variant> for each fit variant of the run
-POSE_KEYS = ("joints", "joints_fabrik", "joints_paper", "joints_joint", "status", "steps", "cost")
+POSE_KEYS = (
+    "joints",
+    "joints_fabrik",
+    "joints_paper",
+    "joints_joint",
+    "joints_cov",
+    "status",
+    "steps",
+    "cost",
+)
 NOT_TRACKED = -1  # status of a frame outside the tracked range
 
 
 def empty_poses(
     n_frames: int, n_legs: int, n_joints: int, methods: list[str]
 ) -> dict[str, np.ndarray]:
-    """poses.npz arrays for a whole recording before anything is tracked (NaN, not tracked)."""
+    """poses.npz arrays for a whole recording before anything is tracked (NaN, not tracked).
+
+    ``joints_cov`` (frames, legs, J, 3, 3) mm² is the covariance of ``joints`` (the joint
+    solve's Gauss–Newton estimate; NaN where none ran)."""
     out = {f"joints_{m}": np.full((n_frames, n_legs, n_joints, 3), np.nan) for m in methods}
     out["joints"] = np.full((n_frames, n_legs, n_joints, 3), np.nan)
+    out["joints_cov"] = np.full((n_frames, n_legs, n_joints, 3, 3), np.nan)
     out["status"] = np.full((n_frames, n_legs), NOT_TRACKED, dtype=np.int64)
     out["steps"] = np.zeros((n_frames, n_legs), dtype=np.int64)
     out["cost"] = np.full((n_frames, n_legs), np.nan)
@@ -35,17 +48,24 @@ def write_poses(run_dir: Path, poses: dict[str, np.ndarray]) -> Path:
 
 
 def poses_csv_text(poses: dict[str, np.ndarray], legs: tuple[str, ...], methods: list[str]) -> str:
-    """One row per frame and joint: frame, leg, joint, x, y, z, status, steps, cost, then
-    x_<method>, y_<method>, z_<method> for each method (empty cell = NaN)."""
+    """One row per frame and joint: frame, leg, joint, x, y, z, status, steps, cost, std_x,
+    std_y, std_z (mm, the square roots of ``joints_cov``'s diagonal), then x_<method>,
+    y_<method>, z_<method> for each method (empty cell = NaN)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     header = ["frame", "leg", "joint", "x", "y", "z", "status", "steps", "cost"]
+    header += ["std_x", "std_y", "std_z"]
     for m in methods:
         header += [f"x_{m}", f"y_{m}", f"z_{m}"]
     w.writerow(header)
     joints = poses["joints"]
     n_frames, n_legs, n_joints, _ = joints.shape
     per_method = [poses[f"joints_{m}"] for m in methods]
+    cov = poses.get("joints_cov")
+    if cov is None:
+        std = np.full_like(joints, np.nan)
+    else:
+        std = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
 
     def fmt(v: float) -> str:
         return "" if not np.isfinite(v) else f"{v:.6f}"
@@ -62,6 +82,7 @@ def poses_csv_text(poses: dict[str, np.ndarray], legs: tuple[str, ...], methods:
                     int(st),
                     int(sp),
                     fmt(co),
+                    *(fmt(v) for v in std[t, li, j]),
                 ]
                 for arr in per_method:
                     row += [fmt(v) for v in arr[t, li, j]]
