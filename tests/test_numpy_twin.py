@@ -75,6 +75,13 @@ def test_triangulation_edge_cases(case):
     assert triangulate_views(np.zeros((0, 2, 3, 4)), np.zeros((0, 2, 2))).shape == (0, 3)
     exact = np.asarray(project_rig(rig, jnp.asarray(pts)))
     np.testing.assert_allclose(arrays.triangulate(exact), pts, atol=1e-8)
+    # two views of exact pixels: OpenCV's DLT, on OpenCV's undistortion
+    und = _cv2_undistort(stack_cameras([rig[0], rig[2]]), exact[[0, 2]])
+    h = cv2.triangulatePoints(arrays.P[0], arrays.P[2], und[0].T, und[1].T)
+    P = np.broadcast_to(arrays.P[[0, 2]], (len(pts), 2, 3, 4))
+    np.testing.assert_allclose(
+        triangulate_views(P, und.transpose(1, 0, 2)), (h[:3] / h[3]).T, atol=1e-6
+    )
 
 
 def test_undistort_normalized_inverts_the_distortion_of_any_shape():
