@@ -59,3 +59,9 @@ def test_csv_standard_deviations_are_the_covariance_diagonal():
     first = dict(zip(head, rows[1].split(","), strict=True))
     assert [float(first[k]) for k in ("std_x", "std_y", "std_z")] == [0.2, 0.3, 0.4]
     assert head[:7] == ["frame", "leg", "joint", "x", "y", "z", "status"]
+
+
+def test_covariances_are_not_a_method():
+    from jaxpose.experiment.evaluate import methods_in
+
+    assert methods_in(empty_poses(2, 1, 2, ["fabrik", "joint"])) == ["fabrik", "joint"]

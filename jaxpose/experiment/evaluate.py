@@ -107,7 +107,8 @@ def coverage(
 
 def methods_in(poses: dict[str, np.ndarray]) -> list[str]:
     """The methods of a poses.npz: every ``joints_<method>`` key, then ``joints`` as 'final'."""
-    names = [k[len("joints_") :] for k in poses if k.startswith("joints_")]
+    # joints_cov holds the final joints' covariances, not a method's joints
+    names = [k[len("joints_") :] for k in poses if k.startswith("joints_") and k != "joints_cov"]
     return names
 
 
