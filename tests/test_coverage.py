@@ -36,6 +36,12 @@ def test_coverage_of_calibrated_covariances_is_the_level():
     assert abs(out["all"] - 0.9) < 3 * np.sqrt(0.09 / n)
     assert abs(out["median_mahalanobis2"] - stats.chi2.median(3)) < 0.25
     assert set(out["per_joint"]) == {"0", "1", "2", "3", "4"}
+    # one joint index with covariances 10x too small: only its coverage drops
+    small = cov.copy()
+    small[:, :, 3] /= 10
+    per = coverage(pred, small, truth, sim)["per_joint"]
+    assert abs(per["3"] - stats.chi2.cdf(stats.chi2.ppf(0.9, 3) / 10, 3)) < 0.08
+    assert all(abs(per[j] - 0.9) < 0.08 for j in "0124")
     # covariances 4x too large: the truth is inside more often, as the chi-square law says
     wide = coverage(pred, 4 * cov, truth, sim)["all"]
     assert abs(wide - stats.chi2.cdf(4 * stats.chi2.ppf(0.9, 3), 3)) < 3 * np.sqrt(0.01 / n)

@@ -92,15 +92,14 @@ def coverage(
     )
     inside = d2 <= stats.chi2.ppf(level, 3)
 
-    def frac(mask):
-        k = int(mask.sum())
-        return float(inside[mask].mean()) if k else float("nan")
+    def frac(ins, mask):
+        return float(ins[mask].mean()) if mask.any() else float("nan")
 
     return {
         "level": level,
-        "all": frac(ok),
+        "all": frac(inside, ok),
         "n": int(ok.sum()),
-        "per_joint": {str(j): frac(ok[:, :, j]) for j in range(ok.shape[2])},
+        "per_joint": {str(j): frac(inside[..., j], ok[..., j]) for j in range(ok.shape[-1])},
         "median_mahalanobis2": float(np.median(d2[ok])) if ok.any() else float("nan"),
     }
 
