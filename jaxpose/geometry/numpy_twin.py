@@ -154,16 +154,21 @@ def _cost(P, x, w, point):
 
 
 def _step(P, x, w, point):
-    """The core's Gauss–Newton step, batched: ``(n, 3)``."""
+    """The core's Gauss–Newton step, batched: the cost at ``point`` (n,) and the step (n, 3)."""
     r, uv, z = _residuals(P, x, w, point)
     jac = (P[..., :2, :3] - uv[..., :, None] * P[..., 2:3, :3]) / z[..., None, None]
     jac = (jac * w[..., None, None]).reshape(len(point), -1, 3)
     jac_t = np.swapaxes(jac, 1, 2)
-    return _solve3(np.matmul(jac_t, jac), np.matmul(jac_t, r.reshape(len(point), -1, 1))[..., 0])
+    r = r.reshape(len(point), -1, 1)
+    return np.sum(r * r, axis=(1, 2)), _solve3(np.matmul(jac_t, jac), np.matmul(jac_t, r)[..., 0])
 
 
 def _solve3(m: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Batched ``m⁻¹ v`` for symmetric 3x3 ``m`` by the adjugate; NaN where singular."""
+    """Batched ``m⁻¹ v`` for symmetric 3x3 ``m``; NaN where singular (as the core's)."""
+    try:
+        return np.linalg.solve(m, v[..., None])[..., 0]  # one call: numpy's overhead is per call
+    except np.linalg.LinAlgError:
+        pass
     a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
     d, e, f = m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
     ca, cb, cc = d * f - e * e, c * e - b * f, b * e - c * d
@@ -171,14 +176,9 @@ def _solve3(m: np.ndarray, v: np.ndarray) -> np.ndarray:
     det = a * ca + b * cb + c * cc
     det = np.where(np.abs(det) > 1e-300, det, np.nan)
     x, y, zz = v[:, 0], v[:, 1], v[:, 2]
+    adj_v = [ca * x + cb * y + cc * zz, cb * x + cd * y + ce * zz, cc * x + ce * y + cf * zz]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return (
-            np.stack(
-                [ca * x + cb * y + cc * zz, cb * x + cd * y + ce * zz, cc * x + ce * y + cf * zz],
-                axis=1,
-            )
-            / det[:, None]
-        )
+        return np.stack(adj_v, axis=1) / det[:, None]
 
 
 def triangulate_views(
@@ -201,10 +201,13 @@ def triangulate_views(
     """
     P = np.asarray(P, float)
     x = np.asarray(points, float)
-    if x.shape[0] == 0:
-        return np.zeros((0, 3))
     w = np.ones(x.shape[:-1]) if weights is None else np.asarray(weights, float)
     ok = np.all(np.isfinite(x), axis=-1) & (w > 0)
+    out = np.full((len(x), 3), np.nan)
+    enough = ok.sum(axis=1) >= 2
+    if not enough.any():
+        return out
+    P, x, w, ok = P[enough], x[enough], w[enough], ok[enough]
     x = np.where(ok[..., None], x, 0.0)
     w = np.where(ok, w, 0.0)
     rows = np.concatenate(
@@ -215,15 +218,20 @@ def triangulate_views(
     rows = rows / np.where(norm > 0, norm, 1.0) * np.concatenate([w, w], axis=-1)[..., None]
     a, b = rows[..., :3], -rows[..., 3]
     a_t = np.swapaxes(a, 1, 2)
-    point = _solve3(np.matmul(a_t, a), np.matmul(a_t, b[..., None])[..., 0])
+    start = _solve3(np.matmul(a_t, a), np.matmul(a_t, b[..., None])[..., 0])
     with np.errstate(invalid="ignore", over="ignore"):
-        start = point
-        for _ in range(iterations):
-            point = point + _step(P, x, w, point)
-        keep = np.isfinite(cost := _cost(P, x, w, point)) & (cost <= _cost(P, x, w, start))
-        point = np.where(keep[:, None], point, start)
-    point[ok.sum(axis=1) < 2] = np.nan
-    return point
+        start_cost, delta = _step(P, x, w, start)
+        point = start + delta
+        for _ in range(iterations - 1):
+            delta = _step(P, x, w, point)[1]
+            point = point + delta
+            # converged: the core's remaining steps move the point by < 1e-12 mm
+            if not np.nanmax(np.abs(delta), initial=0.0) > 1e-10:
+                break
+        cost = _cost(P, x, w, point)
+        keep = np.isfinite(cost) & (cost <= start_cost)
+    out[enough] = np.where(keep[:, None], point, start)
+    return out
 
 
 __all__ = [
