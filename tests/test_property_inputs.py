@@ -14,6 +14,7 @@ For every mutation:
 from __future__ import annotations
 
 import math
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -53,12 +54,6 @@ CSV_CELLS = ("inf", "-inf", "nan", "-5e9", "5e9", "abc", "", "1e400", "-1")
 
 @pytest.fixture(scope="module")
 def template(tmp_path_factory) -> Path:
-    # a reader's library that logs through loguru keeps the stderr it first saw: let that be
-    # the real one, not the stream of a CliRunner call that is closed afterwards
-    try:
-        import movement.io.load_poses  # noqa: F401
-    except ImportError:
-        pass
     root = build_valid_session(tmp_path_factory.mktemp("property") / "valid")
     _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES)(root)
     result = CliRunner().invoke(app, ["check", str(root)])
@@ -175,6 +170,13 @@ def _what_the_run_reads(session_dir: Path) -> None:
         assert np.all(np.abs(points[shown]) < 1e5), "a keypoint far outside any image"
 
 
+def _said(output: str) -> str:
+    """The output in one line, without loguru's report of writing to a stream CliRunner closed
+    (a keypoint reader's library keeps the stderr of the first call that imported it)."""
+    text = " ".join(output.split())
+    return re.sub(r"--- Logging error in Loguru Handler.*?--- End of logging error ---", "", text)
+
+
 def _check_one(template: Path, mutate, mutation) -> None:
     runner = CliRunner()
     with tempfile.TemporaryDirectory() as tmp:
@@ -183,7 +185,7 @@ def _check_one(template: Path, mutate, mutation) -> None:
         what = mutate(session, *mutation)
         before = _snapshot(session)
         result = runner.invoke(app, ["check", str(session)])
-        text = " ".join(result.output.split())
+        text = _said(result.output)
         assert result.exit_code in (0, 2), f"{what}: exit {result.exit_code}: {result.output}"
         assert "unexpected error" not in text and "Traceback" not in text, f"{what}: {text}"
         if result.exit_code == 0:
@@ -191,7 +193,7 @@ def _check_one(template: Path, mutate, mutation) -> None:
         else:
             track = runner.invoke(app, ["track", str(session)])
             assert track.exit_code == 2, f"{what}: track exit {track.exit_code}: {track.output}"
-            assert "unexpected error" not in " ".join(track.output.split()), track.output
+            assert "unexpected error" not in _said(track.output), track.output
         assert _snapshot(session) == before, f"{what}: a file was written"
 
 

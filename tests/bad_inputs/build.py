@@ -526,7 +526,7 @@ CASES: tuple[Case, ...] = (
     Case(
         "keypoints_rows_differ",
         _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES - 1),
-        ("cam0.csv", "3 frames", "every frame"),
+        ("cam0.csv", "cam0.csv: 3", "every frame"),
     ),
     Case(
         "keypoints_not_dlc",
