@@ -144,3 +144,14 @@ def test_rig_vmap_and_centre():
         np.testing.assert_allclose(
             np.asarray(camera_center(rig[i])), -r.T @ np.asarray(c.tvec), atol=1e-10
         )
+
+
+def test_distortion_jacobian_equals_autodiff():
+    """The closed-form Jacobian that the undistortion's Gauss-Newton steps use."""
+    from jaxpose.geometry import distort, distortion_jacobian
+
+    rng = np.random.default_rng(5)
+    cam = random_camera(rng)
+    xy = jnp.asarray(rng.uniform(-0.45, 0.45, (50, 2)))
+    auto = jax.vmap(jax.jacfwd(lambda v: distort(cam, v)))(xy)
+    np.testing.assert_allclose(np.asarray(distortion_jacobian(cam, xy)), auto, atol=1e-13)
