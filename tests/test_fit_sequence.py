@@ -1,0 +1,65 @@
+"""The sequence solve: roots displaced as a careless click would displace them are found again
+from the legs' motion over the frames."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_fit_scene import LEGS, render, world
+
+from jaxpose.fit.config import FitConfig
+from jaxpose.fit.data import make_frame_data
+from jaxpose.fit.model import model_from_joints
+from jaxpose.fit.pipeline import FrameFitter
+from jaxpose.fit.sequence import fit_sequence
+from jaxpose.geometry.rotation import kabsch
+from jaxpose.solvers import MAX_STEPS, SUCCESSFUL
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    """The walk's frames 1..5 rendered; the model's roots (and so the tracked roots, carried
+    with the body) off by ~1 mm, as from clicks."""
+    rig, motion = world()
+    joints = np.asarray(motion.joints)
+    delta = np.random.default_rng(0).normal(0, 0.6, (len(LEGS), 3))
+    rest = joints[0].copy()
+    rest[:, 0] += delta
+    model = model_from_joints(rest, LEGS)
+    frames = []
+    for t in range(1, joints.shape[0]):
+        skel, sil = render(rig, joints[t])
+        rot = np.asarray(kabsch(jnp.asarray(joints[0, :, 0]), jnp.asarray(joints[t, :, 0])))
+        frames.append(
+            make_frame_data(
+                joints[t - 1],
+                skeleton_dt=skel,
+                silhouette_dt=sil,
+                tips=joints[t, :, -1],
+                roots=joints[t, :, 0] + delta @ rot.T,
+            )
+        )
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *frames)
+    fitter = FrameFitter(model, rig, FitConfig(methods=("fabrik", "joint")))
+    per_frame = fitter.fit_batch(batch)
+    return rig, model, fitter.loss, batch, per_frame, joints[1:], delta
+
+
+@pytest.mark.slow
+def test_sequence_solve_finds_displaced_roots(sequence):
+    rig, model, loss, batch, per_frame, truth, delta = sequence
+    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, per_frame.joints)
+    err_frame = np.linalg.norm(np.asarray(per_frame.joints) - truth, axis=-1)
+    err_seq = np.linalg.norm(np.asarray(seq.joints) - truth, axis=-1)
+    assert int(seq.solve.status) in (SUCCESSFUL, MAX_STEPS)  # the budget is a safeguard
+    assert float(seq.solve.cost) < float(seq.solve.initial_cost)
+    # the per-frame fit keeps the clicks' root error; the sequence finds the roots again
+    assert err_frame[..., 0].mean() > 0.6
+    assert err_seq[..., 0].mean() < 0.5 * err_frame[..., 0].mean()
+    assert err_seq.mean() < err_frame.mean()
+    # the estimated offsets undo the displacement
+    off = np.asarray(seq.anatomy.root_offsets)
+    assert np.linalg.norm(off + delta, axis=-1).mean() < 0.5 * np.linalg.norm(delta, axis=-1).mean()
