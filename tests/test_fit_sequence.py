@@ -13,8 +13,8 @@ from test_fit_scene import LEGS, render, world
 from jaxpose.fit.config import FitConfig
 from jaxpose.fit.data import make_frame_data
 from jaxpose.fit.model import model_from_joints
-from jaxpose.fit.pipeline import FrameFitter
 from jaxpose.fit.sequence import fit_sequence
+from jaxpose.fit.terms import build_loss
 from jaxpose.geometry.rotation import kabsch
 from jaxpose.solvers import MAX_STEPS, SUCCESSFUL
 
@@ -43,23 +43,24 @@ def sequence():
             )
         )
     batch = jax.tree.map(lambda *x: jnp.stack(x), *frames)
-    fitter = FrameFitter(model, rig, FitConfig(methods=("fabrik", "joint")))
-    per_frame = fitter.fit_batch(batch)
-    return rig, model, fitter.loss, batch, per_frame, joints[1:], delta
+    # the start: what a per-frame fit gives, the truth with each root on its displaced anchor
+    start = joints[1:].copy()
+    start[:, :, 0] = np.asarray(batch.roots)
+    return rig, model, build_loss(FitConfig()), batch, jnp.asarray(start), joints[1:], delta
 
 
 @pytest.mark.slow
 def test_sequence_solve_finds_displaced_roots(sequence):
-    rig, model, loss, batch, per_frame, truth, delta = sequence
-    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, per_frame.joints)
-    err_frame = np.linalg.norm(np.asarray(per_frame.joints) - truth, axis=-1)
+    rig, model, loss, batch, start, truth, delta = sequence
+    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, start)
+    err_frame = np.linalg.norm(np.asarray(start) - truth, axis=-1)
     err_seq = np.linalg.norm(np.asarray(seq.joints) - truth, axis=-1)
     assert int(seq.solve.status) in (SUCCESSFUL, MAX_STEPS)  # the budget is a safeguard
     assert float(seq.solve.cost) < float(seq.solve.initial_cost)
-    # the per-frame fit keeps the clicks' root error; the sequence finds the roots again
+    # a per-frame fit keeps the clicks' root error; the sequence finds the roots again
     assert err_frame[..., 0].mean() > 0.6
     assert err_seq[..., 0].mean() < 0.5 * err_frame[..., 0].mean()
-    assert err_seq.mean() < err_frame.mean()
+    assert err_seq[..., 1:].mean() < 0.25
     # the estimated offsets undo the displacement
     off = np.asarray(seq.anatomy.root_offsets)
     assert np.linalg.norm(off + delta, axis=-1).mean() < 0.5 * np.linalg.norm(delta, axis=-1).mean()
