@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -78,6 +78,7 @@ class _Report:
     video_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     board_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     frame_counts: dict[str, int] = field(default_factory=dict)
+    rig: Any = None  # calibration.toml's rig where it is usable with the session as it is
     area: str = "session"
 
     def add(
@@ -111,27 +112,9 @@ def check_session(path: str | Path) -> list[Problem]:
         session = load_session(root)
     except JaxposeError as e:
         return [Problem.from_error(e, root / "session.toml")]
-    if session.recording.fps <= 0:
-        report.add(
-            session.toml_path,
-            "recording.fps",
-            f"must be a frame rate > 0, got {session.recording.fps}.",
-            "Set the camera's fps.",
-        )
-    report.area = "videos"
-    _check_videos(session, report)
-    _check_sources(session, report)
-    report.area = "board"
-    _check_board_spec(session, report)
-    _check_board_images(session, report)
-    report.area = "rig"
-    rig = _check_calibration(session, report)
-    report.area = "init"
-    _check_init(session, report, rig)
-    report.area = "truth"
-    _check_truth(session, report)
-    report.area = "keypoints"
-    _check_keypoints(session, report, rig)
+    for area, check in CHECKS:
+        report.area = area
+        check(session, report)
     return report.problems
 
 
@@ -789,6 +772,26 @@ def _check_keypoints(session: Session, report: _Report, rig=None) -> None:
     kp = report.guard(folder, lambda: read_keypoints(session, frames, sizes))
     for note in getattr(kp, "warnings", ()):
         report.add(folder, None, note, None, "warning")
+
+
+def _check_rig(session: Session, report: _Report) -> None:
+    report.rig = _check_calibration(session, report)
+
+
+# The checks, in order, each with the area its problems count against (a command heeds only
+# the areas it reads: see `blocking`). A check is ``fn(session, report)``: it adds problems and
+# may leave facts on the report (frame counts, image sizes, the usable rig) for later checks.
+# A new check is a function here and one line below.
+CHECKS: tuple[tuple[str, Callable[[Session, _Report], None]], ...] = (
+    ("videos", _check_videos),
+    ("videos", _check_sources),
+    ("board", _check_board_spec),
+    ("board", _check_board_images),
+    ("rig", _check_rig),
+    ("init", lambda session, report: _check_init(session, report, report.rig)),
+    ("truth", _check_truth),
+    ("keypoints", lambda session, report: _check_keypoints(session, report, report.rig)),
+)
 
 
 def _few(items: list, n: int = 5) -> str:
