@@ -179,6 +179,17 @@ def test_a_wrong_leg_and_a_wrong_joint_are_named(clicked):
     assert found == [("joint", "cam5", "R2", 3)]
 
 
+def test_two_view_joints_whose_rays_miss_are_named(clicked):
+    """The roots are clicked in the floor views only: exchanged there, their rays miss."""
+    _, spec, clicks, _ = clicked
+    legs = tuple(spec.animal.legs)
+    joints = clicks.joints_2d.copy()
+    a, b = legs.index("L1"), legs.index("R1")
+    joints[0, [a, b], 0] = joints[0, [b, a], 0]
+    found = sorted((f.kind, f.camera, f.leg, f.joint) for f in _findings(clicked, joints))
+    assert found == [("pair", "cam0+cam1", "L1", 0), ("pair", "cam0+cam1", "R1", 0)]
+
+
 @pytest.mark.parametrize("sigma", [2.0, 4.0])
 def test_honest_click_noise_is_not_flagged(clicked, sigma):
     """More noise on every click (guesses' worth, not one mistake): nothing is reported."""

@@ -628,6 +628,18 @@ def _check_click_consistency(session: Session, clicks, rig, report: _Report) -> 
                 f"joint {f.joint}), and no other leg's clicks fit there.",
                 f"Re-click leg {f.leg} in {f.camera} (`jaxpose annotate`); is it another leg?",
             )
+        elif f.kind == "pair":
+            first, second = f.camera.split("+")
+            report.add(
+                path,
+                f"{first}.{f.leg}",
+                f"leg {f.leg} joint {f.joint} is clicked in {first} and {second} only, and the "
+                f"two clicks' rays miss each other ({f.offset_px:.0f} px off in one view): one "
+                "of them is off.",
+                f"Check that joint in {first} and {second}, or click it in a third view "
+                "(`jaxpose annotate`).",
+                "advice",
+            )
         else:
             report.add(
                 path,

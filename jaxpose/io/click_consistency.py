@@ -36,7 +36,8 @@ class ClickFinding:
 
     Attributes:
         kind: "swapped" (legs ``leg`` and ``other`` exchanged in ``camera``), "leg" (the
-            whole leg lies elsewhere) or "joint" (one joint lies elsewhere).
+            whole leg lies elsewhere), "joint" (one joint lies elsewhere) or "pair" (a joint
+            clicked in two views only, ``camera`` = "camA+camB", whose rays miss each other).
         camera: the view that disagrees.
         leg: the leg concerned.
         other: for "swapped", the other leg.
@@ -178,7 +179,29 @@ def click_findings(
         findings.append(
             ClickFinding("joint", cameras[c], legs[a], joint=int(j), offset_px=float(own[c, a, j]))
         )
+    findings.extend(_two_view_findings(geometry, clicked, cameras, legs, joint_px))
     return findings
+
+
+def _two_view_findings(geometry, clicked, cameras, legs, limit_px) -> list[ClickFinding]:
+    """Joints clicked in two views only: no third to tell which is wrong, but their rays must
+    meet; ``camera`` names both views ("cam0+cam1")."""
+    n_cams, n_legs, n_joints, _ = clicked.shape
+    pixels = clicked.reshape(n_cams, -1, 2)
+    seen = np.all(np.isfinite(pixels), axis=-1)
+    two = np.flatnonzero(seen.sum(axis=0) == 2)
+    if two.size == 0:
+        return []
+    placed = geometry.project(geometry.triangulate(pixels[:, two]))
+    with np.errstate(invalid="ignore"):
+        miss = np.nanmax(np.linalg.norm(placed - pixels[:, two], axis=-1), axis=0)
+    out = []
+    for k, n in enumerate(two):
+        if np.isfinite(miss[k]) and miss[k] > limit_px:
+            a, j = divmod(int(n), n_joints)
+            views = "+".join(cameras[c] for c in np.flatnonzero(seen[:, n]))
+            out.append(ClickFinding("pair", views, legs[a], joint=j, offset_px=float(miss[k])))
+    return out
 
 
 __all__ = ["FLAG_PX", "ClickFinding", "click_findings"]
