@@ -12,18 +12,22 @@ outliers, left/right swaps) and solved from its files by
   scale_smooth=2, scale_length=2, reproj_error_threshold=5) and the legs' links as length
   constraints, on the same detections and the same (true) cameras.
 
-Both run twice; the second run is timed (JAX's and numba's compiles out of both). Errors are
-against the truth, in mm of the full-size spider (scale 0.05 divided by 0.05); the link-length
-CV is the std/mean of each link's length over the frames, averaged over links. Also printed:
-the whole ``jaxpose track`` command's wall time (files, chunks, report). The speed ratio of
-the two solves is printed last.
+Each scale runs twice: with the generator's default network errors (1% of the left/right leg
+pairs swapped in a view) and without swaps. Both tools are warmed first (JAX's and numba's
+compiles out of the timing: jaxpose on the same data, aniposelib on its first 5 frames), then
+timed once; aniposelib runs in a child process stopped after ``--limit`` seconds (it is then
+reported as not finished, its time as at least the limit). Errors are against the truth, in mm
+of the full-size spider (scale 0.05 divided by 0.05); the link-length CV is the std/mean of
+each link's length over the frames, averaged over links. Also printed: the whole ``jaxpose
+track`` command's wall time (files, chunks, report). The speed ratios are printed last.
 
-    python experiments/bench_keypoint_sessions.py [--frames 100] [--seed 0]
+    python experiments/bench_keypoint_sessions.py [--frames 100] [--seed 0] [--limit 900]
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import tempfile
 import time
 from pathlib import Path
@@ -44,12 +48,19 @@ KEYPOINTS_ONLY = {
 }
 
 
-def jaxpose_solve(session, rig, keypoints, chunk: int = 25):
-    """The track command's solve: model from the detections, then the chunked fits."""
+def jaxpose_solve(session, rig, keypoints, fitters: dict, chunk: int = 25):
+    """The track command's solve: model from the detections, then the chunked fits.
+
+    ``fitters``: the compiled fitter kept between calls (as within one ``jaxpose track``),
+    so that a second call is timed without its compile.
+    """
     cfg = FitConfig(compilation_cache_dir="").for_keypoints_only()
     t0 = time.perf_counter()
     model, _, tri = adapters.load_model(session, rig, keypoints, cfg)
-    fitter = adapters.make_fitter(model, rig, cfg)
+    if "fitter" not in fitters:
+        fitters["fitter"] = adapters.make_fitter(model, rig, cfg)
+    fitter = fitters["fitter"]
+    fitter.model = model  # the same shapes: the compiled loop is reused
     prev = adapters.first_pose(model, tri, 0)
     out, budget = [], 0
     n = keypoints.n_frames
@@ -62,7 +73,8 @@ def jaxpose_solve(session, rig, keypoints, chunk: int = 25):
     return np.concatenate(out), time.perf_counter() - t0, budget
 
 
-def anipose_solve(rig, keypoints):
+def anipose_solve(rig, points):
+    """``triangulate_optim`` on ``points`` (frames, cams, legs, J, 2); returns (joints, s)."""
     from aniposelib.cameras import Camera, CameraGroup
 
     cams = []
@@ -80,8 +92,8 @@ def anipose_solve(rig, keypoints):
             )
         )
     group = CameraGroup(cams)
-    n_frames, n_cams, n_legs, n_joints, _ = keypoints.points.shape
-    pts = np.moveaxis(keypoints.points, 1, 0).reshape(n_cams, n_frames, n_legs * n_joints, 2)
+    n_frames, n_cams, n_legs, n_joints, _ = points.shape
+    pts = np.moveaxis(points, 1, 0).reshape(n_cams, n_frames, n_legs * n_joints, 2)
     constraints = [
         [leg * n_joints + j, leg * n_joints + j + 1]
         for leg in range(n_legs)
@@ -100,6 +112,33 @@ def anipose_solve(rig, keypoints):
     return out.reshape(n_frames, n_legs, n_joints, 3), time.perf_counter() - t0
 
 
+def _anipose_child(calibration: str, points_file: str, out_file: str) -> None:
+    import warnings
+
+    warnings.simplefilter("ignore")
+    rig, _ = read_rig(calibration)
+    points = np.load(points_file)["points"]
+    anipose_solve(rig, points[:5])  # numba's compile
+    joints, seconds = anipose_solve(rig, points)
+    np.savez(out_file, joints=joints, seconds=seconds)
+
+
+def anipose_limited(root: Path, points: np.ndarray, limit: float):
+    """aniposelib in a child process; (joints, seconds) or (None, limit) past ``limit``."""
+    points_file, out_file = root / "anipose_in.npz", root / "anipose_out.npz"
+    np.savez(points_file, points=points)
+    args = (str(root / "calibration.toml"), str(points_file), str(out_file))
+    child = multiprocessing.get_context("spawn").Process(target=_anipose_child, args=args)
+    child.start()
+    child.join(limit)
+    if child.is_alive():
+        child.terminate()
+        child.join()
+        return None, limit
+    out = np.load(out_file)
+    return out["joints"], float(out["seconds"])
+
+
 def scores(est, truth, scale):
     e = np.linalg.norm(est - truth, axis=-1) / scale
     lost = int(np.sum(~np.isfinite(e)))
@@ -113,49 +152,62 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--limit", type=float, default=900.0)
     args = parser.parse_args()
+    from jaxpose.track.pipeline import track_session
+
     ratios = []
     with tempfile.TemporaryDirectory() as tmp:
         for scale in (1.0, 0.05):
-            root = Path(tmp) / f"scale{scale}"
-            overrides = {**KEYPOINTS_ONLY, "scale": scale}
-            write_synthetic_session(root, frames=args.frames, seed=args.seed, overrides=overrides)
-            session = load_session(root)
-            rig, _ = read_rig(root / "calibration.toml")
-            kp = read_keypoints(session)
-            truth = np.load(root / "truth" / "joints.npz")["joints"]
-            jaxpose_solve(session, rig, kp)  # compile
-            ours, t_ours, budget = jaxpose_solve(session, rig, kp)
-            anipose_solve(rig, kp)
-            theirs, t_theirs = anipose_solve(rig, kp)
-            from jaxpose.track.pipeline import track_session
-
-            track_session(root, run_name="warm", progress=False)
-            t0 = time.perf_counter()
-            track_session(root, run_name="timed", progress=False)
-            t_cli = time.perf_counter() - t0
-            # focal length over the distance from camera to the scene's origin
-            px_per_mm = float(
-                np.median(
-                    np.asarray(rig.focal)[:, 0] / np.linalg.norm(np.asarray(rig.tvec), axis=1)
+            for swap in (None, 0.0):
+                name = f"scale {scale}, " + ("default errors" if swap is None else "no swaps")
+                root = Path(tmp) / f"scale{scale}_swap{swap}"
+                overrides = {**KEYPOINTS_ONLY, "scale": scale}
+                if swap is not None:
+                    overrides["keypoints"] = {"swap": swap}
+                write_synthetic_session(
+                    root, frames=args.frames, seed=args.seed, overrides=overrides
                 )
-            )
-            print(
-                f"scale {scale} ({args.frames} frames, {rig.n_cams} cameras, "
-                f"~{px_per_mm:.0f} px per mm of the scene):"
-            )
-            for name, est, t in (("jaxpose", ours, t_ours), ("aniposelib", theirs, t_theirs)):
-                m, p95, cv, lost = scores(est, truth, scale)
+                session = load_session(root)
+                rig, _ = read_rig(root / "calibration.toml")
+                kp = read_keypoints(session)
+                truth = np.load(root / "truth" / "joints.npz")["joints"]
+                fitters: dict = {}
+                jaxpose_solve(session, rig, kp, fitters)  # compile
+                ours, t_ours, budget = jaxpose_solve(session, rig, kp, fitters)
+                theirs, t_theirs = anipose_limited(root, kp.points, args.limit)
+                track_session(root, run_name="warm", progress=False)
+                t0 = time.perf_counter()
+                track_session(root, run_name="timed", progress=False)
+                t_cli = time.perf_counter() - t0
+                # focal length over the distance from camera to the scene's origin
+                px_per_mm = float(
+                    np.median(
+                        np.asarray(rig.focal)[:, 0] / np.linalg.norm(np.asarray(rig.tvec), axis=1)
+                    )
+                )
                 print(
-                    f"  {name:10s} mean {m:.3f} mm  p95 {p95:.3f} mm  link CV {cv:.4f}  "
-                    f"lost {lost}  {t:.3f} s"
+                    f"{name} ({args.frames} frames, {rig.n_cams} cameras, "
+                    f"~{px_per_mm:.0f} px per mm of the scene):",
+                    flush=True,
                 )
-            print(f"  jaxpose leg-frames at the step budget: {budget}")
-            print(f"  jaxpose track (the whole command, second run): {t_cli:.2f} s")
-            ratios.append(t_theirs / t_ours)
+                rows = [("jaxpose", ours, t_ours), ("aniposelib", theirs, t_theirs)]
+                for tool, est, t in rows:
+                    if est is None:
+                        print(f"  {tool:10s} did not finish in {t:.0f} s", flush=True)
+                        continue
+                    m, p95, cv, lost = scores(est, truth, scale)
+                    print(
+                        f"  {tool:10s} mean {m:.3f} mm  p95 {p95:.3f} mm  link CV {cv:.4f}  "
+                        f"lost {lost}  {t:.3f} s",
+                        flush=True,
+                    )
+                print(f"  jaxpose leg-frames at the step budget: {budget}")
+                print(f"  jaxpose track (the whole command, second run): {t_cli:.2f} s")
+                ratios.append((name, t_theirs / t_ours, theirs is None))
     print(
-        "speed ratio (aniposelib / jaxpose), scale 1 and 0.05: "
-        + ", ".join(f"{r:.1f}x" for r in ratios)
+        "speed ratio (aniposelib / jaxpose): "
+        + "; ".join(f"{n}: {'>' if cut else ''}{r:.0f}x" for n, r, cut in ratios)
     )
 
 

@@ -37,6 +37,15 @@ keypoints: the keypoint term is 0), and a session without videos drops the image
 IMAGE_TERMS = ("skeleton", "silhouette", "tip", "root")
 """Terms fed by the image front end (the tips and roots are its output)."""
 
+KEYPOINT_TERMS: dict[str, float] = {"length": 1e5}
+"""Defaults of a session without videos, where they differ from :data:`DEFAULT_TERMS`.
+
+Its link lengths are medians over every frame's triangulation, not one frame's clicks, so
+the length prior is stiff: a link 1% off costs 10 px². Measured on 100-frame synthetic
+keypoint sessions (experiments/bench_keypoint_sessions.py) at 3 and 62 px/mm alike: length
+1800 gives 0.117 mm mean error and a link-length CV of 0.0059, 1e5 gives 0.110 mm and 0.0003.
+"""
+
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -99,12 +108,14 @@ class FitConfig:
 
     def for_keypoints_only(self) -> FitConfig:
         """The settings of a session without videos: no image terms (they would see blank
-        images), and the joint solve alone (FABRIK and the skeleton snapping need the image
-        front end's tips and skeletons)."""
+        images), the joint solve alone (FABRIK and the skeleton snapping need the image front
+        end's tips and skeletons), the keypoint defaults of :data:`KEYPOINT_TERMS` beneath the
+        configured weights, and a solve converged to ``rtol`` at most 1e-7 (with stiff link
+        lengths a looser relative test stops the solve while it still creeps downhill)."""
         import dataclasses
 
-        terms = {**self.terms, **{name: 0.0 for name in IMAGE_TERMS}}
-        return dataclasses.replace(self, terms=terms, methods=("joint",))
+        terms = {**KEYPOINT_TERMS, **self.terms, **{name: 0.0 for name in IMAGE_TERMS}}
+        return dataclasses.replace(self, terms=terms, methods=("joint",), rtol=min(self.rtol, 1e-7))
 
     def __hash__(self) -> int:
         return hash(

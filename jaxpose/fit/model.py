@@ -13,7 +13,7 @@ from jaxtyping import Array, Float
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import umeyama
 from jaxpose.geometry.camera import Camera
-from jaxpose.geometry.triangulate import triangulate
+from jaxpose.geometry.triangulate import triangulate, triangulate_robust
 
 
 class AnimalModel(eqx.Module):
@@ -125,6 +125,9 @@ def load_model(session, rig: Camera, init_path: str | Path | None = None) -> Ani
     return model_from_clicks(clicks, rig, tuple(session.animal.legs), file=path)
 
 
+_triangulate_robust = jax.jit(triangulate_robust, static_argnames=("threshold_px",))
+
+
 def model_from_keypoints(
     points_2d,
     confidence,
@@ -157,15 +160,11 @@ def model_from_keypoints(
         The model and the triangulated joints ``(frames, legs, J, 3)`` (NaN where no two
         views agree).
     """
-    from jaxpose.geometry.triangulate import triangulate_robust
-
     points_2d = np.asarray(points_2d, float)
     n_frames, n_cams, n_legs, n_joints, _ = points_2d.shape
     uv = np.moveaxis(points_2d, 1, 0).reshape(n_cams, -1, 2)
     w = np.moveaxis(np.asarray(confidence, float), 1, 0).reshape(n_cams, -1)
-    tri = jax.jit(lambda r, p, c: triangulate_robust(r, p, c, threshold_px=threshold_px))(
-        rig, jnp.asarray(uv), jnp.asarray(w)
-    )
+    tri = _triangulate_robust(rig, jnp.asarray(uv), jnp.asarray(w), threshold_px=threshold_px)
     joints = np.asarray(tri.points).reshape(n_frames, n_legs, n_joints, 3)
     link = np.linalg.norm(np.diff(joints, axis=2), axis=-1)  # frames, legs, links
     counts = np.sum(np.isfinite(link), axis=0)
