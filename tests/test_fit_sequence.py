@@ -64,3 +64,29 @@ def test_sequence_solve_finds_displaced_roots(sequence):
     # the estimated offsets undo the displacement
     off = np.asarray(seq.anatomy.root_offsets)
     assert np.linalg.norm(off + delta, axis=-1).mean() < 0.5 * np.linalg.norm(delta, axis=-1).mean()
+
+
+@pytest.mark.slow
+def test_per_leg_jacobians_equal_autodiff_of_the_frame(sequence):
+    from jaxpose.fit.sequence import Anatomy, _FrameResidual, anatomy_vector
+
+    rig, model, loss, batch, start, _, delta = sequence
+    residual = _FrameResidual(model, rig, loss, jnp.asarray(0.3))
+    g = anatomy_vector(Anatomy(model.lengths * 1.01, jnp.asarray(-0.5 * delta)))
+    frame = jax.tree.map(lambda x: x[2], batch)
+    local = start[2].ravel() + 0.05
+
+    rng = np.random.default_rng(4)
+    vg, vl = jnp.asarray(rng.normal(size=g.shape)), jnp.asarray(rng.normal(size=local.shape))
+
+    @jax.jit
+    def both(g, local):
+        r, jg, jl = residual.jacobians(g, local, frame)
+        # autodiff's directional derivative of the whole frame (one tangent: cheap to compile)
+        r_ref, dr = jax.jvp(lambda a, b: residual(a, b, frame), (g, local), (vg, vl))
+        return r, r_ref, jg @ vg + jl @ vl, dr
+
+    r, r_ref, d, d_ref = map(np.asarray, both(g, local))
+    np.testing.assert_allclose(r, r_ref, atol=1e-12)
+    np.testing.assert_allclose(d, d_ref, atol=1e-9 * (1 + np.abs(d_ref).max()))
+    assert np.abs(d_ref).max() > 1e-3

@@ -22,7 +22,7 @@ from jaxpose.solvers import (
     safe_norm,
     status_code,
 )
-from jaxpose.solvers.schur import AbstractBlockResidual
+from jaxpose.solvers.schur import AbstractAutodiffBlockResidual
 
 LOSSES = ["linear", "huber", "soft_l1", "cauchy"]
 
@@ -107,7 +107,7 @@ def test_gauss_newton_reports_the_budget():
     assert int(sol.status) == MAX_STEPS and int(sol.steps) == 1
 
 
-class _Decay(AbstractBlockResidual):
+class _Decay(AbstractAutodiffBlockResidual):
     """Block residuals of a decay curve: global (amplitude, rate) per group, local (offset,
     slope) per series."""
 

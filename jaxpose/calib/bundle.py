@@ -33,7 +33,11 @@ from jaxtyping import Array, Float, Int
 from jaxpose.geometry.camera import Camera, project
 from jaxpose.geometry.rotation import rodrigues
 from jaxpose.solvers import OptimistixLM, SolveResult, StructuredLM, robust_loss, safe_norm
-from jaxpose.solvers.schur import AbstractBlockResidual, StructuredProblem, normal_equations
+from jaxpose.solvers.schur import (
+    AbstractAutodiffBlockResidual,
+    StructuredProblem,
+    normal_equations,
+)
 
 N_CAM = 15
 N_BOARD = 6
@@ -123,7 +127,7 @@ def residuals(params: BundleParams, data: BundleData) -> Float[Array, "views n 2
     )
 
 
-class _ViewResidual(AbstractBlockResidual):
+class _ViewResidual(AbstractAutodiffBlockResidual):
     """One view's flat corner residuals as a block of the structured problem."""
 
     board_points: Float[Array, "n 3"]

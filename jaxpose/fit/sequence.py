@@ -44,32 +44,85 @@ def anatomy_from_vector(g: Float[Array, " P"], n_legs: int) -> Anatomy:
 
 
 class _FrameResidual(AbstractBlockResidual):
-    """One frame's residuals for an anatomy and the frame's joints."""
+    """One frame's residuals for an anatomy and the frame's joints.
+
+    A leg's residuals depend on its own joints and its own anatomy only, so the Jacobians are
+    taken per leg (``legs·J·3 + 7`` tangents become ``J·3 + 7`` per leg) and placed in the
+    frame's block-diagonal structure.
+    """
 
     model: AnimalModel
     rig: Camera
     loss: WeightedSum
     prior_sqrt_weight: Float[Array, ""]
 
-    def __call__(self, g, local, block: FrameData):
-        model, n_legs = self.model, self.model.n_legs
-        anatomy = anatomy_from_vector(g, n_legs)
-        ctx = leg_contexts(block, self.rig, model)
-        rest = model.rest_joints
+    def _leg_inputs(self, block: FrameData):
+        """The anatomy-free per-leg contexts, the frame's body rotation and the rest up axis."""
+        ctx = leg_contexts(block, self.rig, self.model)
         # the body frame of this frame: rest roots -> tracked roots (data only, no parameter)
-        rot = kabsch(rest[:, 0], block.roots)
-        roots = block.roots + anatomy.root_offsets @ rot.T
-        coxa = rest[:, 1] - (rest[:, 0] + anatomy.root_offsets)
-        up0 = body_up_axis(rest)
-        rest_up = coxa @ up0 / jnp.linalg.norm(coxa, axis=-1)
+        rot = kabsch(self.model.rest_joints[:, 0], block.roots)
+        return ctx, rot, body_up_axis(self.model.rest_joints)
+
+    def _leg(self, lengths, offset, joints, ctx, rest, root, rot, up0):
+        coxa = rest[1] - (rest[0] + offset)
+        rest_up = jnp.dot(coxa, up0) / jnp.linalg.norm(coxa)
         ctx = eqx.tree_at(
-            lambda c: (c.root, c.lengths, c.rest_coxa_up), ctx, (roots, anatomy.lengths, rest_up)
+            lambda c: (c.root, c.lengths, c.rest_coxa_up),
+            ctx,
+            (root + rot @ offset, lengths, rest_up),
         )
-        joints = local.reshape(rest.shape)
-        r = jax.vmap(self.loss, in_axes=(0, leg_axes()))(joints, ctx).ravel()
-        g0 = anatomy_vector(Anatomy(model.lengths, jnp.zeros_like(rest[:, 0])))
-        prior = self.prior_sqrt_weight * (g - g0) / jnp.mean(model.lengths)
-        return jnp.concatenate([r, prior])
+        return self.loss(joints.reshape(rest.shape), ctx)
+
+    def _prior(self, g):
+        model = self.model
+        g0 = anatomy_vector(Anatomy(model.lengths, jnp.zeros_like(model.rest_joints[:, 0])))
+        return self.prior_sqrt_weight * (g - g0) / jnp.mean(model.lengths)
+
+    def _per_leg(self, g, local, block):
+        n_legs = self.model.n_legs
+        anatomy = anatomy_from_vector(g, n_legs)
+        ctx, rot, up0 = self._leg_inputs(block)
+        args = (anatomy.lengths, anatomy.root_offsets, local.reshape(n_legs, -1), ctx)
+        rest = (self.model.rest_joints, block.roots)
+        return args, rest, rot, up0
+
+    def __call__(self, g, local, block: FrameData):
+        args, rest, rot, up0 = self._per_leg(g, local, block)
+        leg = jax.vmap(self._leg, in_axes=(0, 0, 0, leg_axes(), 0, 0, None, None))
+        r = leg(*args, *rest, rot, up0).ravel()
+        return jnp.concatenate([r, self._prior(g)])
+
+    def jacobians(self, g, local, block: FrameData):
+        n_legs, n_g = self.model.n_legs, g.shape[0]
+        args, rest, rot, up0 = self._per_leg(g, local, block)
+
+        def leg_jac(lengths, offset, joints, ctx, rest_j, root):
+            def f(a, j):
+                return self._leg(a[:-3], a[-3:], j, ctx, rest_j, root, rot, up0)
+
+            a = jnp.concatenate([lengths, offset])
+            r = f(a, joints)
+            ja, jj = jax.jacfwd(f, argnums=(0, 1))(a, joints)
+            return r, ja, jj
+
+        leg = jax.vmap(leg_jac, in_axes=(0, 0, 0, leg_axes(), 0, 0))
+        r, ja, jj = leg(*args, *rest)  # (legs, m), (legs, m, links + 3), (legs, m, J·3)
+        m = r.shape[1]
+        # each leg's anatomy entries in the anatomy vector: its lengths, then its offset
+        n_links = ja.shape[2] - 3
+        legs = jnp.arange(n_legs)[:, None]
+        cols = jnp.concatenate(
+            [legs * n_links + jnp.arange(n_links), n_legs * n_links + 3 * legs + jnp.arange(3)],
+            axis=1,
+        )
+        jg = jnp.einsum("lmk,lkp->lmp", ja, jax.nn.one_hot(cols, n_g, dtype=ja.dtype))
+        jl = jnp.einsum("lmq,lk->lmkq", jj, jnp.eye(n_legs, dtype=jj.dtype))
+        prior = self._prior(g)
+        jg = jnp.concatenate([jg.reshape(n_legs * m, n_g), jax.jacfwd(self._prior)(g)])
+        jl = jnp.concatenate(
+            [jl.reshape(n_legs * m, -1), jnp.zeros((n_g, jl.shape[2] * jl.shape[3]), jl.dtype)]
+        )
+        return jnp.concatenate([r.ravel(), prior]), jg, jl
 
 
 class SequenceResult(eqx.Module):

@@ -44,6 +44,21 @@ class AbstractBlockResidual(eqx.Module):
     ) -> Float[Array, " m"]:
         """The block's residual vector."""
 
+    @abc.abstractmethod
+    def jacobians(
+        self, g: Float[Array, " P"], local: Float[Array, " Q"], block: PyTree
+    ) -> tuple[Float[Array, " m"], Float[Array, "m P"], Float[Array, "m Q"]]:
+        """The residuals and their Jacobians with respect to ``g`` and ``local``."""
+
+
+class AbstractAutodiffBlockResidual(AbstractBlockResidual):
+    """A block residual whose Jacobians are ``jax.jacfwd``'s of its residuals."""
+
+    def jacobians(self, g, local, block):
+        r = self(g, local, block)
+        jg, jl = jax.jacfwd(self, argnums=(0, 1))(g, local, block)
+        return r, jg, jl
+
 
 class StructuredProblem(eqx.Module):
     """A block-structured least-squares problem (see the module docstring).
@@ -93,13 +108,7 @@ class NormalEquations(eqx.Module):
 def normal_equations(problem: StructuredProblem, g: Globals, loc: Locals) -> NormalEquations:
     """The IRLS-weighted normal equations at ``(g, loc)`` from per-block Jacobians."""
     fn = problem.residual
-
-    def one(gi, li, block):
-        r = fn(gi, li, block)
-        jg, jl = jax.jacfwd(fn, argnums=(0, 1))(gi, li, block)
-        return r, jg, jl
-
-    r, jg, jl = jax.vmap(one)(g[problem.group], loc[problem.local], problem.data)
+    r, jg, jl = jax.vmap(fn.jacobians)(g[problem.group], loc[problem.local], problem.data)
     n_blocks, k = r.shape[0], problem.group_size
     z = jnp.sum(r.reshape(n_blocks, -1, k) ** 2, axis=-1)
     sw = jnp.repeat(jnp.sqrt(problem.loss.weight(z)), k, axis=1)
