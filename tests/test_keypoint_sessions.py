@@ -130,3 +130,26 @@ def test_nothing_to_track_is_an_error(tmp_path):
     with pytest.raises(JaxposeError, match="neither videos/ nor keypoints"):
         track_session(root, run_name="x")
     assert not (root / "runs" / "x" / "config.toml").exists()
+
+
+def test_a_leg_triangulated_out_of_shape_does_not_start_the_fit():
+    """A swap in views that agree can put one frame's root far off: the fit must not start
+    there (the robust keypoint loss would then take the right detections for outliers)."""
+    from types import SimpleNamespace
+
+    from jaxpose.fit.model import consistent_legs
+    from jaxpose.track.adapters import first_pose
+
+    rng = np.random.default_rng(0)
+    legs = rng.normal(size=(1, 2, 4, 3)).cumsum(axis=2) * 5.0  # 2 legs, 4 joints
+    tri = np.repeat(legs, 5, axis=0) + rng.normal(0, 0.01, (5, 2, 4, 3))
+    lengths = np.linalg.norm(np.diff(legs[0], axis=1), axis=-1)
+    tri[0, 1, 0] += 3.0  # frame 0: leg 1's root far off (its first link out of shape)
+    tri[1, 0] = np.nan  # frame 1: leg 0 not triangulated
+    good = consistent_legs(tri, lengths)
+    assert good.tolist() == [[True, False], [False, True], *[[True, True]] * 3]
+    model = SimpleNamespace(rest_joints=np.zeros((2, 4, 3)), lengths=lengths)
+    start = first_pose(model, tri, 0)
+    np.testing.assert_array_equal(start[0], tri[0, 0])
+    np.testing.assert_array_equal(start[1], tri[1, 1])  # the nearest frame where it is whole
+    np.testing.assert_array_equal(first_pose(model, None, 0), model.rest_joints)

@@ -125,6 +125,32 @@ def load_model(session, rig: Camera, init_path: str | Path | None = None) -> Ani
     return model_from_clicks(clicks, rig, tuple(session.animal.legs), file=path)
 
 
+LENGTH_TOLERANCE = 0.1
+"""A triangulated leg is trusted where every link is within this fraction of its length: a
+detection swapped or misplaced in views that happen to agree bends a link out of shape."""
+
+
+def consistent_legs(joints, lengths) -> np.ndarray:
+    """``(frames, legs)``: the legs triangulated whole with every link within
+    :data:`LENGTH_TOLERANCE` of ``lengths`` ``(legs, links)``."""
+    joints = np.asarray(joints, float)
+    link = np.linalg.norm(np.diff(joints, axis=-2), axis=-1)
+    with np.errstate(invalid="ignore"):
+        ok = np.abs(link / np.asarray(lengths, float) - 1.0) <= LENGTH_TOLERANCE
+    return np.all(ok, axis=-1)
+
+
+def nearest_consistent(joints, good, frame: int, fallback) -> np.ndarray:
+    """Each leg at ``frame`` from ``joints`` ``(frames, legs, J, 3)`` where ``good``
+    ``(frames, legs)``, else from the nearest frame where it is, else ``fallback``'s."""
+    out = np.array(fallback, float, copy=True)
+    for leg in range(out.shape[0]):
+        frames = np.flatnonzero(good[:, leg])
+        if frames.size:
+            out[leg] = joints[frames[np.argmin(np.abs(frames - frame))], leg]
+    return out
+
+
 _triangulate_robust = jax.jit(triangulate_robust, static_argnames=("threshold_px",))
 
 
@@ -143,9 +169,9 @@ def model_from_keypoints(
     Every frame's joints are triangulated robustly (view subsets, reprojection gating at
     ``threshold_px``, :func:`jaxpose.geometry.triangulate.triangulate_robust`); each link's
     length is the median of its length over the frames where both its ends triangulated;
-    the rest pose is the frame with the most joints triangulated (a leg missing there is
-    taken from the frame nearest in time where it is whole, moved onto its root if that is
-    known). The roots are the chains' first joints.
+    the rest pose is the frame with the most legs triangulated consistently (whole, every link
+    within :data:`LENGTH_TOLERANCE` of its median; a leg that is not is taken from the frame
+    nearest in time where it is). The roots are the chains' first joints.
 
     Args:
         points_2d: ``(frames, cams, legs, J, 2)`` px, NaN = not detected.
@@ -188,22 +214,17 @@ def model_from_keypoints(
             key=legs[leg],
             fix="Two body parts of [keypoints] name the same detection: fix the names.",
         )
-    whole = np.all(np.isfinite(joints), axis=(-1, -2))  # frames, legs
-    best = int(np.argmax(whole.sum(axis=1)))
-    rest = joints[best].copy()
-    for leg in np.flatnonzero(~whole[best]):
-        frames = np.flatnonzero(whole[:, leg])
-        if frames.size == 0:
-            raise JaxposeError(
-                f"leg {legs[leg]} is never triangulated whole in any frame.",
-                file=file,
-                key=legs[leg],
-                fix="Check the detections of that leg (`jaxpose check` lists the body parts "
-                "that are never confident).",
-            )
-        near = joints[frames[np.argmin(np.abs(frames - best))], leg]
-        if np.all(np.isfinite(rest[leg, 0])):
-            near = near + (rest[leg, 0] - near[0])
-        rest[leg] = near
+    good = consistent_legs(joints, lengths)
+    best = int(np.argmax(good.sum(axis=1)))
+    for leg in np.flatnonzero(~np.any(good, axis=0)):
+        raise JaxposeError(
+            f"leg {legs[leg]} is never triangulated whole, with its links within "
+            f"{LENGTH_TOLERANCE:.0%} of their median lengths, in any frame.",
+            file=file,
+            key=legs[leg],
+            fix="Check the detections of that leg (`jaxpose check` lists the body parts "
+            "that are never confident).",
+        )
+    rest = nearest_consistent(joints, good, best, joints[best])
     model = AnimalModel(jnp.asarray(lengths), jnp.asarray(rest), jnp.zeros((0, 3)), tuple(legs))
     return model, joints

@@ -43,14 +43,17 @@ def load_model(session, rig, keypoints=None, fit_config=None):
 
 
 def first_pose(model, triangulated, frame: int) -> np.ndarray:
-    """Where the fits start: the rest pose (the clicked frame's), or where the detections
-    triangulate whole at ``frame``, that leg's triangulation."""
+    """Where the fits start: the rest pose (the clicked frame's), or, from the detections,
+    each leg's triangulation at ``frame`` or the nearest frame where it is consistent (a
+    wrong start is not undone: the robust keypoint loss takes the right detections, far
+    off, for outliers)."""
+    from jaxpose.fit.model import consistent_legs, nearest_consistent
+
     rest = np.asarray(model.rest_joints, float)
     if triangulated is None:
         return rest
-    tri = np.asarray(triangulated[frame], float)
-    whole = np.all(np.isfinite(tri), axis=(-1, -2))
-    return np.where(whole[:, None, None], tri, rest)
+    good = consistent_legs(triangulated, model.lengths)
+    return nearest_consistent(np.asarray(triangulated, float), good, frame, rest)
 
 
 def has_videos(session) -> bool:
