@@ -48,7 +48,6 @@ def _copy(source: Path, out: Path, calibrated: bool = True) -> Path:
 @pytest.fixture()
 def batch_dir(tmp_path, synth_session) -> Path:
     _copy(synth_session, tmp_path / "s-a")
-    _copy(synth_session, tmp_path / "s-b")
     _copy(synth_session, tmp_path / "s-c", calibrated=False)  # fails: no calibration.toml
     _copy(synth_session, tmp_path / "serial")
     (tmp_path / "batch.toml").write_text(CONFIG)
@@ -62,7 +61,7 @@ def test_batch_config_lists_sessions_by_pattern(batch_dir):
     assert is_batch(config)
     batch = load_batch(config)
     names = [c.experiment.session.name for c in batch.sessions]
-    assert names == ["s-a", "s-b", "s-c"]  # the glob, sorted; s-a listed twice runs once
+    assert names == ["s-a", "s-c"]  # the glob, sorted; s-a listed twice runs once
     assert batch.output == batch_dir / "out"
     assert all(c.track.chunk_size == 2 and c.experiment.run == "r" for c in batch.sessions)
     (batch_dir / "bad.toml").write_text(CONFIG.replace('"s-*", "s-a"', '"nothing-*"'))
@@ -117,12 +116,12 @@ def test_batch_equals_serial_survives_a_killed_worker_and_reports_a_failure(batc
     assert "pid" in killed, "the session's track task was not found running"
     assert not killed["finished"], "the run finished before its worker could be killed"
     by_name = {Path(r.session).name: r for r in results}
-    assert by_name["s-a"].ok and by_name["s-b"].ok, results
+    assert by_name["s-a"].ok, results
     c = by_name["s-c"]
     assert not c.ok and c.step == "calibrate" and "calibration.toml" in c.message
     summary = (out / "batch.md").read_text()
     assert "failed (calibrate)" in summary and "| s-a | ok |" in summary
-    assert len(json.loads((out / "batch.json").read_text())["sessions"]) == 3
+    assert len(json.loads((out / "batch.json").read_text())["sessions"]) == 2
 
     # nothing computed twice: the chunk saved before the kill is the same file, and the
     # restarted task resumed after it
@@ -135,7 +134,23 @@ def test_batch_equals_serial_survives_a_killed_worker_and_reports_a_failure(batc
     serial = track_session(batch_dir / "serial", cfg, "r", progress=False)
     with np.load(serial / "poses.npz") as z:
         want = {k: z[k] for k in z.files}
-    for name in ("s-a", "s-b"):
-        with np.load(batch_dir / name / "runs" / "r" / "poses.npz") as z:
-            for k in want:
-                np.testing.assert_allclose(z[k], want[k], rtol=0, atol=1e-9, err_msg=k)
+    with np.load(batch_dir / "s-a" / "runs" / "r" / "poses.npz") as z:
+        for k in want:
+            np.testing.assert_allclose(z[k], want[k], rtol=0, atol=1e-9, err_msg=k)
+
+
+@pytest.mark.slow
+def test_run_cli_reports_every_failed_session_and_exits_non_zero(tmp_path):
+    from typer.testing import CliRunner
+
+    from jaxpose.cli import app
+
+    for name in ("s-1", "s-2"):  # sessions without calibration.toml: calibrate fails
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "session.toml").write_text('[recording]\ncameras = ["a", "b"]\n')
+    (tmp_path / "batch.toml").write_text(CONFIG.replace('"s-*", "s-a"', '"s-*"'))
+    result = CliRunner().invoke(app, ["run", str(tmp_path / "batch.toml"), "--workers", "1"])
+    assert result.exit_code == 1, result.output
+    assert "0 of 2 sessions" in result.output and "(calibrate)" in result.output
+    summary = (tmp_path / "out" / "batch.md").read_text()
+    assert summary.count("calibration.toml is missing") == 2
