@@ -134,8 +134,13 @@ def align_rig(
     # aligned world→camera rotation: x_cam = R_src X_src, X_src = R_sim^T (X_dst - t) / s
     r_aligned = r_src @ sim.rotation.T
     rel = np.einsum("cij,ckj->cik", r_aligned, r_dst)
-    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
-    rot_err = np.degrees(np.arccos(cos))
+    # the angle from sine and cosine: arccos alone loses half the digits near 0 (1e-8 rad of
+    # rounding reads as 1.7e-6 deg)
+    cos = (np.trace(rel, axis1=1, axis2=2) - 1) / 2
+    skew = np.stack(
+        [rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], -1
+    )
+    rot_err = np.degrees(np.arctan2(np.linalg.norm(skew, axis=1) / 2, cos))
     f_src, f_dst = np.asarray(rig.focal, float), np.asarray(reference_rig.focal, float)
     focal_err = 100.0 * (f_src - f_dst) / f_dst
     pp_err = np.linalg.norm(
