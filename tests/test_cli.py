@@ -81,8 +81,9 @@ def test_bad_input_exit_2_names_the_file(valid):
 
 
 def test_exit_code_reaches_the_shell(valid):
-    """The module runs as a program, and a bad session's exit code reaches the shell."""
-    (valid / "videos" / "cam0" / "000000.png").write_bytes(b"")
+    """The module runs as a program, and a bad session's exit code reaches the shell (a
+    damaged frame alone does not make a session unusable: check lists it and exits 0)."""
+    (valid / "calibration.toml").write_text("[cam_0]\nname = 'cam0'\nsize = [1, 2, 3]\n")
     bad = subprocess.run(
         [sys.executable, "-m", "jaxpose.cli", "check", str(valid)],
         capture_output=True,
@@ -90,7 +91,7 @@ def test_exit_code_reaches_the_shell(valid):
         timeout=120,
     )
     assert bad.returncode == 2
-    assert "000000.png" in bad.stdout + bad.stderr
+    assert "calibration.toml" in bad.stdout + bad.stderr
 
 
 def test_calibrate_prints_per_camera_table(valid, monkeypatch):
@@ -113,7 +114,7 @@ def test_calibrate_prints_per_camera_table(valid, monkeypatch):
 def test_track_prints_frames_speed_and_convergence(valid, monkeypatch):
     pytest.importorskip("jaxpose.track.pipeline")
 
-    def fake_track(session, config=None, run_name="default", force=False):
+    def fake_track(session, config=None, run_name="default", force=False, **options):
         run_dir = Path(session) / "runs" / run_name
         run_dir.mkdir(parents=True)
         report = {
@@ -139,12 +140,13 @@ def test_track_goes_on_with_damaged_frames_but_not_with_errors(valid, monkeypatc
     pytest.importorskip("jaxpose.track.pipeline")
     calls = []
 
-    def fake_track(session, config=None, run_name="default", force=False):
+    def fake_track(session, config=None, run_name="default", force=False, **options):
         calls.append(session)
         return Path(session) / "runs" / run_name
 
     monkeypatch.setattr("jaxpose.track.pipeline.track_session", fake_track)
-    (valid / "videos" / "cam1" / "000002.png").unlink()  # a dropped frame: degraded, not fatal
+    # an unreadable frame: degraded, not fatal (a dropped one would leave cam1 short by 25%)
+    (valid / "videos" / "cam1" / "000002.png").write_bytes(b"")
     result = CliRunner().invoke(app, ["track", str(valid)])
     assert result.exit_code == 0, result.output
     assert "damaged frames" in _flat(result.output) and len(calls) == 1
