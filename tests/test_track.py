@@ -63,6 +63,7 @@ def _fake_fit(fitter, data):
         "joints_fabrik": fab,
         "joints_paper": fab + 1,
         "joints_joint": joint,
+        "joints_cov": np.broadcast_to(np.eye(3), (*joint.shape, 3)) * obs.value,
         "status": status,
         "steps": steps,
         "cost": np.full(len(LEGS), obs.value),
