@@ -5,8 +5,10 @@ run as one batch twice: on a LocalCluster of one single-threaded worker, then of
 worker does one thing
 at a time with one thread (``[frontend] workers = 1``, XLA and OpenMP on one thread), so a
 worker stands for one core; the clusters are started and their workers have imported jaxpose
-before the clock starts. The persistent compilation cache is off, so each worker compiles as a
-fresh one would. The poses of the two runs are compared (they must be equal).
+before the clock starts. An untimed batch first fills a persistent compilation cache that both
+timed runs load the compiled fit from (XLA's compiler uses every core whatever the worker
+count, so with compiles in the clock a short session measures the compiler). The poses of the
+two runs are compared (they must be equal).
 
     python experiments/bench_batch.py [--frames 12] [--out out/bench_batch]
 
@@ -41,7 +43,7 @@ output = "report-{run}"
 workers = 1
 
 [fit]
-compilation_cache_dir = ""
+compilation_cache_dir = "{cache}"
 
 [track]
 chunk_size = 5
@@ -62,7 +64,7 @@ def _batch(folder: Path, run: str, workers: int) -> tuple[float, list]:
     from jaxpose.experiment.batch import run_batch
 
     config = folder / f"{run}.toml"
-    config.write_text(CONFIG.format(run=run))
+    config.write_text(CONFIG.format(run=run, cache=(folder / "jax-cache").resolve().as_posix()))
     for session in folder.glob("session-*"):  # a run folder of the same settings would resume
         shutil.rmtree(session / "runs" / run, ignore_errors=True)
     with LocalCluster(
@@ -101,6 +103,9 @@ def main() -> None:
             (session / "truth" / "joints.npz").unlink(missing_ok=True)
     print(f"{args.sessions} synthetic sessions of {args.frames} frames in {args.out}")
 
+    # an untimed run first fills the persistent compilation cache that both timed runs load
+    # from (as a lab's runs do after the first): the timed runs then measure the tracking
+    _batch(args.out, "warm", 2)
     times = {}
     for workers in (1, 2):
         seconds, results = _batch(args.out, f"w{workers}", workers)
