@@ -75,41 +75,9 @@ def jaxpose_solve(session, rig, keypoints, fitters: dict, chunk: int = 25):
 
 def anipose_solve(rig, points):
     """``triangulate_optim`` on ``points`` (frames, cams, legs, J, 2); returns (joints, s)."""
-    from aniposelib.cameras import Camera, CameraGroup
+    from bench_keypoints import run_anipose  # the same call as the in-memory benchmark
 
-    cams = []
-    for i in range(rig.n_cams):
-        c = rig[i]
-        k = np.array([[c.focal[0], 0, c.center[0]], [0, c.focal[1], c.center[1]], [0, 0, 1]])
-        cams.append(
-            Camera(
-                matrix=np.asarray(k),
-                dist=np.asarray(c.dist),
-                size=rig.sizes[i],
-                rvec=np.asarray(c.rvec),
-                tvec=np.asarray(c.tvec),
-                name=rig.names[i],
-            )
-        )
-    group = CameraGroup(cams)
-    n_frames, n_cams, n_legs, n_joints, _ = points.shape
-    pts = np.moveaxis(points, 1, 0).reshape(n_cams, n_frames, n_legs * n_joints, 2)
-    constraints = [
-        [leg * n_joints + j, leg * n_joints + j + 1]
-        for leg in range(n_legs)
-        for j in range(n_joints - 1)
-    ]
-    t0 = time.perf_counter()
-    out = group.triangulate_optim(
-        pts,
-        constraints=constraints,
-        n_deriv_smooth=3,
-        scale_smooth=2,
-        scale_length=2,
-        reproj_error_threshold=5,
-        verbose=False,
-    )
-    return out.reshape(n_frames, n_legs, n_joints, 3), time.perf_counter() - t0
+    return run_anipose(rig, np.moveaxis(points, 1, 0))
 
 
 def _anipose_child(calibration: str, points_file: str, out_file: str) -> None:
