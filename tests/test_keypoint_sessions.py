@@ -153,3 +153,17 @@ def test_a_leg_triangulated_out_of_shape_does_not_start_the_fit():
     np.testing.assert_array_equal(start[0], tri[0, 0])
     np.testing.assert_array_equal(start[1], tri[1, 1])  # the nearest frame where it is whole
     np.testing.assert_array_equal(first_pose(model, None, 0), model.rest_joints)
+
+
+def test_check_refuses_an_image_session_without_reference_marks(tracked, tmp_path):
+    """The image front end carries the roots with the body's marks: with videos,
+    reference_points = 0 is an error of check (track crashed in vision/roots.py)."""
+    import shutil
+
+    _, root, _ = tracked
+    copy = tmp_path / "with_videos"
+    shutil.copytree(root, copy, ignore=shutil.ignore_patterns("runs"))
+    (copy / "videos").mkdir()
+    problems = errors(check_session(copy))
+    assert any(p.key == "animal.reference_points" for p in problems), problems
+    assert observation_sources(load_session(copy)) == ["videos", "keypoints"]
