@@ -8,18 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-CHUNK = 2
-END = 4  # frames 0..3: two chunks
-EXPERIMENT = f"""
-[track]
-chunk_size = {CHUNK}
-end_frame = {END}
-progress = false
-
-[fit]
-methods = ["fabrik"]
-"""
+from test_resume import CHUNK, END, EXPERIMENT  # the same two-chunk FABRIK-only run
 
 
 @pytest.fixture()

@@ -99,15 +99,20 @@ def model_from_clicks(clicks, rig: Camera, legs: tuple[str, ...], file=None) -> 
             fix="Click it in at least two views (`jaxpose annotate`).",
         )
     lengths = np.linalg.norm(np.diff(joints, axis=1), axis=-1)
-    if np.any(lengths < 1e-6):
-        leg, j = np.argwhere(lengths < 1e-6)[0]
+    _refuse_zero_links(lengths, 1e-6, legs, file, "Re-click them (`jaxpose annotate`).")
+    return model_from_joints(joints, legs, reference)
+
+
+def _refuse_zero_links(lengths, tol: float, legs, file, fix: str) -> None:
+    """A link shorter than ``tol`` (mm): its two joints are one point, no animal."""
+    if np.any(lengths < tol):
+        leg, j = np.argwhere(lengths < tol)[0]
         raise JaxposeError(
             f"leg {legs[leg]} joints {j} and {j + 1} triangulate to the same point.",
             file=file,
             key=legs[leg],
-            fix="Re-click them (`jaxpose annotate`).",
+            fix=fix,
         )
-    return model_from_joints(joints, legs, reference)
 
 
 def load_model(session, rig: Camera, init_path: str | Path | None = None) -> AnimalModel:
@@ -206,14 +211,13 @@ def model_from_keypoints(
             "min_likelihood, or click the first frame (init.toml).",
         )
     lengths = np.nanmedian(link, axis=0)
-    if np.any(lengths < 1e-9):
-        leg, j = np.argwhere(lengths < 1e-9)[0]
-        raise JaxposeError(
-            f"leg {legs[leg]} joints {j} and {j + 1} triangulate to the same point.",
-            file=file,
-            key=legs[leg],
-            fix="Two body parts of [keypoints] name the same detection: fix the names.",
-        )
+    _refuse_zero_links(
+        lengths,
+        1e-9,
+        legs,
+        file,
+        "Two body parts of [keypoints] name the same detection: fix the names.",
+    )
     good = consistent_legs(joints, lengths)
     best = int(np.argmax(good.sum(axis=1)))
     for leg in np.flatnonzero(~np.any(good, axis=0)):

@@ -317,8 +317,9 @@ def _keypoint_chunk(a, b, fits, keypoints, size):
             for m in MAIN_METHODS:
                 out[f"joints_{m}"] = final if m == "joint" else np.full_like(final, np.nan)
             scored = {"joint": final, "final": final}
-        for m, joints in scored.items():
-            sq, cnt = adapters.keypoint_residuals(f.fitter.rig, joints, keypoints, a, b)
+        # every scored pose is this fit's final one: its residuals once, under each name
+        sq, cnt = adapters.keypoint_residuals(f.fitter.rig, final, keypoints, a, b)
+        for m in scored:
             out[f"ksq_{m}"], out[f"kcnt_{m}"] = sq, cnt
         ok = np.all(np.isfinite(final[-1]), axis=(-1, -2))
         f.prev = np.where(ok[:, None, None], final[-1], f.prev)
