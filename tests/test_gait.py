@@ -174,3 +174,33 @@ def test_short_walk_duty_and_stride_against_the_generator():
     # the edges follow the speed ramps: no stance-long bias (it was +0.02..+0.05 per leg)
     assert abs(np.mean(duty_errors)) < 0.01, duty_errors
     assert np.max(np.abs(duty_errors)) < 0.035, duty_errors
+
+
+def test_edges_from_rest_are_not_pushed_outwards():
+    """A tip that leaves and reaches its foothold from rest (the generator's smoothstep swing):
+    the refined lift-offs and touchdowns land on the true frames, so the duty factor carries no
+    swing-long bias (the speed-ramp edges came out about two frames per cycle early/late)."""
+    frames, period_s, duty, stride, lift = 300, 0.9, 0.6, 12.0, 5.0
+    t = np.arange(frames) / FPS
+    offsets = np.random.default_rng(1).uniform(0, 1, 8)  # edges at arbitrary sub-frame instants
+    tips = np.zeros((frames, 8, 3))
+    contacts = np.zeros((frames, 8), bool)
+    for leg in range(8):
+        cycle = t / period_s + offsets[leg]
+        n, phase = np.floor(cycle), cycle - np.floor(cycle)
+        stance = phase < duty
+        u = np.clip((phase - duty) / (1 - duty), 0, 1)
+        s = u * u * (3 - 2 * u)
+        tips[:, leg, 0] = (n + np.where(stance, 0.0, s)) * stride
+        tips[:, leg, 1] = 20.0 * leg
+        tips[:, leg, 2] = np.where(stance, 0.0, lift * np.sin(np.pi * s))
+        contacts[:, leg] = stance
+    found = detect_contacts(tips, FPS, body=tips + [0.0, 0.0, 15.0])
+    errors = [
+        leg_gait(found[:, i], tips[:, i], FPS).duty_factor
+        - leg_gait(contacts[:, i], tips[:, i], FPS).duty_factor
+        for i in range(8)
+    ]
+    assert abs(np.mean(errors)) < 0.01, errors
+    assert np.max(np.abs(errors)) < 0.02, errors
+    assert np.mean(found == contacts) > 0.985

@@ -149,47 +149,111 @@ def detect_contacts(
     return contacts
 
 
+# samples of the ramp (above the noise) a lift-off or touchdown is fitted to
+RAMP_SAMPLES = 4
+
+
 def _refine_edges(contact: np.ndarray, tip: np.ndarray, fps: float, margin: int = 4) -> np.ndarray:
-    """Move each swing's lift-off and touchdown to where the tip's speed ramps from zero.
+    """Move each swing's lift-off and touchdown to where the tip leaves / reaches its foothold.
 
     The smoothed thresholds find every swing but see the tip move only once it is well off the
     ground, so stance came out long at both ends. A tip leaves and reaches its foothold from
-    rest: near the edge its speed (unsmoothed central difference) grows about linearly, so the
-    line through the first two samples above the noise (3 x the median speed of the detected
-    stance frames) is followed back to zero speed; frames from that instant on are swing (and
-    stance again from the instant the falling ramp reaches zero). Swings cut by the ends of the
-    record keep that end. An edge only moves outwards (the thresholds err on the stance side)
-    and by at most ``margin`` frames; where the noise hides the ramp it stays.
+    rest: its distance ``d`` from the foothold grows about quadratically in time from the
+    instant ``t0`` it starts to move, so ``sqrt(d)`` is linear in time and the least-squares
+    line through its first ``RAMP_SAMPLES`` samples above the noise is followed back to zero
+    (the falling ramp before a touchdown alike). Positions are sampled at one instant each, so
+    unlike a central-difference speed (which sees the next frame's motion a frame early) the
+    ramp is not bent at its foot; the estimate of ``t0`` is unbiased for a start from rest at
+    constant acceleration.
+
+    The foothold is the median tip of the neighbouring stance (its frames more than ``margin``
+    from the edge where there are enough); the noise is taken from those frames' distances to
+    it (their mean square is taken off ``d**2``; the gate is 3 x their median), so the method
+    is free of the scene's scale. A frame at or after the lift-off instant is swing, a frame at
+    or after the touchdown instant stance again (the generator's and a frame clock's
+    convention). An edge moves by at most ``margin`` frames either way; where the noise hides
+    the ramp, or a tip is unknown near it, it stays. Swings cut by the ends of the record keep
+    that end. A stance of under 3 frames (cut by the record's end) gives its foothold from the
+    frames it has and takes the noise from the leg's other stances.
     """
-    speed = np.linalg.norm(np.gradient(tip, axis=0), axis=-1) * fps if len(tip) > 2 else None
-    if speed is None:
-        return contact
-    still = speed[contact & np.isfinite(speed)]
-    if still.size < 3:
-        return contact
-    noise = 3.0 * float(np.median(still))
     n = len(contact)
+    if n < 3:
+        return contact
+    runs = _runs(contact)
     out = contact.copy()
-    for a, b, stance in _runs(contact):
-        if stance or not np.all(np.isfinite(speed[max(a - margin, 0) : min(b + margin, n)])):
+    # the leg's stance noise: distances of its tips from their stances' footholds
+    rests = []
+    for a, b, stance in runs:
+        held = tip[a:b][np.all(np.isfinite(tip[a:b]), axis=1)] if stance else tip[:0]
+        if len(held) >= 3:
+            rests.append(np.linalg.norm(held - np.median(held, axis=0), axis=1))
+    pooled = np.concatenate(rests) if rests else None
+    for r, (a, b, stance) in enumerate(runs):
+        if stance:
             continue
         start, stop = a, b
-        if a > 0:
-            for k in range(max(a - margin, 1), min(a + margin, b, n - 1)):
-                if speed[k] > noise and speed[k + 1] > speed[k]:
-                    zero = k - speed[k] / (speed[k + 1] - speed[k])
-                    start = min(a, int(np.ceil(max(zero, k - 2.0))))
-                    break
-        if b < n:
-            for k in range(min(b + margin, n - 2), max(a, b - margin, 1) - 1, -1):
-                if speed[k] > noise and speed[k - 1] > speed[k]:
-                    zero = k + speed[k] / (speed[k - 1] - speed[k])
-                    stop = max(b, int(np.ceil(min(zero, k + 2.0))))
-                    break
+        if r > 0:
+            t0 = _ramp_instant(tip, runs[r - 1][:2], a, margin, True, pooled)
+            if t0 is not None:
+                start = int(np.ceil(t0))
+        if r + 1 < len(runs):
+            t1 = _ramp_instant(tip, runs[r + 1][:2], b, margin, False, pooled)
+            if t1 is not None:
+                stop = int(np.ceil(t1))
+        start = int(np.clip(start, a - margin, a + margin))
+        stop = int(np.clip(stop, b - margin, b + margin))
         if start < stop:
             out[a:b] = True
-            out[start:stop] = False
+            out[max(start, 0) : min(stop, n)] = False
     return out
+
+
+def _ramp_instant(
+    tip: np.ndarray,
+    stance: tuple[int, int],
+    edge: int,
+    margin: int,
+    rising: bool,
+    pooled: np.ndarray | None = None,
+    samples: int = RAMP_SAMPLES,
+) -> float | None:
+    """The instant (in frames) a tip leaves (``rising``) or reaches the foothold of ``stance``.
+
+    ``edge`` is the threshold's first swing frame (lift-off) or first stance frame (touchdown).
+    ``pooled``: the leg's stance distances from their footholds, the noise of a stance too short
+    to give its own. None where the foothold, the noise or the ramp cannot be told.
+    """
+    n = len(tip)
+    s0, s1 = stance
+    # the foothold's frames: away from the edge where the stance is long enough
+    core = (s0, s1 - margin) if rising else (s0 + margin, s1)
+    if core[1] - core[0] < 3:
+        core = (s0, s1)
+    held = tip[core[0] : core[1]]
+    held = held[np.all(np.isfinite(held), axis=1)]
+    if len(held) == 0:
+        return None
+    foothold = np.median(held, axis=0)
+    rest = np.linalg.norm(held - foothold, axis=1) if len(held) >= 3 else pooled
+    if rest is None or len(rest) < 3:
+        return None
+    gate = 3.0 * float(np.median(rest))
+    noise_sq = float(np.mean(rest**2))
+    lo, hi = max(edge - margin - 1, 0), min(edge + margin + samples, n)
+    window = tip[lo:hi]
+    if not np.all(np.isfinite(window)):
+        return None
+    d = np.linalg.norm(window - foothold, axis=1)
+    root = np.maximum(d**2 - noise_sq, 0.0) ** 0.25  # sqrt of the noise-corrected distance
+    order = np.arange(len(d)) if rising else np.arange(len(d))[::-1]
+    for j in range(len(order) - samples + 1):
+        ks = order[j : j + samples]
+        if np.all(d[ks] > gate):
+            slope, intercept = np.polyfit(ks.astype(float), root[ks], 1)
+            if (slope > 0) != rising or slope == 0:
+                return None
+            return lo - intercept / slope
+    return None
 
 
 def _runs(x: np.ndarray) -> list[tuple[int, int, bool]]:
