@@ -196,3 +196,34 @@ def test_body_up_turns_with_the_roots_and_a_nan_root_spoils_nothing(scene):
     d = make_frame_data(truth, skeleton_dt=data.skeleton_dt, roots=bad)
     np.testing.assert_allclose(np.asarray(d.roots[3]), truth[3, 0])
     assert np.all(np.isfinite(np.asarray(leg_contexts(d, rig, model).body_up)))
+
+
+def test_robust_reprojection_matches_the_dense_formula_and_refuses_camera_derivatives(scene):
+    from jaxpose.fit.sampling import robust_reprojection
+    from jaxpose.geometry.camera import project
+
+    rig, truth = scene[0], jnp.asarray(scene[1][1])
+    rng = np.random.default_rng(4)
+    obs = np.asarray(project_rig(rig, truth)) + rng.normal(0, 3.0, (rig.n_cams, 5, 2))
+    weight = rng.uniform(0.2, 1.0, obs.shape[:-1])
+    obs[0, 2], weight[0, 2] = np.nan, 0.0  # unseen: NaN observation, weight 0
+    weight[1, 3] = 0.0
+    cauchy = robust_loss("cauchy", 1.5)
+
+    def dense(j):  # the plain formula, differentiated through everything
+        uv = jax.vmap(project, in_axes=(0, None))(rig, j)
+        seen = weight > 0
+        diff = jnp.where(seen[..., None], uv - jnp.where(seen[..., None], obs, 0.0), 0.0)
+        return cauchy(diff) * weight[..., None]
+
+    def structured(j):
+        return robust_reprojection(cauchy, rig, j, jnp.asarray(obs), jnp.asarray(weight))
+
+    joints = truth + 0.5
+    np.testing.assert_allclose(structured(joints), dense(joints), atol=1e-12)
+    assert np.all(np.asarray(structured(joints))[[0, 1], [2, 3]] == 0)
+    jac = np.asarray(jax.jacfwd(structured)(joints))
+    assert np.all(np.isfinite(jac)) and np.abs(jac).max() > 0
+    np.testing.assert_allclose(jac, jax.jacfwd(dense)(joints), atol=1e-9)
+    with pytest.raises(NotImplementedError, match="cameras"):
+        jax.jacfwd(lambda r: robust_reprojection(cauchy, r, joints, obs, weight))(rig)

@@ -17,6 +17,7 @@ from jaxpose.geometry import (
     stack_cameras,
     triangulate,
     triangulate_robust,
+    triangulate_robust_many,
     triangulation_spread,
     view_subsets,
 )
@@ -306,3 +307,21 @@ def test_robust_gives_nan_when_no_views_agree():
     bad[3:] += 80.0
     out = _robust(rig, jnp.asarray(bad), threshold_px=3.0, min_views=4)
     assert np.all(np.isnan(np.asarray(out.points)))
+
+
+def test_two_pass_robust_triangulation_equals_the_full_search():
+    rig, pts, uv, rng = _robust_case(seed=3, n=40)
+    bad = uv.copy()
+    cols = np.arange(0, 40, 3)
+    bad[rng.integers(0, 5, cols.size), cols] += rng.uniform(20, 60, (cols.size, 2))  # outliers
+    bad[:4, 1] = np.nan  # one view left: never a point
+    bad[:, 2] = np.nan  # unseen
+    bad[(0, 3), 4] = np.nan  # missing views, the rest clean
+    weights = jnp.asarray(rng.uniform(0.3, 1.0, bad.shape[:2]))
+    full = _robust(rig, jnp.asarray(bad), weights, threshold_px=3.0)
+    fast = triangulate_robust_many(rig, bad, weights, threshold_px=3.0)
+    assert 10 <= np.sum(~np.all(np.asarray(full.used) == np.isfinite(bad[..., 0]), 0)) < 40
+    np.testing.assert_array_equal(fast.used, full.used)
+    for a, b in zip(fast, full, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    assert np.isnan(fast.points[1]).all() and np.isnan(fast.points[2]).all()

@@ -72,6 +72,9 @@ class FitConfig:
         max_steps, rtol, atol: convergence tolerances and a step budget that is a safeguard,
             not a stopping rule (the solve stops once converged; a run reports the leg-frames
             that reached the budget).
+        damping: the Levenberg–Marquardt damping the ``gauss_newton`` solve starts from (λ,
+            relative to the normal matrix's diagonal; 1 = a cautious first step, near 0 = a
+            plain Gauss–Newton step); ``optimistix_lm`` keeps its own.
         fabrik_tol, fabrik_max_iter, joint_limit: FABRIK's settings.
         paper_iterations, paper_max_snap_px: the correction's rounds and the largest snap
             (px) a view may make before it is ignored for that joint.
@@ -94,6 +97,7 @@ class FitConfig:
     max_steps: int = 50
     rtol: float = 1e-3
     atol: float = 1e-4
+    damping: float = 1.0
     fabrik_tol: float = 0.01
     fabrik_max_iter: int = 30
     joint_limit: Literal["none", "cone", "plane"] = "none"
@@ -110,12 +114,23 @@ class FitConfig:
         """The settings of a session without videos: no image terms (they would see blank
         images), the joint solve alone (FABRIK and the skeleton snapping need the image front
         end's tips and skeletons), the keypoint defaults of :data:`KEYPOINT_TERMS` beneath the
-        configured weights, and a solve converged to ``rtol`` at most 1e-7 (with stiff link
-        lengths a looser relative test stops the solve while it still creeps downhill)."""
+        configured weights, a solve converged to ``rtol`` at most 1e-5 (with stiff link
+        lengths a looser relative test stops the solve while it still creeps downhill: 1e-3
+        did), and a ``damping`` of at most 0.01: each frame starts from the previous frame's
+        pose, near the answer, where near-Gauss–Newton steps converge at once. Measured on
+        100-frame synthetic keypoint sessions at 3 and 62 px/mm (with and without swaps):
+        5.3-5.8 steps per frame instead of 7.0-8.9 (rtol 1e-7, damping 1), the same errors
+        to 0.1 µm and the same link-length CV."""
         import dataclasses
 
         terms = {**KEYPOINT_TERMS, **self.terms, **{name: 0.0 for name in IMAGE_TERMS}}
-        return dataclasses.replace(self, terms=terms, methods=("joint",), rtol=min(self.rtol, 1e-7))
+        return dataclasses.replace(
+            self,
+            terms=terms,
+            methods=("joint",),
+            rtol=min(self.rtol, 1e-5),
+            damping=min(self.damping, 0.01),
+        )
 
     def __hash__(self) -> int:
         return hash(

@@ -13,7 +13,7 @@ from jaxtyping import Array, Float
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import umeyama
 from jaxpose.geometry.camera import Camera
-from jaxpose.geometry.triangulate import triangulate, triangulate_robust
+from jaxpose.geometry.triangulate import triangulate, triangulate_robust_many
 
 
 class AnimalModel(eqx.Module):
@@ -156,9 +156,6 @@ def nearest_consistent(joints, good, frame: int, fallback) -> np.ndarray:
     return out
 
 
-_triangulate_robust = jax.jit(triangulate_robust, static_argnames=("threshold_px",))
-
-
 def model_from_keypoints(
     points_2d,
     confidence,
@@ -172,7 +169,7 @@ def model_from_keypoints(
     """The animal measured on 2D detections over the whole recording (no clicks needed).
 
     Every frame's joints are triangulated robustly (view subsets, reprojection gating at
-    ``threshold_px``, :func:`jaxpose.geometry.triangulate.triangulate_robust`); each link's
+    ``threshold_px``, :func:`jaxpose.geometry.triangulate.triangulate_robust_many`); each link's
     length is the median of its length over the frames where both its ends triangulated;
     the rest pose is the frame with the most legs triangulated consistently (whole, every link
     within :data:`LENGTH_TOLERANCE` of its median; a leg that is not is taken from the frame
@@ -195,7 +192,7 @@ def model_from_keypoints(
     n_frames, n_cams, n_legs, n_joints, _ = points_2d.shape
     uv = np.moveaxis(points_2d, 1, 0).reshape(n_cams, -1, 2)
     w = np.moveaxis(np.asarray(confidence, float), 1, 0).reshape(n_cams, -1)
-    tri = _triangulate_robust(rig, jnp.asarray(uv), jnp.asarray(w), threshold_px=threshold_px)
+    tri = triangulate_robust_many(rig, uv, w, threshold_px=threshold_px)
     joints = np.asarray(tri.points).reshape(n_frames, n_legs, n_joints, 3)
     link = np.linalg.norm(np.diff(joints, axis=2), axis=-1)  # frames, legs, links
     counts = np.sum(np.isfinite(link), axis=0)

@@ -75,6 +75,7 @@ def _solve(config: FitConfig, residuals, start, args) -> SolveResult:
         max_steps=config.max_steps,
         rtol=config.rtol,
         atol=config.atol,
+        damping=config.damping,
     )
 
 

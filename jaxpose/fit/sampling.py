@@ -6,6 +6,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Float, Int
 
 from jaxpose.geometry.camera import Camera, project, project_rig
@@ -104,32 +105,66 @@ def snap_by_gradient(
     return jax.vmap(one)(flat).reshape(xy.shape)
 
 
-def project_points(rig: Camera, points: Float[Array, "n 3"]) -> Float[Array, "cams n 2"]:
-    """``project_rig`` with a cheap derivative in ``points`` (the cameras are held constant).
+def robust_reprojection(
+    robust,
+    rig: Camera,
+    points: Float[Array, "n 3"],
+    observed: Float[Array, "cams n 2"],
+    weight: Float[Array, "cams n"],
+) -> Float[Array, "cams n 2"]:
+    """Robust reprojection residuals ``robust(project(point) - observed) * weight``, each
+    camera's 2D error one group of ``robust``; 0 where ``weight`` is 0 (``observed`` is then
+    not read, so it may be NaN there).
 
-    The 2x3 Jacobian of every projected point is formed once (3 tangents per point), so a
+    Differentiable in ``points`` only (the cameras, observations and weights are the fit's
+    data; a derivative in them is an error), with the structure made explicit: every group
+    depends on one point, so its 2x3 Jacobian is formed once (3 tangents per point) and a
     ``jacfwd`` over a leg's 15 coordinates costs a 2x3 product per tangent instead of 15 passes
-    through the distortion model.
+    through the distortion model and the robust loss (half the time of the fit's Jacobian on
+    keypoint sessions, measured in experiments/bench_keypoint_sessions.py).
     """
-    return _project_points(rig, points)
+    ok = weight > 0
+    safe = jnp.where(ok[..., None], observed, 0.0)
+    return _robust_reprojection(robust, rig, points, safe, jnp.where(ok, weight, 0.0))
 
 
-@jax.custom_jvp
-def _project_points(rig, points):
-    return project_rig(rig, points)
+def _reprojection_group(robust, camera, point, observed, weight):
+    diff = jnp.where(weight > 0, project(camera, point) - observed, 0.0)
+    return robust(diff) * weight
 
 
-@_project_points.defjvp
-def _project_points_jvp(primals, tangents):
-    rig, points = primals
-    _, dpoints = tangents
+def _over_groups(fn):
+    # cameras (rig, observed, weight lead with them) x points
+    return jax.vmap(jax.vmap(fn, in_axes=(None, 0, 0, 0)), in_axes=(0, None, 0, 0))
 
-    def one(camera, p):
-        return jax.jacfwd(lambda q: project(camera, q))(p)
 
-    jac = jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None))(rig, points)
-    value = project_rig(rig, points)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _robust_reprojection(robust, rig, points, observed, weight):
+    return _over_groups(functools.partial(_reprojection_group, robust))(
+        rig, points, observed, weight
+    )
+
+
+def _robust_reprojection_jvp(robust, primals, tangents):
+    rig, points, observed, weight = primals
+    others = (tangents[0], *tangents[2:])
+    for name, t in zip(("cameras", "observations", "weights"), others, strict=True):
+        leaves = jax.tree.leaves(t, is_leaf=lambda x: isinstance(x, SymbolicZero))
+        if not all(isinstance(x, SymbolicZero) for x in leaves):
+            raise NotImplementedError(f"robust_reprojection is not differentiable in its {name}")
+
+    def value_and_jacobian(camera, point, obs, w):
+        group = functools.partial(_reprojection_group, robust, camera)
+        return group(point, obs, w), jax.jacfwd(group)(point, obs, w)
+
+    value, jac = _over_groups(value_and_jacobian)(rig, points, observed, weight)
+    dpoints = tangents[1]
+    if isinstance(dpoints, SymbolicZero):
+        return value, jnp.zeros_like(value)
     return value, jnp.einsum("cnij,nj->cni", jac, dpoints)
+
+
+_robust_reprojection.defjvp(_robust_reprojection_jvp, symbolic_zeros=True)
 
 
 def linearized_distance(dt: Float[Array, "H W"], xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]:

@@ -46,11 +46,18 @@ SOLVERS = {"gauss_newton": GaussNewton, "optimistix_lm": OptimistixLM}
 
 
 def dense_solver(
-    solver: str = "gauss_newton", max_steps: int = 8, rtol: float = 1e-3, atol: float = 1e-4
+    solver: str = "gauss_newton",
+    max_steps: int = 8,
+    rtol: float = 1e-3,
+    atol: float = 1e-4,
+    damping: float = 1.0,
 ) -> AbstractDenseSolver:
-    """The solver called ``solver`` with its budget and tolerances."""
+    """The solver called ``solver`` with its budget, tolerances and (``gauss_newton``) its
+    starting damping."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose from {tuple(SOLVERS)}")
+    if solver == "gauss_newton":
+        return GaussNewton(max_steps=max_steps, rtol=rtol, atol=atol, lam0=damping)
     return SOLVERS[solver](max_steps=max_steps, rtol=rtol, atol=atol)
 
 
@@ -63,6 +70,7 @@ def least_squares(
     max_steps: int = 8,
     rtol: float = 1e-3,
     atol: float = 1e-4,
+    damping: float = 1.0,
 ) -> SolveResult:
     """Minimize ``½|residuals(params, args)|²`` from ``params0``.
 
@@ -76,11 +84,12 @@ def least_squares(
             ``optimistix.LevenbergMarquardt`` with a Cholesky solve of the normal equations).
         max_steps: step budget.
         rtol, atol: convergence tolerances (relative / absolute, on cost decrease and step).
+        damping: ``gauss_newton``'s starting damping λ (``optimistix_lm`` keeps its own).
 
     Returns:
         SolveResult; a failed problem returns its status (never raises, also under vmap).
     """
-    return dense_solver(solver, max_steps, rtol, atol).solve(residuals, params0, args)
+    return dense_solver(solver, max_steps, rtol, atol, damping).solve(residuals, params0, args)
 
 
 _CACHE_WARNED: set[tuple[str, ...]] = set()

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from jaxpose.fit.data import LegContext
-from jaxpose.fit.sampling import distance_at_points, project_points
+from jaxpose.fit.sampling import distance_at_points, robust_reprojection
 from jaxpose.geometry.camera import depth
 from jaxpose.solvers.robust import AbstractRobustLoss, Linear, robust_loss
 from jaxpose.solvers.robust import safe_norm as _safe_norm
@@ -120,13 +120,11 @@ class KeypointTerm(AbstractTerm):
     robust: AbstractRobustLoss = Linear()
 
     def __call__(self, joints, ctx):
-        uv = project_points(ctx.rig, joints)
         kp = ctx.keypoints_2d
         ok = jnp.all(jnp.isfinite(kp), axis=-1) & (ctx.keypoint_conf > 0)
-        diff = jnp.where(ok[..., None], uv - jnp.where(ok[..., None], kp, 0.0), 0.0)
         view = jnp.maximum(ctx.view_weight, 0.0)[:, None]
         w = jnp.sqrt(jnp.where(ok, ctx.keypoint_conf, 0.0) * view)
-        return (self.robust(diff) * w[..., None]).ravel()
+        return robust_reprojection(self.robust, ctx.rig, joints, kp, w).ravel()
 
 
 class AngleLimitTerm(AbstractTerm):

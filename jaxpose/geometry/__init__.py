@@ -24,6 +24,7 @@ from jaxpose.geometry.triangulate import (
     triangulate,
     triangulate_point,
     triangulate_robust,
+    triangulate_robust_many,
     triangulation_spread,
     view_subsets,
 )
@@ -50,6 +51,7 @@ __all__ = [
     "triangulate",
     "triangulate_point",
     "triangulate_robust",
+    "triangulate_robust_many",
     "triangulation_spread",
     "undistort_normalized",
     "undistort_points",

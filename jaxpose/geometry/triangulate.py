@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from jaxpose.geometry.camera import (
@@ -31,6 +32,12 @@ from jaxpose.geometry.camera import (
 # Gauss–Newton steps from the linear start: with 1 px of noise the fifth step moves a point by
 # ~1e-13 mm (six views, weights 0.2-1); the numpy twin uses the same count.
 TRIANGULATE_ITERATIONS = 6
+
+# the candidate view sets of the robust triangulation only sort views into inliers and outliers:
+# after two steps from the linear start they sort them as converged candidates (6 steps) do on
+# every one of the 4 x 4000 points of the keypoint benchmark's sessions (0 steps: 1 point
+# differs per session); the winner is then triangulated from its inliers with all the steps
+CANDIDATE_ITERATIONS = 2
 
 
 def _solve3(m: Float[Array, "3 3"], v: Float[Array, " 3"]) -> Float[Array, " 3"]:
@@ -186,6 +193,8 @@ def triangulate_robust(
     threshold_px: float,
     min_views: int = 2,
     iterations: int = TRIANGULATE_ITERATIONS,
+    subsets: Bool[Array, "subsets cams"] | None = None,
+    candidate_iterations: int = CANDIDATE_ITERATIONS,
 ) -> RobustTriangulation:
     """Triangulate points whose views may hold outliers (a wrong detection in one view).
 
@@ -203,9 +212,13 @@ def triangulate_robust(
         threshold_px: the largest reprojection error (px, distorted) of a view that agrees.
         min_views: fewer agreeing views than this give NaN.
         iterations: Gauss–Newton steps of each triangulation.
+        subsets: the candidate view sets (default :func:`view_subsets`).
+        candidate_iterations: Gauss–Newton steps of each candidate's triangulation (it only
+            sorts the views; the final point takes ``iterations``).
 
     Returns:
         A :class:`RobustTriangulation` (points, used views, per-view errors, mean error).
+        For many points, :func:`triangulate_robust_many` gives the same faster.
     """
     n_cams = points_2d.shape[0]
     batch = points_2d.shape[1:-1]
@@ -216,7 +229,7 @@ def triangulate_robust(
     safe = jnp.where(finite[..., None], points_2d, 0.0)
     undist = jax.vmap(undistort_points)(rig, safe)
     proj = jax.vmap(projection_matrix)(rig)
-    subsets = view_subsets(n_cams).astype(float)
+    subsets = (view_subsets(n_cams) if subsets is None else jnp.asarray(subsets)).astype(float)
 
     def one(distorted, xy, w):
         seen = w > 0
@@ -226,7 +239,7 @@ def triangulate_robust(
             return jnp.where(seen, jnp.linalg.norm(uv - distorted, axis=-1), jnp.nan)
 
         def candidate(mask):
-            point = triangulate_point(proj, xy, w * mask, iterations)
+            point = triangulate_point(proj, xy, w * mask, candidate_iterations)
             err = errors_at(point)
             inlier = seen & (err < threshold_px)  # NaN compares False
             count = jnp.sum(inlier)
@@ -285,3 +298,51 @@ def reprojection_errors(
     """Pixel distance between observations and the projection of 3D points (NaN if unseen)."""
     proj = project_rig(rig, points_3d)
     return jnp.linalg.norm(proj - points_2d, axis=-1)
+
+
+_robust_jit = jax.jit(
+    triangulate_robust,
+    static_argnames=("threshold_px", "min_views", "iterations", "candidate_iterations"),
+)
+
+
+def triangulate_robust_many(
+    rig: Camera,
+    points_2d,
+    weights=None,
+    *,
+    threshold_px: float,
+    min_views: int = 2,
+    iterations: int = TRIANGULATE_ITERATIONS,
+) -> RobustTriangulation:
+    """:func:`triangulate_robust` of ``(cams, n, 2)`` points, the same result in two passes.
+
+    First every point is triangulated from all its views; where every seen view agrees (and
+    there are ``min_views``), that is already the subset search's answer (no set of views can
+    have more inliers, and the final triangulation from the inliers is this one). Only the
+    other points (a view that disagrees, too few views) go through the search over every
+    candidate set, padded to one of four sizes per octave (runs of similar sizes share a
+    compile). On 100 frames of 40 joints in 6 views with a network's errors, 16% of the
+    points need the search (experiments/bench_keypoint_sessions.py). Not jittable (the second
+    pass's size depends on the data); NumPy arrays out.
+    """
+    uv = np.asarray(points_2d, float)
+    n_cams = uv.shape[0]
+    w = np.ones(uv.shape[:-1]) if weights is None else np.asarray(weights, float)
+    opts = dict(threshold_px=float(threshold_px), min_views=min_views, iterations=iterations)
+    every = jnp.ones((1, n_cams), bool)
+    first = _robust_jit(rig, uv, w, subsets=every, **opts)
+    out = [np.array(x) for x in first]
+    seen = np.all(np.isfinite(uv), axis=-1) & (w > 0)
+    settled = np.all(out[1] == seen, axis=0) & (seen.sum(axis=0) >= min_views)
+    todo = np.flatnonzero(~settled)
+    if todo.size:
+        size = max(64, int(np.ceil(2 ** (np.ceil(4 * np.log2(todo.size)) / 4))))
+        pick = np.concatenate([todo, np.full(size - todo.size, todo[0])])
+        again = _robust_jit(rig, uv[:, pick], w[:, pick], **opts)
+        k = todo.size
+        out[0][todo] = np.asarray(again.points)[:k]
+        out[1][:, todo] = np.asarray(again.used)[:, :k]
+        out[2][:, todo] = np.asarray(again.errors)[:, :k]
+        out[3][todo] = np.asarray(again.error)[:k]
+    return RobustTriangulation(*out)
