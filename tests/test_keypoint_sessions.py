@@ -1,5 +1,6 @@
-"""Keypoint sessions: no videos, no init.toml, no reference marks, tracked from the CLI at two
-scales (the synthetic spider and the same scene shrunk 20x, a fly-sized rig)."""
+"""Keypoint sessions: no videos, no init.toml, no reference marks for an image front end (the
+body's marks are detected as body points), tracked from the CLI at two scales (the synthetic
+spider and the same scene shrunk 20x, a fly-sized rig)."""
 
 from __future__ import annotations
 
@@ -15,10 +16,7 @@ from jaxpose.io.check import check_session, errors, observation_sources
 from jaxpose.io.session import load_session
 from jaxpose.synth.writer import write_synthetic_session
 
-KEYPOINTS_ONLY = {
-    "output": {"videos": False, "boards": False, "init": False, "keypoints": True},
-    "animal": {"reference_mm": []},
-}
+KEYPOINTS_ONLY = {"output": {"videos": False, "boards": False, "init": False, "keypoints": True}}
 SCALES = (1.0, 0.05)
 
 
@@ -58,6 +56,44 @@ def test_cli_tracks_it_to_the_truth_at_both_scales(tracked):
     assert conv["at_step_budget"] == 0 and conv["solved"] == conv["total"]
     assert report["degraded"] == []
     assert np.isfinite(report["reprojection_rms_px"]["keypoints_final"]["cam0"])
+
+
+def test_body_points_move_rigidly_with_the_body_to_the_truth(tracked):
+    scale, root, result = tracked
+    assert result.exit_code == 0, result.output
+    session = load_session(root)
+    assert session.keypoints.body == ("body_0", "body_1")
+    run = root / "runs" / "k"
+    poses = np.load(run / "poses.npz")
+    assert list(poses["body_point_names"]) == ["body_0", "body_1"]
+    truth = np.load(root / "truth" / "joints.npz")["reference"]  # the marks, (frames, 2, 3)
+    err = np.linalg.norm(poses["body_points"] - truth, axis=-1) / scale
+    assert np.all(np.isfinite(err)) and err.mean() < 0.3, err
+    # rigid: the two points keep their distance in every frame
+    gap = np.linalg.norm(np.diff(poses["body_points"], axis=1)[:, 0], axis=-1)
+    assert np.ptp(gap) < 1e-9 * scale
+    report = json.loads((run / "report.json").read_text())["body_points"]
+    assert set(report) == {"body_0", "body_1"}
+    for entry in report.values():
+        assert entry["frames_posed"] == len(truth) and entry["frames_used"] >= len(truth) - 2
+        assert entry["reprojection_median_px"] < 2.0
+    rows = (run / "body_points.csv").read_text().splitlines()
+    assert rows[0] == "frame,point,x,y,z" and len(rows) == 1 + 2 * len(truth)
+
+
+def test_a_misnamed_body_point_is_an_error_with_the_closest_name(tracked, tmp_path):
+    import shutil
+
+    from jaxpose.io.keypoints import read_keypoints
+
+    _, root, _ = tracked
+    copy = tmp_path / "session"
+    shutil.copytree(root, copy, ignore=shutil.ignore_patterns("runs"))
+    toml = copy / "session.toml"
+    toml.write_text(toml.read_text().replace('"body_1"', '"Body-1x"'))
+    with pytest.raises(JaxposeError, match="did you mean 'body_1'") as err:
+        read_keypoints(load_session(copy))
+    assert err.value.key == "keypoints.body" and "cam0.csv" in str(err.value)
 
 
 def test_link_lengths_come_from_the_detections(tracked):

@@ -704,8 +704,14 @@ def _check_truth(session: Session, report: _Report) -> None:
             "Re-write the truth (the generator writes it) or remove truth/.",
         )
     reference = arrays.get("reference")
-    n_ref = session.animal.reference_points
-    if reference is not None and (reference.ndim != 3 or reference.shape[1:] != (n_ref, 3)):
+    # the body's marks: the front end's reference points, or, without images, body points
+    counts = {session.animal.reference_points}
+    if session.keypoints is not None and session.keypoints.body:
+        counts.add(len(session.keypoints.body))
+    if reference is not None and (
+        reference.ndim != 3 or reference.shape[2:] != (3,) or reference.shape[1] not in counts
+    ):
+        n_ref = " or ".join(str(n) for n in sorted(counts))
         report.add(
             joints_path,
             "reference",

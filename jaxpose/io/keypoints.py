@@ -37,11 +37,23 @@ class Keypoints:
         confidence: ``(frames, cams, legs, J)`` in [0, 1], 0 where not detected.
         warnings: what the reader noticed but accepted (a body part never above the
             likelihood threshold, a camera without a file), one sentence each, file named.
+        body_names: the body points of ``[keypoints] body`` (parts on no leg).
+        body_points: ``(frames, cams, B, 2)`` px of those, NaN where not detected.
+        body_confidence: ``(frames, cams, B)``, 0 where not detected.
     """
 
     points: np.ndarray
     confidence: np.ndarray
     warnings: tuple[str, ...] = ()
+    body_names: tuple[str, ...] = ()
+    body_points: np.ndarray | None = None
+    body_confidence: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.body_points is None:  # no body points: empty arrays of the right layout
+            n, cams = self.points.shape[:2]
+            object.__setattr__(self, "body_points", np.zeros((n, cams, 0, 2)))
+            object.__setattr__(self, "body_confidence", np.zeros((n, cams, 0)))
 
     @property
     def n_frames(self) -> int:
@@ -207,33 +219,57 @@ def to_joints(
         if leg not in legs:
             continue
         li = legs.index(leg)
-        missing = [p for p in parts if p not in table.parts]
-        if missing:
-            hints = []
-            for p in missing:
-                close = _closest(p, table.parts)
-                hints.append(f"'{p}'" + (f" (did you mean '{close}'?)" if close else ""))
-            raise JaxposeError(
-                f"has no body part {', '.join(hints)} (listed for leg {leg}); it has "
-                f"{', '.join(table.parts[:8])}{' ...' if len(table.parts) > 8 else ''}.",
-                file=file,
-                key=f"keypoints.{leg}",
-                fix="Fix the names in session.toml [keypoints].",
+        labels = [f"leg {leg} joint {j}" for j in range(len(parts))]
+        pts, cf, leg_notes = _map_parts(
+            table, parts[:n_joints], labels, f"keypoints.{leg}", spec, file, image_size
+        )
+        points[:, li, : pts.shape[1]], conf[:, li, : pts.shape[1]] = pts, cf
+        notes += leg_notes
+    return points, conf, notes
+
+
+def to_body(
+    table: PartTable, spec: KeypointsSpec, file=None, image_size: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The body points of ``spec.body``: ``(frames, B, 2)`` px, ``(frames, B)`` confidences
+    and warnings (raises as :func:`to_joints` does)."""
+    labels = ["a body point"] * len(spec.body)
+    return _map_parts(table, spec.body, labels, "keypoints.body", spec, file, image_size)
+
+
+def _map_parts(table, parts, labels, key, spec, file, image_size):
+    frames = table.values.shape[0]
+    points = np.full((frames, len(parts), 2), np.nan)
+    conf = np.zeros((frames, len(parts)))
+    notes: list[str] = []
+    missing = [p for p in parts if p not in table.parts]
+    if missing:
+        hints = []
+        for p in missing:
+            close = _closest(p, table.parts)
+            hints.append(f"'{p}'" + (f" (did you mean '{close}'?)" if close else ""))
+        listed = f"leg {key.split('.', 1)[1]}" if key != "keypoints.body" else "the body"
+        raise JaxposeError(
+            f"has no body part {', '.join(hints)} (listed for {listed}); it has "
+            f"{', '.join(table.parts[:8])}{' ...' if len(table.parts) > 8 else ''}.",
+            file=file,
+            key=key,
+            fix="Fix the names in session.toml [keypoints].",
+        )
+    for k, (part, label) in enumerate(zip(parts, labels, strict=True)):
+        v = table.values[:, table.parts.index(part)]
+        like = np.nan_to_num(v[:, 2], nan=0.0)
+        ok = np.all(np.isfinite(v[:, :2]), axis=-1) & (like >= spec.min_likelihood)
+        if frames and not ok.any():
+            notes.append(
+                f"{Path(file).name if file else 'keypoints'}: body part '{part}' ({label}) "
+                f"is never detected above min_likelihood {spec.min_likelihood} (best "
+                f"{like.max():.2f}); that view never sees it."
             )
-        for j, part in enumerate(parts[:n_joints]):
-            v = table.values[:, table.parts.index(part)]
-            like = np.nan_to_num(v[:, 2], nan=0.0)
-            ok = np.all(np.isfinite(v[:, :2]), axis=-1) & (like >= spec.min_likelihood)
-            if frames and not ok.any():
-                notes.append(
-                    f"{Path(file).name if file else 'keypoints'}: body part '{part}' (leg "
-                    f"{leg} joint {j}) is never detected above min_likelihood "
-                    f"{spec.min_likelihood} (best {like.max():.2f}); that view never sees it."
-                )
-            if image_size is not None:
-                _check_inside(v, ok, image_size, file, part, table.header_lines)
-            points[ok, li, j] = v[ok, :2]
-            conf[ok, li, j] = np.clip(like[ok], 0.0, 1.0)
+        if image_size is not None:
+            _check_inside(v, ok, image_size, file, part, table.header_lines)
+        points[ok, k] = v[ok, :2]
+        conf[ok, k] = np.clip(like[ok], 0.0, 1.0)
     return points, conf, notes
 
 
@@ -291,7 +327,7 @@ def read_keypoints(
     if spec is None:
         return None
     legs, n_joints = tuple(session.animal.legs), session.animal.joints_per_leg
-    per_cam: list[tuple[np.ndarray, np.ndarray] | None] = []
+    per_cam: list[tuple[np.ndarray, ...] | None] = []
     notes: list[str] = []
     counts: dict[Path, int] = {}
     for c, cam in enumerate(session.cameras):
@@ -302,8 +338,9 @@ def read_keypoints(
         table = read_part_table(path)
         size = None if image_sizes is None else tuple(image_sizes[c])
         points, conf, cam_notes = to_joints(table, spec, legs, n_joints, path, size)
-        per_cam.append((points, conf))
-        notes += cam_notes
+        body, body_conf, body_notes = to_body(table, spec, path, size)
+        per_cam.append((points, conf, body, body_conf))
+        notes += cam_notes + body_notes
         counts[path] = points.shape[0]
     if not counts:
         return None
@@ -323,7 +360,9 @@ def read_keypoints(
             notes.append(f"camera '{cam}' has no keypoints file: that view adds no keypoints.")
     points = np.full((n, session.n_cams, len(legs), n_joints, 2), np.nan)
     conf = np.zeros((n, session.n_cams, len(legs), n_joints))
+    body = np.full((n, session.n_cams, len(spec.body), 2), np.nan)
+    body_conf = np.zeros((n, session.n_cams, len(spec.body)))
     for c, p in enumerate(per_cam):
         if p is not None:
-            points[:, c], conf[:, c] = p
-    return Keypoints(points, conf, tuple(notes))
+            points[:, c], conf[:, c], body[:, c], body_conf[:, c] = p
+    return Keypoints(points, conf, tuple(notes), tuple(spec.body), body, body_conf)

@@ -63,10 +63,13 @@ class AnimalSpec:
 
 @dataclass(frozen=True)
 class KeypointsSpec:
-    """``[keypoints]``: which DeepLabCut/SLEAP body part is which joint (root→tip per leg)."""
+    """``[keypoints]``: which DeepLabCut/SLEAP body part is which joint (root→tip per leg),
+    and ``body``: detected parts that are on no leg (head, abdomen marks, antenna bases),
+    which move rigidly with the body."""
 
     parts: dict[str, tuple[str, ...]] = field(default_factory=dict)
     min_likelihood: float = 0.5
+    body: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -217,17 +220,28 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
             raise JaxposeError("must be a table of legs.", file=file, key="keypoints")
         table = dict(data["keypoints"])
         min_likelihood = table.pop("min_likelihood", 0.5)
+        body = table.pop("body", [])
         for leg in table:
             if leg not in animal.legs:
                 raise unknown_key_error(
-                    leg, list(animal.legs) + ["min_likelihood"], file, "keypoints"
+                    leg, list(animal.legs) + ["min_likelihood", "body"], file, "keypoints"
                 )
         parsed = parse_section(
             KeypointsSpec,
-            {"parts": table, "min_likelihood": min_likelihood},
+            {"parts": table, "min_likelihood": min_likelihood, "body": body},
             file=file,
             section="keypoints",
         )
+        on_legs = {p: leg for leg, parts in parsed.parts.items() for p in parts}
+        for part in parsed.body:
+            if part in on_legs or parsed.body.count(part) > 1:
+                where = f"leg {on_legs[part]}" if part in on_legs else "body twice"
+                raise JaxposeError(
+                    f"lists '{part}', which is already listed for {where}: a body part is "
+                    "either a leg's joint or a body point, once.",
+                    file=file,
+                    key="keypoints.body",
+                )
         for leg, parts in parsed.parts.items():
             if len(parts) != animal.joints_per_leg:
                 raise JaxposeError(
@@ -270,6 +284,8 @@ def session_to_dict(session: Session) -> dict[str, Any]:
             **session.keypoints.parts,
             "min_likelihood": session.keypoints.min_likelihood,
         }
+        if session.keypoints.body:
+            out["keypoints"]["body"] = list(session.keypoints.body)
     return out
 
 

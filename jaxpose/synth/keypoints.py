@@ -133,20 +133,32 @@ def dlc_csv_text(points: np.ndarray, likelihood: np.ndarray, parts: list[str]) -
     return buf.getvalue()
 
 
+def body_part_names(n_points: int) -> list[str]:
+    """The body part names of the body's reference marks (session.toml ``[keypoints] body``)."""
+    return [f"body_{k}" for k in range(n_points)]
+
+
 def write_keypoint_files(
     folder: Path,
     cameras: tuple[str, ...],
     detections: Detections,
     legs: tuple[str, ...],
+    body: Detections | None = None,
 ) -> list[Path]:
-    """``folder/<camera>.csv`` for every camera; returns the paths."""
+    """``folder/<camera>.csv`` for every camera, the legs' body parts then the body points'
+    (``body``: detections of the marks, one "leg" of the marks); returns the paths."""
     n_cams, n_frames, n_legs, n_joints = detections.likelihood.shape
     names = part_names(legs, n_joints)
     parts = [p for leg in legs for p in names[leg]]
+    n_body = 0 if body is None else body.likelihood.shape[-1]
+    parts += body_part_names(n_body)
     paths = []
     for c, cam in enumerate(cameras):
         pts = detections.points[c].reshape(n_frames, n_legs * n_joints, 2)
         like = detections.likelihood[c].reshape(n_frames, n_legs * n_joints)
+        if n_body:
+            pts = np.concatenate([pts, body.points[c].reshape(n_frames, n_body, 2)], axis=1)
+            like = np.concatenate([like, body.likelihood[c].reshape(n_frames, n_body)], axis=1)
         paths.append(write_text(folder / f"{cam}.csv", dlc_csv_text(pts, like, parts)))
     return paths
 
@@ -162,6 +174,8 @@ __all__ = [
     "dlc_csv_text",
     "keypoint_scene",
     "mirror_partners",
+    "body_part_names",
+    "network_body_detections",
     "network_detections",
     "part_names",
     "write_keypoint_files",
@@ -181,6 +195,21 @@ def network_detections(
         unseen[names.index(b.camera), b.start : b.stop] = True
     rng = np.random.default_rng([seed, 606])
     return detect(joints_2d, image_sizes, cfg.keypoints, rng, mirror_partners(LEGS), unseen)
+
+
+def network_body_detections(
+    cfg: SynthConfig, reference_2d: np.ndarray, image_sizes: np.ndarray, seed: int
+) -> Detections:
+    """The body's reference marks ``(cams, frames, n_ref, 2)`` as a network detects them
+    (the legs' noise, nothing swapped, nothing seen in the views and frames of
+    ``noise.bad_frames``), as one "leg" of ``n_ref`` points."""
+    n_cams, n_frames = reference_2d.shape[:2]
+    unseen = np.zeros((n_cams, n_frames, 1), bool)
+    names = camera_names(cfg)
+    for b in cfg.noise.bad_frames:
+        unseen[names.index(b.camera), b.start : b.stop] = True
+    rng = np.random.default_rng([seed, 607])
+    return detect(reference_2d[:, :, None], image_sizes, cfg.keypoints, rng, None, unseen)
 
 
 @dataclass(frozen=True)

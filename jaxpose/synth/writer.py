@@ -30,8 +30,10 @@ is written as ``calibration.toml``.
 
 ``keypoints/<cam>.csv`` (``output.keypoints``): DeepLabCut CSVs of the true projections with a
 network's errors (``[keypoints]``; :mod:`jaxpose.synth.keypoints`), body parts ``<leg>_j<k>``
-named in session.toml ``[keypoints]``; ``truth/keypoints.npz`` holds what each detection is
-(``kind``: good, missing, outlier, outside the image; ``swapped`` legs).
+named in session.toml ``[keypoints]``, and the body's reference marks as body points
+``body_<k>`` (``[keypoints] body``); ``truth/keypoints.npz`` holds what each detection is
+(``kind``: good, missing, outlier, outside the image; ``swapped`` legs; ``body_points``,
+``body_likelihood``, ``body_kind`` (cams, frames, n_ref) for the marks).
 
 ``truth/synth.toml``: the resolved generator config, seed, frame count, scale, and ``files``,
 every file the session wrote. It marks the folder as a synthetic session, the only kind of
@@ -76,7 +78,13 @@ from jaxpose.synth.boards import (
     plan_board_poses,
 )
 from jaxpose.synth.config import LEGS, SynthConfig, camera_names, load_config
-from jaxpose.synth.keypoints import network_detections, part_names, write_keypoint_files
+from jaxpose.synth.keypoints import (
+    body_part_names,
+    network_body_detections,
+    network_detections,
+    part_names,
+    write_keypoint_files,
+)
 from jaxpose.synth.rays import cameras_from_arrays
 from jaxpose.synth.render_animal import leg_radii
 from jaxpose.synth.rig import make_rig, rig_arrays, scale_rig
@@ -226,13 +234,17 @@ def session_dict(cfg: SynthConfig) -> dict[str, Any]:
         "animal": {
             "legs": list(LEGS),
             "joints_per_leg": 5,
-            "reference_points": len(cfg.animal.reference_mm),
+            # the marks the image front end tracks; without images they are body points only
+            "reference_points": len(cfg.animal.reference_mm)
+            * (cfg.output.videos or cfg.output.init),
         },
         "silhouette": {"method": "chroma"},
     }
     if cfg.output.keypoints:
         # a network's unsure answers (likelihood < 0.5) count as missing
         data["keypoints"] = {**part_names(LEGS, 5), "min_likelihood": 0.5}
+        if cfg.animal.reference_mm:  # the body's marks, as a network detects them
+            data["keypoints"]["body"] = body_part_names(len(cfg.animal.reference_mm))
     return data
 
 
@@ -533,7 +545,16 @@ def _write_texts(tmp, cfg, rig, motion, boards, scene, vis, frames, seed) -> Non
     if cfg.output.keypoints:
         sizes = np.array([c.size for c in scene.cameras])
         det = network_detections(cfg, proj["j2"], sizes, scene.hidden, seed)
-        write_keypoint_files(tmp / "keypoints", cams, det, LEGS)
+        body = None
+        extra = {}
+        if cfg.animal.reference_mm:
+            body = network_body_detections(cfg, proj["r2"], sizes, seed)
+            extra = {
+                "body_points": body.points[:, :, 0],
+                "body_likelihood": body.likelihood[:, :, 0],
+                "body_kind": body.kind[:, :, 0],
+            }
+        write_keypoint_files(tmp / "keypoints", cams, det, LEGS, body)
         save_npz(
             tmp / "truth" / "keypoints.npz",
             points=det.points,
@@ -542,6 +563,7 @@ def _write_texts(tmp, cfg, rig, motion, boards, scene, vis, frames, seed) -> Non
             swapped=det.swapped,
             cameras=np.array(cams),
             legs=np.array(LEGS),
+            **extra,
         )
     files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
     synth = {

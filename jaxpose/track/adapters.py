@@ -152,6 +152,74 @@ def load_keypoints(session, n_frames: int | None, rig=None):
     return read_keypoints(session, n_frames, sizes)
 
 
+class BodySetup:
+    """What the run needs for its body points: their triangulations, the model's rest roots
+    and mean link length, the rig and the detections (for the reprojection errors)."""
+
+    def __init__(self, observations, model, rig, keypoints):
+        self.observations = observations
+        self.rest_roots = np.asarray(model.rest_joints, float)[:, 0]
+        self.link = float(np.mean(np.asarray(model.lengths, float)))
+        self.rig = rig
+        self.keypoints = keypoints
+
+
+def load_body(session, rig, keypoints, model, fit_config=None) -> BodySetup | None:
+    """The body points of ``[keypoints] body`` triangulated in every frame, or None when
+    none are declared (or there are no keypoint files)."""
+    from jaxpose.fit.body import triangulate_body
+
+    if keypoints is None or not keypoints.body_names:
+        return None
+    threshold = 8.0 if fit_config is None else fit_config.keypoint_threshold_px
+    obs = triangulate_body(
+        keypoints.body_points,
+        keypoints.body_confidence,
+        rig,
+        keypoints.body_names,
+        threshold_px=threshold,
+        file=session.root / "keypoints",
+    )
+    return BodySetup(obs, model, rig, keypoints)
+
+
+def body_outputs(body: BodySetup, joints) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The body points of a finished run, carried by the fitted roots of ``joints``
+    ``(frames, legs, J, 3)``: poses.npz arrays (``body_points`` ``(frames, B, 3)``,
+    ``body_point_names``) and report.json's ``body_points`` entry (each point's rest place,
+    frames with a body pose, how often its triangulation was used, the median distance from
+    it to the carried place (mm: how rigid the part is), and the median reprojection error
+    (px) of the carried points against their detections (the median: a network's confident
+    outliers, tens of px off, would dominate an RMS))."""
+    import jax
+
+    from jaxpose.fit.body import carry_body_points, rest_body_points
+    from jaxpose.geometry.camera import project_rig
+
+    obs, roots = body.observations, np.asarray(joints, float)[:, :, 0]
+    rest = rest_body_points(obs, body.rest_roots, roots)
+    points, used = carry_body_points(obs, rest, body.rest_roots, roots, body.link)
+    posed = np.all(np.isfinite(points), axis=-1)
+    uv = np.asarray(jax.jit(project_rig)(body.rig, np.where(posed[..., None], points, 0.0)))
+    uv = np.moveaxis(uv, 0, 1)  # frames, cams, B, 2
+    det, conf = body.keypoints.body_points, body.keypoints.body_confidence
+    seen = (conf > 0) & posed[:, None]
+    dist = np.where(seen, np.linalg.norm(uv - np.nan_to_num(det), axis=-1), np.nan)
+    gap = np.linalg.norm(points - obs.points, axis=-1)
+    report: dict[str, Any] = {}
+    for b, name in enumerate(obs.names):
+        n_seen = int(seen[:, :, b].sum())
+        report[name] = {
+            "rest_mm": rest[b],
+            "frames_posed": int(posed[:, b].sum()),
+            "frames_used": int(used[:, b].sum()),
+            "median_gap_mm": float(np.nanmedian(gap[:, b])) if used[:, b].any() else None,
+            "reprojection_median_px": float(np.nanmedian(dist[:, :, b])) if n_seen else None,
+        }
+    arrays = {"body_points": points, "body_point_names": np.array(obs.names)}
+    return arrays, report
+
+
 def track_keypoints(
     fitter, prev_joints, keypoints, a: int, b: int, size: int | None = None
 ) -> dict[str, np.ndarray]:

@@ -94,6 +94,19 @@ def write_poses_csv(run_dir: Path, poses, legs, methods) -> Path:
     return write_text(run_dir / "poses.csv", poses_csv_text(poses, legs, methods))
 
 
+def write_body_points_csv(run_dir: Path, arrays: dict[str, np.ndarray]) -> Path:
+    """body_points.csv: one row per frame and body point: frame, point, x, y, z (mm; empty
+    cells where the frame has no body pose)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["frame", "point", "x", "y", "z"])
+    names = [str(n) for n in arrays["body_point_names"]]
+    for t, frame in enumerate(arrays["body_points"]):
+        for name, p in zip(names, frame, strict=True):
+            w.writerow([t, name, *("" if not np.isfinite(v) else f"{v:.6f}" for v in p)])
+    return write_text(run_dir / "body_points.csv", buf.getvalue())
+
+
 def json_ready(value: Any) -> Any:
     """Plain JSON values (NaN/inf as null, numpy as Python)."""
     if isinstance(value, dict):

@@ -29,6 +29,7 @@ from jaxpose.track import adapters
 from jaxpose.track.config import TrackingSettings, tracking_config
 from jaxpose.track.output import (
     empty_poses,
+    write_body_points_csv,
     write_poses,
     write_poses_csv,
     write_report,
@@ -190,6 +191,7 @@ def _track(session_dir, config, run_name, force, max_chunks, progress, allow_deg
             )
         n_total = reader.n_frames if reader is not None else keypoints.n_frames
         model, clicks, triangulated = adapters.load_model(session, rig, keypoints, cfg.fit)
+        body = adapters.load_body(session, rig, keypoints, model, cfg.fit)
     except BaseException:
         getattr(reader, "close", lambda: None)()
         raise
@@ -240,6 +242,7 @@ def _track(session_dir, config, run_name, force, max_chunks, progress, allow_deg
         rig_meta,
         {"setup": t_setup, "resumed": resumed, "chunks_before": done},
         cfg.track.allow_degraded if allow_degraded is None else allow_degraded,
+        body,
     )
     return run_dir
 
@@ -398,7 +401,7 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
 
 
 def _finish(
-    run_dir, session, cfg, bounds, n_total, fits, rig_meta, info, allow_degraded=False
+    run_dir, session, cfg, bounds, n_total, fits, rig_meta, info, allow_degraded=False, body=None
 ) -> None:
     from jaxpose.track.summary import assemble, degradation, run_report
 
@@ -427,6 +430,10 @@ def _finish(
             "are listed in report.json), or rerun with --allow-degraded to write the poses "
             "anyway (the finished chunks are reused).",
         )
+    if body is not None:
+        arrays, report["body_points"] = adapters.body_outputs(body, poses["joints"])
+        poses.update(arrays)
+        write_body_points_csv(run_dir, arrays)
     write_poses(run_dir, poses)
     write_poses_csv(run_dir, poses, session.animal.legs, methods)
     report["timings_s"]["write"] = time.perf_counter() - t0
