@@ -104,6 +104,38 @@ def test_step_frequency_and_stride(walk):
     assert out["mean_step_frequency_hz"] == pytest.approx(1 / 0.9, rel=0.04)
 
 
+def test_contacts_are_free_of_the_scene_scale():
+    """The same walk at full size and at a fly's size (x0.05, its noise scaled with it) gives the
+    same contacts, whether the floors' leg length comes from the joints or from the tips alone;
+    a still animal stays in stance at both sizes (fixed floors in mm made the small one all
+    stance: its tips lift 0.3 mm, under a 0.5 mm floor)."""
+    tips, contacts, body = _walk()
+    rot = Rotation.from_rotvec([0.4, -0.3, 1.1]).as_matrix()
+    shift = np.array([20.0, -5.0, 140.0])
+    noise = np.random.default_rng(1).normal(0, 0.1, tips.shape)
+    still = np.zeros((60, 2, 3)) + np.array([[0.0, 0.0, 0.0], [30.0, 5.0, 0.0]])
+    still_noise = np.random.default_rng(0).normal(0, 0.05, still.shape)
+    legs = tuple(f"leg{i}" for i in range(tips.shape[1]))
+    found, summaries = {}, {}
+    for scale in (1.0, 0.05):
+        t = _move(tips, rot, shift) * scale + noise * scale
+        b = _move(body, rot, shift) * scale
+        found[scale] = detect_contacts(t, FPS, body=b)
+        summaries[scale] = gait_summary(np.stack([b, (b + t) / 2, t], axis=2), FPS, legs)
+        agreement = np.mean(found[scale] == contacts)
+        assert agreement > 0.93, (scale, agreement)
+        assert np.mean(summaries[scale]["contacts"] == contacts) > 0.93, scale
+        held = (still + still_noise) * scale
+        assert detect_contacts(held, FPS, body=held + [0, 0, 10.0 * scale]).mean() > 0.95, scale
+    assert np.mean(found[1.0] == found[0.05]) > 0.995
+    assert np.mean(summaries[1.0]["contacts"] == summaries[0.05]["contacts"]) > 0.995
+    for leg in legs:
+        big, small = summaries[1.0]["legs"][leg], summaries[0.05]["legs"][leg]
+        assert small.steps == big.steps
+        assert small.duty_factor == pytest.approx(big.duty_factor, abs=0.01)
+        assert small.stride_length_mm == pytest.approx(0.05 * big.stride_length_mm, rel=0.01)
+
+
 def test_standing_still_is_all_stance():
     tips = np.zeros((50, 2, 3)) + np.array([[0.0, 0.0, 0.0], [30.0, 5.0, 0.0]])
     tips += np.random.default_rng(0).normal(0, 0.05, tips.shape)

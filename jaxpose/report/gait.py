@@ -3,6 +3,8 @@
 A tip is in stance when it is near the ground and nearly still: height above the ground plane
 below a threshold and speed below another. The ground plane is fitted to the tips themselves
 (lowest tips, several passes), so the analysis works in any world frame, calibrated or true.
+Every default is free of the scene's scale: thresholds follow the data, and their floors are
+fractions of the animal's own leg length (a spider's and a fly's walk give the same contacts).
 """
 
 from __future__ import annotations
@@ -112,37 +114,110 @@ def _smooth(x: np.ndarray, width: int) -> np.ndarray:
     return np.where(finite, out, np.nan)
 
 
+# Floors of the data-adaptive contact thresholds, in the animal's own leg lengths (``L``: a
+# leg's root-to-tip length), so that they mean the same for a spider at ~3 px/mm and a fly at
+# 60+ px/mm: a rig frames its animal at a similar size in pixels, so tracking noise is about
+# the same share of a leg at any scale. They decide only a leg that does not step (its lift
+# and speed are noise, which the adaptive thresholds alone would cut into steps): 0.01 L is
+# 0.5 mm on a 50 mm spider leg, above a still tip's smoothed noise and a tenth of a step's lift
+# (~0.1 L); 0.1 L/s is 5 mm/s there, under a tenth of a swinging tip's speed (1-3 L/s on the
+# synthetic walk). On a 50 mm leg they are the former fixed floors of 0.5 mm and 5 mm/s.
+HEIGHT_FLOOR_LEGS = 0.01
+SPEED_FLOOR_LEGS_S = 0.1
+
+
+def leg_lengths(joints: np.ndarray) -> np.ndarray:
+    """Each leg's root-to-tip length: the sum of its links, median over frames ``(legs,)``.
+
+    NaN for a leg without a known frame (or without links).
+    """
+    if joints.shape[2] < 2:
+        return np.full(joints.shape[1], np.nan)
+    links = np.sum(np.linalg.norm(np.diff(joints, axis=2), axis=-1), axis=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a leg never known
+        return np.nanmedian(links, axis=0)
+
+
+def _size(tips: np.ndarray, leg_length: float | np.ndarray | None) -> np.ndarray:
+    """The length unit of each leg's floors ``(legs,)``: its leg length where known (a leg
+    without one takes the median of the others), else the animal's size from the tips (see
+    :func:`detect_contacts`); NaN where none can be told."""
+    legs = tips.shape[1]
+    size = np.full(legs, np.nan)
+    if leg_length is not None:
+        size = np.broadcast_to(np.asarray(leg_length, float), (legs,)).copy()
+        size[~(size > 0)] = np.nan
+    if np.any(np.isfinite(size)):
+        return np.where(np.isfinite(size), size, np.nanmedian(size))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # frames or legs never known
+        if legs >= 2:
+            # the typical distance between two feet (RMS over the pairs, median over frames)
+            i, j = np.triu_indices(legs, 1)
+            apart = np.sum((tips[:, i] - tips[:, j]) ** 2, axis=-1)
+            animal = float(np.nanmedian(np.sqrt(np.nanmean(apart, axis=1))))
+        else:
+            lo, hi = np.nanpercentile(tips[:, 0], [5, 95], axis=0)
+            animal = float(np.linalg.norm(hi - lo))
+    return np.full(legs, animal if animal > 0 else np.nan)
+
+
 def detect_contacts(
     tips: np.ndarray,
     fps: float,
     plane: GroundPlane | None = None,
     thresholds: GaitThresholds = GaitThresholds(),
     body: np.ndarray | None = None,
+    *,
+    leg_length: float | np.ndarray | None = None,
 ) -> np.ndarray:
     """Stance (True) or swing per frame and leg from tip positions ``(frames, legs, 3)``.
 
-    Default thresholds adapt to the data: height 20% of each leg's lift (5th–95th percentile),
-    at least 0.5 mm; speed 25% of the leg's 95th-percentile speed, at least 5 mm/s. Runs of
-    stance or swing shorter than ``min_frames`` are merged into their neighbours. Frames with
-    an unknown tip are False.
+    A frame is stance where the tip's height above the ground plane (5-frame smoothed) is below
+    the height threshold and its speed below the speed threshold. Defaults adapt to each leg:
+
+    - height: 20% of the way from the leg's low to its high tips (5th and 95th percentile of
+      its height), so a tip is down while it is nearer its footholds than its swing's top; at
+      least ``HEIGHT_FLOOR_LEGS`` (0.01) leg lengths above the plane;
+    - speed: 25% of the leg's 95th-percentile speed (its swing), so a tip is still while it
+      moves at under a quarter of its swing speed; at least ``SPEED_FLOOR_LEGS_S`` (0.1) leg
+      lengths per second.
+
+    The floors (see their constants) keep a leg that does not step in stance; in leg lengths
+    they are free of the scene's scale. ``GaitThresholds.height_mm`` / ``speed_mm_s`` fix a
+    threshold in the tips' units instead. Runs of stance or swing shorter than ``min_frames``
+    are merged into their neighbours, and each swing's lift-off and touchdown are then moved to
+    where the tip leaves / reaches its foothold (:func:`_refine_edges`). Frames with an unknown
+    tip are False.
+
+    Args:
+        leg_length: the floors' unit, each leg's root-to-tip length in the tips' units (one for
+            all legs or ``(legs,)``; :func:`leg_lengths` of the joints). Without it, the
+            animal's size from the tips stands in: the typical distance between two of its
+            feet (RMS over the pairs of tips, median over frames; about 1.5 leg lengths on the
+            synthetic spider), or with one leg the tip's own excursion (5th-95th percentile).
     """
     if plane is None:
         plane = fit_ground_plane(tips, body)
     height = plane.height(_smooth(tips, thresholds.smooth_frames))
     speed = tip_speed(tips, fps, thresholds.smooth_frames)
+    size = _size(tips, leg_length)
     contacts = np.zeros(height.shape, bool)
     for leg in range(height.shape[1]):
         h, v = height[:, leg], speed[:, leg]
         ok = np.isfinite(h) & np.isfinite(v)
         if ok.sum() < 2:
             continue
+        # no size can be told (no finite tip spread): no floor
+        unit = float(size[leg]) if np.isfinite(size[leg]) else 0.0
         h_thr = thresholds.height_mm
         if h_thr is None:
             lo, hi = np.percentile(h[ok], [5, 95])
-            h_thr = max(0.5, lo + 0.2 * (hi - lo))
+            h_thr = max(HEIGHT_FLOOR_LEGS * unit, lo + 0.2 * (hi - lo))
         v_thr = thresholds.speed_mm_s
         if v_thr is None:
-            v_thr = max(5.0, 0.25 * float(np.percentile(v[ok], 95)))
+            v_thr = max(SPEED_FLOOR_LEGS_S * unit, 0.25 * float(np.percentile(v[ok], 95)))
         leg_contact = ok & (h < h_thr) & (v < v_thr)
         leg_contact = _merge_short_runs(leg_contact, thresholds.min_frames)
         contacts[:, leg] = _refine_edges(leg_contact, tips[:, leg], fps)
@@ -335,13 +410,16 @@ def gait_summary(
 ) -> dict:
     """Contacts and per-leg step figures from joints ``(frames, legs, J, 3)``.
 
+    The contact thresholds' floors are in each leg's own length (:func:`leg_lengths`), so the
+    figures do not depend on the scene's scale.
+
     Returns:
         ``{"contacts": bool (frames, legs), "plane": GroundPlane, "tip_height": (frames, legs),
         "legs": {leg: LegGait}}``.
     """
     tips = joints[:, :, -1]
     plane = fit_ground_plane(tips, body=joints[:, :, 0])
-    contacts = detect_contacts(tips, fps, plane, thresholds)
+    contacts = detect_contacts(tips, fps, plane, thresholds, leg_length=leg_lengths(joints))
     per_leg = {leg: leg_gait(contacts[:, i], tips[:, i], fps) for i, leg in enumerate(legs)}
     return {
         "contacts": contacts,
