@@ -111,11 +111,18 @@ def test_track_in_one_compiled_loop_equals_frame_by_frame():
     start = joints[0] + 0.5
     frames = [make_frame_data(start, skeleton_dt=blank, keypoints_2d=uv[:, f]) for f in range(4)]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *frames)
-    scanned = np.asarray(fitter.track(batch, follow_roots=True).joints)
-    prev, looped = start, []
+    tracked = fitter.track(batch, follow_roots=True)
+    scanned = np.asarray(tracked.joints)
+    prev, looped, covs = start, [], []
     for f in range(4):
         data = make_frame_data(prev, skeleton_dt=blank, roots=prev[:, 0], keypoints_2d=uv[:, f])
-        prev = np.asarray(fitter.fit(data).joints)
+        res = fitter.fit(data)
+        prev = np.asarray(res.joints)
         looped.append(prev)
+        covs.append(np.asarray(res.joints_cov))
     np.testing.assert_allclose(scanned, np.stack(looped), atol=1e-9)
+    # the loop's covariances, computed for all frames after it, are the frame-by-frame ones
+    cov = np.asarray(tracked.joints_cov)
+    assert np.all(np.isfinite(cov)) and np.all(np.trace(cov, axis1=-2, axis2=-1) > 0)
+    np.testing.assert_allclose(cov, np.stack(covs), rtol=1e-6, atol=1e-12)
     assert np.linalg.norm(scanned - joints, axis=-1).mean() < 0.5  # and it tracks the truth
