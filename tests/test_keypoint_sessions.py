@@ -81,6 +81,29 @@ def test_body_points_move_rigidly_with_the_body_to_the_truth(tracked):
     assert rows[0] == "frame,point,x,y,z" and len(rows) == 1 + 2 * len(truth)
 
 
+def test_body_points_are_exported_after_the_joints(tracked, tmp_path):
+    import ezc3d
+    import xarray as xr
+
+    from jaxpose.export import export_run
+
+    scale, root, _ = tracked
+    poses = np.load(root / "runs" / "k" / "poses.npz")
+    nc, c3d = export_run(root, "k", ["netcdf", "c3d"], out_dir=tmp_path)
+    with xr.open_dataset(nc) as ds:
+        ds = ds.load()
+    names = list(ds.keypoints.values)
+    assert names[-2:] == ["body_0", "body_1"] and names[0] == "L1_0" and len(names) == 42
+    position = ds.position.values[..., 0].transpose(0, 2, 1)  # time, keypoints, space
+    np.testing.assert_allclose(position[:, -2:], poses["body_points"], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(position[:, 5], poses["joints"][:, 1, 0], atol=1e-6, rtol=0)
+    assert np.all(np.isnan(ds.position_std.values[:, :, -2:]))  # no covariance of their own
+    points = ezc3d.c3d(str(c3d))["data"]["points"][:3]  # xyz, points, frames (float32)
+    np.testing.assert_allclose(
+        points[:, -2:].transpose(2, 1, 0), poses["body_points"], rtol=1e-6, atol=1e-6 * scale
+    )
+
+
 def test_a_misnamed_body_point_is_an_error_with_the_closest_name(tracked, tmp_path):
     import shutil
 

@@ -1,4 +1,5 @@
-"""C3D through ezc3d: one marker per joint (``L1_0`` ..), mm, at the capture rate.
+"""C3D through ezc3d: one marker per joint (``L1_0`` ..), then per body point, mm, at the
+capture rate.
 
 C3D stores coordinates as 32-bit floats (to ~2e-5 mm at 300 mm from the origin). A joint not
 estimated in a frame is written as C3D marks a missing marker: residual -1 (its coordinates
@@ -28,7 +29,9 @@ def write(data: ExportData, path: str | Path) -> Path:
     c3d["parameters"]["POINT"]["RATE"]["value"] = [data.fps]
     c3d["parameters"]["POINT"]["LABELS"]["value"] = data.keypoints
     c3d["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = [
-        f"jaxpose {data.method}, leg {kp.rsplit('_', 1)[0]} joint {kp.rsplit('_', 1)[1]}"
+        f"jaxpose {data.method}, body point {kp}"
+        if kp in data.body_names
+        else f"jaxpose {data.method}, leg {kp.rsplit('_', 1)[0]} joint {kp.rsplit('_', 1)[1]}"
         for kp in data.keypoints
     ]
     points = np.ones((4, flat.shape[1], flat.shape[0]))

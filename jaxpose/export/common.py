@@ -36,6 +36,10 @@ class ExportData:
             poses.npz key).
         cov: ``(frames, legs, J, 3, 3)`` mm², each joint's covariance (the run's
             ``joints_cov``, the uncertainty of ``joints``), or None where the run has none.
+        body: ``(frames, B, 3)`` mm, the run's body points (``[keypoints] body``), exported
+            after the legs' joints as keypoints of their own names, on no edge, without a
+            covariance; None without them.
+        body_names: their names.
     """
 
     joints: np.ndarray
@@ -47,6 +51,8 @@ class ExportData:
     method: str
     source: Path
     cov: np.ndarray | None = None
+    body: np.ndarray | None = None
+    body_names: tuple[str, ...] = ()
 
     @property
     def n_joints(self) -> int:
@@ -54,7 +60,8 @@ class ExportData:
 
     @property
     def keypoints(self) -> list[str]:
-        return [f"{leg}_{j}" for leg in self.legs for j in range(self.n_joints)]
+        legs = [f"{leg}_{j}" for leg in self.legs for j in range(self.n_joints)]
+        return legs + list(self.body_names)
 
     @property
     def edges(self) -> np.ndarray:
@@ -63,12 +70,20 @@ class ExportData:
         return np.array(pairs, dtype=np.uint8 if len(self.keypoints) < 256 else np.uint16)
 
     def flat(self) -> np.ndarray:
-        """Joints as ``(frames, keypoints, 3)``, keypoints in :attr:`keypoints` order."""
-        return self.joints.reshape(len(self.joints), -1, 3)
+        """Joints (then body points) as ``(frames, keypoints, 3)``, in :attr:`keypoints` order."""
+        flat = self.joints.reshape(len(self.joints), -1, 3)
+        return flat if self.body is None else np.concatenate([flat, self.body], axis=1)
 
     def flat_cov(self) -> np.ndarray | None:
-        """Covariances as ``(frames, keypoints, 3, 3)`` mm² (None without them)."""
-        return None if self.cov is None else self.cov.reshape(len(self.cov), -1, 3, 3)
+        """Covariances as ``(frames, keypoints, 3, 3)`` mm² (None without them; NaN for the
+        body points)."""
+        if self.cov is None:
+            return None
+        flat = self.cov.reshape(len(self.cov), -1, 3, 3)
+        if self.body is None:
+            return flat
+        none = np.full((len(flat), self.body.shape[1], 3, 3), np.nan)
+        return np.concatenate([flat, none], axis=1)
 
     def rms_std(self) -> np.ndarray | None:
         """Each joint's RMS standard deviation ``sqrt(trace(C) / 3)`` (frames, keypoints) mm."""
@@ -106,7 +121,14 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
     cov = poses.get("joints_cov") if method == "joints" else None
     if cov is not None and (cov.shape != joints.shape + (3,) or not np.isfinite(cov).any()):
         cov = None
+    # the body points ride with the run's final pose (their body pose comes from its roots)
+    body = poses.get("body_points") if method == "joints" else None
+    if body is not None and (body.ndim != 3 or body.shape[0] != len(joints)):
+        body = None
+    names = () if body is None else tuple(str(n) for n in poses["body_point_names"])
     return ExportData(
+        body=None if body is None else np.asarray(body, np.float64),
+        body_names=names,
         cov=None if cov is None else np.asarray(cov, np.float64),
         joints=joints,
         legs=tuple(legs),
