@@ -188,3 +188,26 @@ def test_compilation_cache_falls_back_then_turns_off_once(tmp_path: Path, monkey
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a second call does not warn again
         assert solve.enable_compilation_cache("~/.cache/jaxpose/jax") is None
+
+
+def test_a_run_made_before_a_setting_existed_resumes_at_its_default(tmp_path):
+    import json
+
+    from jaxpose.errors import JaxposeError
+    from jaxpose.track.store import prepare_run
+
+    run = tmp_path / "run"
+    old = {"config": {"fit": {"rtol": 0.001}}, "inputs": {"session.toml": "abc"}}
+    assert prepare_run(run, old) is False  # a fresh run, made before 'damping' existed
+    defaults = {"config": {"fit": {"rtol": 0.001, "damping": 1.0}}}
+    new = {"config": {"fit": {"rtol": 0.001, "damping": 1.0}}, "inputs": {"session.toml": "abc"}}
+    assert prepare_run(run, new, defaults=defaults) is True  # the new setting at its default
+    assert json.loads((run / "chunks" / "manifest.json").read_text()) == new  # now recorded
+    prepare_run(run, old, force=True)
+    inputs = {"session.toml": "abc"}
+    changed = {"config": {"fit": {"rtol": 0.001, "damping": 0.5}}, "inputs": inputs}
+    with pytest.raises(JaxposeError, match="config.fit.damping"):
+        prepare_run(run, changed, defaults=defaults)  # not its default: another computation
+    other = {"config": {"fit": {"rtol": 0.01, "damping": 1.0}}, "inputs": {"session.toml": "abc"}}
+    with pytest.raises(JaxposeError, match="config.fit.rtol"):
+        prepare_run(run, other, defaults=defaults)

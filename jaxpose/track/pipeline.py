@@ -82,23 +82,27 @@ class _FitSlot:
         return self.name or "main"
 
 
-def _manifest(
-    cfg: TrackingSettings, session: Session, frames: tuple[int, int], n_total: int
-) -> dict:
+def _config_manifest(cfg: TrackingSettings) -> dict:
     # how a run is shown or judged is not part of what it computes
     track = {
         k: v for k, v in cfg.to_dict()["track"].items() if k not in ("progress", "allow_degraded")
     }
     variants = [{"name": v.name, "fit": v.fit} for v in cfg.variants]
     return {
+        "frontend": cfg.to_dict()["frontend"],
+        "fit": cfg.to_dict()["fit"],
+        "track": track,
+        "variants": variants,
+    }
+
+
+def _manifest(
+    cfg: TrackingSettings, session: Session, frames: tuple[int, int], n_total: int
+) -> dict:
+    return {
         "version": 1,
         "jaxpose": jaxpose.__version__,
-        "config": {
-            "frontend": cfg.to_dict()["frontend"],
-            "fit": cfg.to_dict()["fit"],
-            "track": track,
-            "variants": variants,
-        },
+        "config": _config_manifest(cfg),
         "inputs": {
             name: file_digest(session.root / name)
             for name in ("session.toml", "calibration.toml", "init.toml", *_keypoint_files(session))
@@ -199,7 +203,9 @@ def _track(session_dir, config, run_name, force, max_chunks, progress, allow_deg
     start, end = _frame_range(cfg, init_frame, n_total, session)
     chunk = cfg.track.chunk_size
     bounds = [(a, min(a + chunk, end)) for a in range(start, end, chunk)]
-    resumed = prepare_run(run_dir, _manifest(cfg, session, (start, end), n_total), force=force)
+    manifest = _manifest(cfg, session, (start, end), n_total)
+    defaults = {"config": _config_manifest(tracking_config(None))}
+    resumed = prepare_run(run_dir, manifest, force=force, defaults=defaults)
     write_text(run_dir / "config.toml", tomli_w.dumps(_toml_ready(cfg.to_dict())))
     done = finished_chunks(run_dir, len(bounds))
     t_setup = time.perf_counter() - t_start

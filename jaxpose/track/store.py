@@ -47,10 +47,23 @@ def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: data}
 
 
-def manifest_differences(old: dict, new: dict) -> list[str]:
-    """Dotted keys whose values differ between two manifests."""
+def manifest_differences(old: dict, new: dict, defaults: dict | None = None) -> list[str]:
+    """Dotted keys whose values differ between two manifests.
+
+    ``defaults``: the manifest of the default settings; a key the old manifest lacks (a
+    setting added to jaxpose since that run was made) whose new value is its default is no
+    difference: the old run computed what the default computes.
+    """
     a, b = _flatten(old), _flatten(new)
-    return sorted(k for k in set(a) | set(b) if a.get(k, "<missing>") != b.get(k, "<missing>"))
+    d = _flatten(defaults or {})
+    missing = "<missing>"
+
+    def differs(k: str) -> bool:
+        if k not in a and k in b and k in d and d[k] == b[k]:
+            return False
+        return a.get(k, missing) != b.get(k, missing)
+
+    return sorted(k for k in set(a) | set(b) if differs(k))
 
 
 def chunk_path(run_dir: Path, index: int) -> Path:
@@ -64,8 +77,13 @@ def _clean_temporaries(folder: Path) -> None:
             p.unlink(missing_ok=True)
 
 
-def prepare_run(run_dir: Path, manifest: dict, force: bool = False) -> bool:
+def prepare_run(
+    run_dir: Path, manifest: dict, force: bool = False, defaults: dict | None = None
+) -> bool:
     """Open (or create) a run folder for ``manifest``.
+
+    ``defaults``: the manifest of the default settings (see :func:`manifest_differences`): a
+    run made before a setting existed resumes when that setting is at its default.
 
     Returns:
         True if an earlier run with the same manifest is resumed, False for a fresh start.
@@ -77,6 +95,7 @@ def prepare_run(run_dir: Path, manifest: dict, force: bool = False) -> bool:
     chunks = run_dir / "chunks"
     manifest_file = chunks / "manifest.json"
     manifest = json.loads(json.dumps(manifest))  # normalize tuples, paths were stringified
+    defaults = None if defaults is None else json.loads(json.dumps(defaults))
     _clean_temporaries(chunks)
     _clean_temporaries(run_dir)
     resumed = False
@@ -85,10 +104,12 @@ def prepare_run(run_dir: Path, manifest: dict, force: bool = False) -> bool:
             old = json.loads(manifest_file.read_text())
         except (OSError, json.JSONDecodeError):
             old = None
-        if old == manifest:
+        if old is not None and not manifest_differences(old, manifest, defaults):
             resumed = True
+            if old != manifest:  # settings added since, at their defaults: recorded now
+                write_text(manifest_file, json.dumps(manifest, indent=1, sort_keys=True))
         elif not force:
-            diff = manifest_differences(old or {}, manifest)
+            diff = manifest_differences(old or {}, manifest, defaults)
             shown = ", ".join(diff[:8]) + (" ..." if len(diff) > 8 else "")
             raise JaxposeError(
                 f"this run folder was made with a different config or inputs (changed: {shown}); "
