@@ -56,9 +56,10 @@ def dense_solver(
     starting damping."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose from {tuple(SOLVERS)}")
-    if solver == "gauss_newton":
-        return GaussNewton(max_steps=max_steps, rtol=rtol, atol=atol, lam0=damping)
-    return SOLVERS[solver](max_steps=max_steps, rtol=rtol, atol=atol)
+    options = dict(max_steps=max_steps, rtol=rtol, atol=atol)
+    if SOLVERS[solver] is GaussNewton:  # optimistix's LM keeps its own damping
+        options["lam0"] = damping
+    return SOLVERS[solver](**options)
 
 
 def least_squares(

@@ -220,8 +220,9 @@ def to_joints(
             continue
         li = legs.index(leg)
         labels = [f"leg {leg} joint {j}" for j in range(len(parts))]
+        owner, key = f"leg {leg}", f"keypoints.{leg}"
         pts, cf, leg_notes = _map_parts(
-            table, parts[:n_joints], labels, f"keypoints.{leg}", spec, file, image_size
+            table, parts[:n_joints], labels, owner, key, spec, file, image_size
         )
         points[:, li, : pts.shape[1]], conf[:, li, : pts.shape[1]] = pts, cf
         notes += leg_notes
@@ -234,10 +235,12 @@ def to_body(
     """The body points of ``spec.body``: ``(frames, B, 2)`` px, ``(frames, B)`` confidences
     and warnings (raises as :func:`to_joints` does)."""
     labels = ["a body point"] * len(spec.body)
-    return _map_parts(table, spec.body, labels, "keypoints.body", spec, file, image_size)
+    return _map_parts(
+        table, spec.body, labels, "the body", "keypoints.body", spec, file, image_size
+    )
 
 
-def _map_parts(table, parts, labels, key, spec, file, image_size):
+def _map_parts(table, parts, labels, owner, key, spec, file, image_size):
     frames = table.values.shape[0]
     points = np.full((frames, len(parts), 2), np.nan)
     conf = np.zeros((frames, len(parts)))
@@ -248,9 +251,8 @@ def _map_parts(table, parts, labels, key, spec, file, image_size):
         for p in missing:
             close = _closest(p, table.parts)
             hints.append(f"'{p}'" + (f" (did you mean '{close}'?)" if close else ""))
-        listed = f"leg {key.split('.', 1)[1]}" if key != "keypoints.body" else "the body"
         raise JaxposeError(
-            f"has no body part {', '.join(hints)} (listed for {listed}); it has "
+            f"has no body part {', '.join(hints)} (listed for {owner}); it has "
             f"{', '.join(table.parts[:8])}{' ...' if len(table.parts) > 8 else ''}.",
             file=file,
             key=key,

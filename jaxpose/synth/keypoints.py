@@ -182,6 +182,15 @@ __all__ = [
 ]
 
 
+def _bad_views(cfg: SynthConfig, n_cams: int, n_frames: int) -> np.ndarray:
+    """``(cams, frames)``: the views and frames ``noise.bad_frames`` blanks (nothing seen)."""
+    out = np.zeros((n_cams, n_frames), bool)
+    names = camera_names(cfg)
+    for b in cfg.noise.bad_frames:
+        out[names.index(b.camera), b.start : b.stop] = True
+    return out
+
+
 def network_detections(
     cfg: SynthConfig, joints_2d: np.ndarray, image_sizes: np.ndarray, hidden: np.ndarray, seed: int
 ) -> Detections:
@@ -189,10 +198,7 @@ def network_detections(
     left/right mirror legs swapped, nothing seen of hidden legs (``(frames, legs)``) or in the
     views and frames of ``noise.bad_frames``."""
     n_cams = joints_2d.shape[0]
-    unseen = np.broadcast_to(np.asarray(hidden, bool)[None], (n_cams, *hidden.shape)).copy()
-    names = camera_names(cfg)
-    for b in cfg.noise.bad_frames:
-        unseen[names.index(b.camera), b.start : b.stop] = True
+    unseen = np.asarray(hidden, bool)[None] | _bad_views(cfg, n_cams, hidden.shape[0])[..., None]
     rng = np.random.default_rng([seed, 606])
     return detect(joints_2d, image_sizes, cfg.keypoints, rng, mirror_partners(LEGS), unseen)
 
@@ -203,11 +209,7 @@ def network_body_detections(
     """The body's reference marks ``(cams, frames, n_ref, 2)`` as a network detects them
     (the legs' noise, nothing swapped, nothing seen in the views and frames of
     ``noise.bad_frames``), as one "leg" of ``n_ref`` points."""
-    n_cams, n_frames = reference_2d.shape[:2]
-    unseen = np.zeros((n_cams, n_frames, 1), bool)
-    names = camera_names(cfg)
-    for b in cfg.noise.bad_frames:
-        unseen[names.index(b.camera), b.start : b.stop] = True
+    unseen = _bad_views(cfg, *reference_2d.shape[:2])[..., None]
     rng = np.random.default_rng([seed, 607])
     return detect(reference_2d[:, :, None], image_sizes, cfg.keypoints, rng, None, unseen)
 

@@ -30,16 +30,22 @@ def load_model(session, rig, keypoints=None, fit_config=None):
         # the image front end starts from the clicks (its reference marks)
         model = _load_model(session, rig)  # a missing init.toml is its JaxposeError
         return model, read_init(session.init_toml, session), None
-    threshold = 8.0 if fit_config is None else fit_config.keypoint_threshold_px
     model, joints = model_from_keypoints(
         keypoints.points,
         keypoints.confidence,
         rig,
         tuple(session.animal.legs),
-        threshold_px=threshold,
+        threshold_px=_threshold_px(fit_config),
         file=session.root / "keypoints",
     )
     return model, None, joints
+
+
+def _threshold_px(fit_config) -> float:
+    """``[fit] keypoint_threshold_px`` (its default without a fit config)."""
+    from jaxpose.fit.config import FitConfig
+
+    return (fit_config or FitConfig()).keypoint_threshold_px
 
 
 def first_pose(model, triangulated, frame: int) -> np.ndarray:
@@ -171,13 +177,12 @@ def load_body(session, rig, keypoints, model, fit_config=None) -> BodySetup | No
 
     if keypoints is None or not keypoints.body_names:
         return None
-    threshold = 8.0 if fit_config is None else fit_config.keypoint_threshold_px
     obs = triangulate_body(
         keypoints.body_points,
         keypoints.body_confidence,
         rig,
         keypoints.body_names,
-        threshold_px=threshold,
+        threshold_px=_threshold_px(fit_config),
         file=session.root / "keypoints",
     )
     return BodySetup(obs, model, rig, keypoints)
@@ -191,24 +196,18 @@ def body_outputs(body: BodySetup, joints) -> tuple[dict[str, np.ndarray], dict[s
     it to the carried place (mm: how rigid the part is), and the median reprojection error
     (px) of the carried points against their detections (the median: a network's confident
     outliers, tens of px off, would dominate an RMS))."""
-    import jax
-
     from jaxpose.fit.body import carry_body_points, rest_body_points
-    from jaxpose.geometry.camera import project_rig
 
     obs, roots = body.observations, np.asarray(joints, float)[:, :, 0]
     rest = rest_body_points(obs, body.rest_roots, roots)
     points, used = carry_body_points(obs, rest, body.rest_roots, roots, body.link)
     posed = np.all(np.isfinite(points), axis=-1)
-    uv = np.asarray(jax.jit(project_rig)(body.rig, np.where(posed[..., None], points, 0.0)))
-    uv = np.moveaxis(uv, 0, 1)  # frames, cams, B, 2
-    det, conf = body.keypoints.body_points, body.keypoints.body_confidence
-    seen = (conf > 0) & posed[:, None]
-    dist = np.where(seen, np.linalg.norm(uv - np.nan_to_num(det), axis=-1), np.nan)
+    kp = body.keypoints
+    dist = detection_distances(body.rig, points, kp.body_points, kp.body_confidence)
     gap = np.linalg.norm(points - obs.points, axis=-1)
     report: dict[str, Any] = {}
     for b, name in enumerate(obs.names):
-        n_seen = int(seen[:, :, b].sum())
+        n_seen = int(np.isfinite(dist[:, :, b]).sum())
         report[name] = {
             "rest_mm": rest[b],
             "frames_posed": int(posed[:, b].sum()),
@@ -264,21 +263,31 @@ def _with_keypoints(batch, points, confidence):
     )
 
 
-def keypoint_residuals(rig, joints, keypoints, a: int, b: int):
-    """Per frame and camera: the sum of squared reprojection errors (px²) of the fitted
-    joints against the detections used, and their number."""
+def detection_distances(rig, points, detections, confidence) -> np.ndarray:
+    """Pixel distance of every detection used (confidence > 0) from the projection of its
+    point: ``points`` ``(frames, *p, 3)`` (NaN = none), ``detections`` ``(frames, cams, *p,
+    2)``, ``confidence`` ``(frames, cams, *p)``; ``(frames, cams, *p)``, NaN where either is
+    missing."""
     import jax
     import jax.numpy as jnp
 
     from jaxpose.geometry.camera import project_rig
 
-    pts = np.asarray(joints, float)
+    pts = np.asarray(points, float)
     finite = np.all(np.isfinite(pts), axis=-1)
     uv = np.asarray(jax.jit(project_rig)(rig, jnp.asarray(np.where(finite[..., None], pts, 0))))
-    uv = np.moveaxis(uv, 0, 1)  # frames, cams, legs, J, 2
-    seen = (keypoints.confidence[a:b] > 0) & finite[:, None]
-    d2 = np.sum((uv - np.nan_to_num(keypoints.points[a:b])) ** 2, axis=-1)
-    sq = np.sum(np.where(seen, d2, 0.0), axis=(2, 3))
+    uv = np.moveaxis(uv, 0, 1)  # frames, cams, *p, 2
+    seen = (confidence > 0) & finite[:, None]
+    dist = np.linalg.norm(uv - np.nan_to_num(detections), axis=-1)
+    return np.where(seen, dist, np.nan)
+
+
+def keypoint_residuals(rig, joints, keypoints, a: int, b: int):
+    """Per frame and camera: the sum of squared reprojection errors (px²) of the fitted
+    joints against the detections used, and their number."""
+    dist = detection_distances(rig, joints, keypoints.points[a:b], keypoints.confidence[a:b])
+    seen = np.isfinite(dist)
+    sq = np.sum(np.where(seen, dist, 0.0) ** 2, axis=(2, 3))
     return sq, np.sum(seen, axis=(2, 3)).astype(np.int64)
 
 

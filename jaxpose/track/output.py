@@ -47,6 +47,11 @@ def write_poses(run_dir: Path, poses: dict[str, np.ndarray]) -> Path:
     return save_npz(run_dir / "poses.npz", **poses)
 
 
+def _cell(v: float) -> str:
+    """A CSV cell: mm to 1e-6, empty for NaN."""
+    return "" if not np.isfinite(v) else f"{v:.6f}"
+
+
 def poses_csv_text(poses: dict[str, np.ndarray], legs: tuple[str, ...], methods: list[str]) -> str:
     """One row per frame and joint: frame, leg, joint, x, y, z, status, steps, cost, std_x,
     std_y, std_z (mm, the square roots of ``joints_cov``'s diagonal), then x_<method>,
@@ -67,9 +72,6 @@ def poses_csv_text(poses: dict[str, np.ndarray], legs: tuple[str, ...], methods:
     else:
         std = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
 
-    def fmt(v: float) -> str:
-        return "" if not np.isfinite(v) else f"{v:.6f}"
-
     for t in range(n_frames):
         for li in range(n_legs):
             st, sp, co = poses["status"][t, li], poses["steps"][t, li], poses["cost"][t, li]
@@ -78,14 +80,14 @@ def poses_csv_text(poses: dict[str, np.ndarray], legs: tuple[str, ...], methods:
                     t,
                     legs[li],
                     j,
-                    *(fmt(v) for v in joints[t, li, j]),
+                    *(_cell(v) for v in joints[t, li, j]),
                     int(st),
                     int(sp),
-                    fmt(co),
-                    *(fmt(v) for v in std[t, li, j]),
+                    _cell(co),
+                    *(_cell(v) for v in std[t, li, j]),
                 ]
                 for arr in per_method:
-                    row += [fmt(v) for v in arr[t, li, j]]
+                    row += [_cell(v) for v in arr[t, li, j]]
                 w.writerow(row)
     return buf.getvalue()
 
@@ -103,7 +105,7 @@ def write_body_points_csv(run_dir: Path, arrays: dict[str, np.ndarray]) -> Path:
     names = [str(n) for n in arrays["body_point_names"]]
     for t, frame in enumerate(arrays["body_points"]):
         for name, p in zip(names, frame, strict=True):
-            w.writerow([t, name, *("" if not np.isfinite(v) else f"{v:.6f}" for v in p)])
+            w.writerow([t, name, *(_cell(v) for v in p)])
     return write_text(run_dir / "body_points.csv", buf.getvalue())
 
 
