@@ -236,3 +236,32 @@ def test_edges_from_rest_are_not_pushed_outwards():
     assert abs(np.mean(errors)) < 0.01, errors
     assert np.max(np.abs(errors)) < 0.02, errors
     assert np.mean(found == contacts) > 0.985
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.05])
+def test_duty_factor_within_a_hundredth_of_the_generator(scale):
+    """100-frame walks (one complete cycle per leg at most), tracking-like noise (0.06 mm), at
+    full size and at a fly's (x0.05): every leg with a complete cycle gives the generator's
+    duty factor within 0.01, and so do the generator's own contact flags. Counting whole frames
+    was off by up to a frame per edge, 1/64 of the duty factor (the flags gave 0.609 for 0.6)."""
+    animal = pytest.importorskip("jaxpose.synth.animal")
+    from jaxpose.synth.config import LEGS, load_config
+
+    cfg = load_config()
+    fps, duty = cfg.gait.fps, cfg.gait.duty_factor
+    found_errors, flag_errors = [], []
+    for seed in range(6):
+        motion = animal.simulate_walk(100, seed, cfg)
+        noise = np.random.default_rng(seed + 10).normal(0, 0.06, motion.joints.shape)
+        joints = (motion.joints + noise) * scale
+        summary = gait_summary(joints, fps, LEGS)
+        for i, leg in enumerate(LEGS):
+            flags = leg_gait(motion.contacts[:, i], motion.joints[:, i, -1] * scale, fps)
+            found = summary["legs"][leg]
+            if flags.steps >= 2:
+                flag_errors.append(flags.duty_factor - duty)
+            if found.steps >= 2:
+                found_errors.append(found.duty_factor - duty)
+    assert len(found_errors) >= 20 and len(flag_errors) >= 20
+    assert np.max(np.abs(flag_errors)) < 0.01, flag_errors
+    assert np.max(np.abs(found_errors)) < 0.01, found_errors

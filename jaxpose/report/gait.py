@@ -224,55 +224,43 @@ def detect_contacts(
     return contacts
 
 
-# samples of the ramp (above the noise) a lift-off or touchdown is fitted to
-RAMP_SAMPLES = 4
+# the share of a swing (in frames) the edge fit takes on each side of an edge, and its least
+# number of frames a side
+EDGE_WINDOW_SWING = 0.3
+EDGE_WINDOW_MIN = 4
 
 
 def _refine_edges(contact: np.ndarray, tip: np.ndarray, fps: float, margin: int = 4) -> np.ndarray:
     """Move each swing's lift-off and touchdown to where the tip leaves / reaches its foothold.
 
     The smoothed thresholds find every swing but see the tip move only once it is well off the
-    ground, so stance came out long at both ends. A tip leaves and reaches its foothold from
-    rest: its distance ``d`` from the foothold grows about quadratically in time from the
-    instant ``t0`` it starts to move, so ``sqrt(d)`` is linear in time and the least-squares
-    line through its first ``RAMP_SAMPLES`` samples above the noise is followed back to zero
-    (the falling ramp before a touchdown alike). Positions are sampled at one instant each, so
-    unlike a central-difference speed (which sees the next frame's motion a frame early) the
-    ramp is not bent at its foot; the estimate of ``t0`` is unbiased for a start from rest at
-    constant acceleration.
-
-    The foothold is the median tip of the neighbouring stance (its frames more than ``margin``
-    from the edge where there are enough); the noise is taken from those frames' distances to
-    it (their mean square is taken off ``d**2``; the gate is 3 x their median), so the method
-    is free of the scene's scale. A frame at or after the lift-off instant is swing, a frame at
-    or after the touchdown instant stance again (the generator's and a frame clock's
-    convention). An edge moves by at most ``margin`` frames either way; where the noise hides
-    the ramp, or a tip is unknown near it, it stays. Swings cut by the ends of the record keep
-    that end. A stance of under 3 frames (cut by the record's end) gives its foothold from the
-    frames it has and takes the noise from the leg's other stances.
+    ground, so stance came out long at both ends. Each edge is moved to the instant
+    :func:`_edge_instant` fits to the tip's positions on both sides of it. A frame at or after
+    the lift-off instant is swing, a frame at or after the touchdown instant stance again (the
+    generator's and a frame clock's convention). An edge moves by at most ``margin`` frames
+    either way; where the fit cannot be made (too few known tips), it stays. Swings cut by the
+    ends of the record keep that end.
     """
     n = len(contact)
     if n < 3:
         return contact
     runs = _runs(contact)
+    half = _edge_half(runs)
     out = contact.copy()
-    # the leg's stance noise: distances of its tips from their stances' footholds
-    rests = []
-    for a, b, stance in runs:
-        held = tip[a:b][np.all(np.isfinite(tip[a:b]), axis=1)] if stance else tip[:0]
-        if len(held) >= 3:
-            rests.append(np.linalg.norm(held - np.median(held, axis=0), axis=1))
-    pooled = np.concatenate(rests) if rests else None
     for r, (a, b, stance) in enumerate(runs):
         if stance:
             continue
         start, stop = a, b
         if r > 0:
-            t0 = _ramp_instant(tip, runs[r - 1][:2], a, margin, True, pooled)
+            t0 = _edge_instant(
+                tip, runs[r - 1][:2], (a, b), True, (a - margin - 1, a + margin), half
+            )
             if t0 is not None:
                 start = int(np.ceil(t0))
         if r + 1 < len(runs):
-            t1 = _ramp_instant(tip, runs[r + 1][:2], b, margin, False, pooled)
+            t1 = _edge_instant(
+                tip, runs[r + 1][:2], (a, b), False, (b - margin - 1, b + margin), half
+            )
             if t1 is not None:
                 stop = int(np.ceil(t1))
         start = int(np.clip(start, a - margin, a + margin))
@@ -283,52 +271,83 @@ def _refine_edges(contact: np.ndarray, tip: np.ndarray, fps: float, margin: int 
     return out
 
 
-def _ramp_instant(
+def _edge_half(runs: list[tuple[int, int, bool]]) -> int:
+    """The edge fit's frames a side: ``EDGE_WINDOW_SWING`` of the leg's swing (the median of its
+    swings not cut by the record's ends, else its longest), at least ``EDGE_WINDOW_MIN``."""
+    inner = [b - a for i, (a, b, v) in enumerate(runs) if not v and 0 < i < len(runs) - 1]
+    swings = inner or [b - a for a, b, v in runs if not v] or [0]
+    length = float(np.median(inner)) if inner else float(max(swings))
+    return max(EDGE_WINDOW_MIN, int(round(EDGE_WINDOW_SWING * length)))
+
+
+def _edge_instant(
     tip: np.ndarray,
     stance: tuple[int, int],
-    edge: int,
-    margin: int,
+    swing: tuple[int, int],
     rising: bool,
-    pooled: np.ndarray | None = None,
-    samples: int = RAMP_SAMPLES,
+    bounds: tuple[float, float],
+    half: int,
+    step: float = 0.01,
 ) -> float | None:
-    """The instant (in frames) a tip leaves (``rising``) or reaches the foothold of ``stance``.
+    """The instant (in frames) a tip leaves (``rising``) or reaches its foothold.
 
-    ``edge`` is the threshold's first swing frame (lift-off) or first stance frame (touchdown).
-    ``pooled``: the leg's stance distances from their footholds, the noise of a stance too short
-    to give its own. None where the foothold, the noise or the ramp cannot be told.
+    ``stance`` and ``swing`` are the frame runs ``(start, stop)`` on either side of the edge
+    (the stance before a lift-off, after a touchdown); the instant is sought within ``bounds``
+    (frames, ends included).
+
+    A tip leaves and reaches its foothold from rest, so near the edge its position is
+    ``f + c2 tau**2 + c3 tau**3``, ``tau`` the time into the swing from the instant ``t0``
+    (0 on the stance side): still on the foothold ``f``, then a smooth start (no velocity, a
+    finite jerk; the terms of any motion from rest, which a smoothstep swing is exactly). The
+    model is fitted by least squares to the tip's positions on both sides of the edge, over
+    ``half`` frames on each side (:func:`_edge_half`: a share of the leg's swing), for
+    each ``t0`` on a grid of ``step`` frames (``f``, ``c2``, ``c3`` linear, per coordinate); the
+    best ``t0`` re-centres the window and is sought again, then refined between its grid
+    neighbours. The stance side pins the foothold and the swing side the ramp, so no noise
+    level or gate is needed, and the noise on the positions is not turned into a bias of the
+    distance; the instant is free of the scene's scale (the positions' units drop out).
+
+    None where there are too few known tips on either side to fit.
     """
     n = len(tip)
     s0, s1 = stance
-    # the foothold's frames: away from the edge where the stance is long enough
-    core = (s0, s1 - margin) if rising else (s0 + margin, s1)
-    if core[1] - core[0] < 3:
-        core = (s0, s1)
-    held = tip[core[0] : core[1]]
-    held = held[np.all(np.isfinite(held), axis=1)]
-    if len(held) == 0:
-        return None
-    foothold = np.median(held, axis=0)
-    rest = np.linalg.norm(held - foothold, axis=1) if len(held) >= 3 else pooled
-    if rest is None or len(rest) < 3:
-        return None
-    gate = 3.0 * float(np.median(rest))
-    noise_sq = float(np.mean(rest**2))
-    lo, hi = max(edge - margin - 1, 0), min(edge + margin + samples, n)
-    window = tip[lo:hi]
-    if not np.all(np.isfinite(window)):
-        return None
-    d = np.linalg.norm(window - foothold, axis=1)
-    root = np.maximum(d**2 - noise_sq, 0.0) ** 0.25  # sqrt of the noise-corrected distance
-    order = np.arange(len(d)) if rising else np.arange(len(d))[::-1]
-    for j in range(len(order) - samples + 1):
-        ks = order[j : j + samples]
-        if np.all(d[ks] > gate):
-            slope, intercept = np.polyfit(ks.astype(float), root[ks], 1)
-            if (slope > 0) != rising or slope == 0:
-                return None
-            return lo - intercept / slope
-    return None
+    w0, w1 = swing
+    lo, hi = bounds
+    t = float(np.clip((w0 - 0.5) if rising else (w1 - 0.5), lo, hi))
+    for _ in range(3):
+        # the window: ``half`` frames either side of the first frame at or after t (the first
+        # swing frame of a lift-off, the first stance frame of a touchdown), within the runs
+        first, last = (s0, w1) if rising else (w0, s1)
+        c = int(np.clip(np.ceil(t), first + 1, last - 1))  # a frame of each run at least
+        idx = np.arange(max(first, c - half, 0), min(last, c + half, n))
+        idx = idx[np.all(np.isfinite(tip[idx]), axis=1)]
+        after = idx >= c
+        swing_side = after if rising else ~after
+        if np.sum(swing_side) < 3 or np.sum(~swing_side) < 1 or len(idx) < 5:
+            return None
+        grid = np.arange(max(t - 1.5, lo), min(t + 1.5, hi) + step / 2, step)
+        rss = _edge_rss(tip[idx], idx, grid, rising, half)
+        best = int(np.argmin(rss))
+        t_new = float(grid[best])
+        if 0 < best < len(grid) - 1:  # the parabola's vertex through the best and its neighbours
+            y0, y1, y2 = rss[best - 1 : best + 2]
+            curve = y0 - 2 * y1 + y2
+            if curve > 0:
+                t_new += 0.5 * step * (y0 - y2) / curve
+        if abs(t_new - t) < step:
+            return t_new
+        t = t_new
+    return t
+
+
+def _edge_rss(y: np.ndarray, frames: np.ndarray, grid: np.ndarray, rising: bool, unit: float):
+    """Residual sum of squares of the from-rest model (see :func:`_edge_instant`) per ``t0``."""
+    tau = frames[None, :] - grid[:, None] if rising else grid[:, None] - frames[None, :]
+    tau = np.maximum(tau, 0.0) / unit
+    design = np.stack([np.ones_like(tau), tau**2, tau**3], axis=-1)
+    yc = y - y.mean(axis=0)
+    beta = np.linalg.pinv(design) @ yc
+    return np.sum((yc - design @ beta) ** 2, axis=(1, 2))
 
 
 def _runs(x: np.ndarray) -> list[tuple[int, int, bool]]:
@@ -372,6 +391,30 @@ class LegGait:
     stance_onsets: tuple[int, ...]
 
 
+def edge_instants(contact: np.ndarray, tip: np.ndarray) -> dict[int, float]:
+    """The sub-frame instant of each change of a leg's contacts ``(frames,)``, by its frame.
+
+    A change at frame ``k`` (frame ``k - 1`` one phase, frame ``k`` the other) happened in
+    ``(k - 1, k]`` (a frame at or after a lift-off instant is swing, at or after a touchdown
+    stance): it is placed there where the tip ``(frames, 3)`` leaves or reaches its foothold
+    (:func:`_edge_instant`, within that frame interval), at ``k - 0.5`` where the tip cannot
+    tell (too few known tips about it). So the stance and swing durations are not counted in
+    whole frames: a frame count is off by up to a frame per edge (1/64 of the duty factor on a
+    64-frame cycle), for the generator's own contact flags too.
+    """
+    runs = _runs(np.asarray(contact, bool))
+    half = _edge_half(runs)
+    out = {}
+    for r in range(1, len(runs)):
+        k, stop, stance = runs[r]
+        before = runs[r - 1][:2]
+        rising = not stance  # stance to swing: a lift-off
+        held, moving = (before, (k, stop)) if rising else ((k, stop), before)
+        t = _edge_instant(tip, held, moving, rising, (k - 0.99, float(k)), half)
+        out[k] = float(k - 0.5) if t is None else float(np.clip(t, k - 0.99, k))
+    return out
+
+
 def leg_gait(contact: np.ndarray, tip: np.ndarray, fps: float) -> LegGait:
     """Steps of one leg from its contacts ``(frames,)`` and tip ``(frames, 3)``.
 
@@ -379,21 +422,31 @@ def leg_gait(contact: np.ndarray, tip: np.ndarray, fps: float) -> LegGait:
     between consecutive footholds (median tip position of a stance phase: the tip stands still
     on its foothold, so a phase cut by the record's ends gives its foothold too); duty factor =
     stance share of the complete cycles (onset to onset), of the whole record without two
-    onsets.
+    onsets (in frames). The cycles' times are taken between the sub-frame instants of the
+    contacts' changes (:func:`edge_instants`), not counted in whole frames.
     """
+    contact = np.asarray(contact, bool)
+    n = len(contact)
     runs = _runs(contact)
     onsets = [a for i, (a, _, v) in enumerate(runs) if v and i > 0]
     stances = [(a, b) for a, b, v in runs if v]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a stance of unknown tips only
         footholds = [np.nanmedian(tip[a:b], axis=0) for a, b in stances]
+    instant = edge_instants(contact, tip)
     if len(onsets) >= 2:
-        periods = np.diff(onsets) / fps
-        frequency = float(1.0 / np.median(periods))
-        in_cycles = contact[onsets[0] : onsets[-1]]
-        duty = float(in_cycles.mean())
+        # a stance cut by the record's ends lies outside the cycles: any end instant does
+        spans = [(instant.get(a, a - 0.5), instant.get(b, b - 0.5)) for a, b in stances]
+        on = np.array([instant[a] for a in onsets])
+        frequency = float(1.0 / np.median(np.diff(on) / fps))
+        held = sum(max(0.0, min(e, on[-1]) - max(s, on[0])) for s, e in spans)
+        duty = float(held / (on[-1] - on[0]))
     else:
-        frequency, duty = float("nan"), float(contact.mean()) if len(contact) else float("nan")
+        # no complete cycle: the record's stance share, in frames (its phases are cut by the
+        # record's ends, where a lift-off or touchdown under a frame from the end cannot be
+        # seen: a rough figure at best)
+        frequency = float("nan")
+        duty = float(contact.mean()) if n else float("nan")
     known = [f for f in footholds if np.all(np.isfinite(f))]
     if len(known) >= 2:
         stride = float(np.median(np.linalg.norm(np.diff(np.array(known), axis=0), axis=-1)))
