@@ -52,7 +52,8 @@ def sequence():
 @pytest.mark.slow
 def test_sequence_solve_finds_displaced_roots(sequence):
     rig, model, loss, batch, start, truth, delta = sequence
-    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, start)
+    # clean renders: every component free (the default keeps the roots' height, see below)
+    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, start, roots="all", lengths="all")
     err_frame = np.linalg.norm(np.asarray(start) - truth, axis=-1)
     err_seq = np.linalg.norm(np.asarray(seq.joints) - truth, axis=-1)
     assert int(seq.solve.status) in (SUCCESSFUL, MAX_STEPS)  # the budget is a safeguard
@@ -90,3 +91,53 @@ def test_per_leg_jacobians_equal_autodiff_of_the_frame(sequence):
     np.testing.assert_allclose(r, r_ref, atol=1e-12)
     np.testing.assert_allclose(d, d_ref, atol=1e-9 * (1 + np.abs(d_ref).max()))
     assert np.abs(d_ref).max() > 1e-3
+
+
+@pytest.mark.slow
+def test_per_leg_normal_equations_equal_the_dense_products(sequence):
+    """The frame's own JᵀJ and Jᵀr pieces (per leg, placed block-diagonally) equal the dense
+    products of its Jacobians."""
+    from jaxpose.fit.sequence import Anatomy, _FrameResidual, anatomy_vector
+
+    rig, model, loss, batch, start, _, delta = sequence
+    residual = _FrameResidual(model, rig, loss, jnp.asarray(0.3))
+    g = anatomy_vector(Anatomy(model.lengths * 0.99, jnp.asarray(0.5 * delta)))
+    frame = jax.tree.map(lambda x: x[1], batch)
+    local = start[1].ravel() - 0.03
+
+    @jax.jit
+    def both(g, local):
+        return residual.normal_blocks(g, local, frame), residual.jacobians(g, local, frame)
+
+    blocks, (r, jg, jl) = both(g, local)
+    r, jg, jl = map(np.asarray, (r, jg, jl))
+    for got, want in [
+        (blocks.gg, jg.T @ jg),
+        (blocks.ll, jl.T @ jl),
+        (blocks.gl, jg.T @ jl),
+        (blocks.rg, jg.T @ r),
+        (blocks.rl, jl.T @ r),
+    ]:
+        want = np.asarray(want)
+        np.testing.assert_allclose(np.asarray(got), want, atol=1e-9 * (1 + np.abs(want).max()))
+    assert np.abs(jl.T @ jl).max() > 1.0
+
+
+@pytest.mark.slow
+def test_default_sequence_keeps_the_roots_height_and_the_seen_links(sequence):
+    """By default the roots move in the body's plane only and only the coxa's length changes
+    (the height and the coxa's length trade off; the other links are measured between seen
+    joints)."""
+    from jaxpose.fit.sequence import body_basis
+
+    rig, model, loss, batch, start, _, delta = sequence
+    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, start, max_steps=5)
+    off = np.asarray(seq.anatomy.root_offsets)
+    up = np.asarray(body_basis(model.rest_joints))[:, 2]
+    assert np.abs(off).max() > 0.05
+    np.testing.assert_allclose(off @ up, 0.0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(seq.anatomy.lengths)[:, 1:], model.lengths[:, 1:])
+    assert np.abs(np.asarray(seq.anatomy.lengths)[:, 0] - model.lengths[:, 0]).max() > 1e-4
+    basis = np.asarray(body_basis(model.rest_joints))
+    np.testing.assert_allclose(basis.T @ basis, np.eye(3), atol=1e-12)
+    assert np.linalg.det(basis) > 0

@@ -27,8 +27,8 @@ from typing import Any, Literal
 from jaxpose.calib.config import CalibrationConfig, check_config
 from jaxpose.config import deep_merge, parse_section, read_toml, to_dict, unknown_key_error
 from jaxpose.errors import JaxposeError
+from jaxpose.fit.config import ALL_METHODS, FitConfig, parse_fit_config
 from jaxpose.fit.config import METHODS as FIT_METHODS
-from jaxpose.fit.config import FitConfig, parse_fit_config
 from jaxpose.io.session import check_run_name
 from jaxpose.track.config import TrackConfig
 from jaxpose.vision.config import FrontendConfig, frontend_config
@@ -248,17 +248,17 @@ def experiment_from_dict(data: dict[str, Any], file: str | Path | None = None) -
         )
     spec = _section("experiment", data["experiment"], file)
     for i, m in enumerate(spec.methods):
-        if m not in METHODS:
+        if m not in ALL_METHODS:
             raise JaxposeError(
-                f"unknown method '{m}'; choose from {', '.join(METHODS)}.",
+                f"unknown method '{m}'; choose from {', '.join(ALL_METHODS)}.",
                 file=file,
                 key=f"experiment.methods[{i}]",
             )
     names = [v.name for v in spec.variants]
     for i, n in enumerate(names):
-        if not _NAME.match(n) or n in METHODS or names.count(n) > 1:
+        if not _NAME.match(n) or n in ALL_METHODS or names.count(n) > 1:
             raise JaxposeError(
-                f"variant name '{n}' must be unique, differ from {', '.join(METHODS)} and use "
+                f"variant name '{n}' must be unique, differ from {', '.join(ALL_METHODS)} and use "
                 "letters, digits, '_', '-', '.'.",
                 file=file,
                 key=f"experiment.variants[{i}].name",

@@ -9,6 +9,12 @@ from jaxpose.config import parse_section, unknown_key_error
 from jaxpose.errors import JaxposeError
 
 METHODS = ("fabrik", "paper", "joint")
+"""The per-frame methods (and the default ``methods``)."""
+
+ALL_METHODS = (*METHODS, "sequence")
+"""Every method a run may list: the per-frame ones, then ``sequence`` (the anatomy estimated
+from frames spread over the whole run, then the run tracked again with it; the main fit only,
+see :mod:`jaxpose.track.sequence`)."""
 
 DEFAULT_TERMS: dict[str, float] = {
     "skeleton": 1.0,
@@ -54,7 +60,9 @@ class FitConfig:
     Attributes:
         methods: what to compute, in order: ``fabrik`` (tip-driven IK), ``paper`` (FABRIK plus
             the skeleton-snapping correction), ``joint`` (least squares on the loss terms,
-            started from FABRIK's pose).
+            started from FABRIK's pose), ``sequence`` (last: after the run, the anatomy
+            estimated from ``sequence_frames`` frames spread over it and the run tracked again
+            with that anatomy; see :mod:`jaxpose.track.sequence`).
         terms: loss-term weights (``[fit.terms]``); missing names keep their default, 0 drops
             a term. Names: see ``jaxpose.fit.terms.REGISTRY``.
         robust: robust loss on the image and keypoint residuals.
@@ -79,6 +87,19 @@ class FitConfig:
         paper_iterations, paper_max_snap_px: the correction's rounds and the largest snap
             (px) a view may make before it is ignored for that joint.
         compilation_cache_dir: JAX's persistent compilation cache ("" = off).
+        sequence_frames: how many frames, spread evenly over the run, the ``sequence``
+            method estimates the anatomy from (their distance maps stay in memory: ~16 MB a
+            frame for 6 cameras of 659x494 px).
+        sequence_prior: the weight of the anatomy's prior toward the clicks' over the whole
+            sequence (on root offsets and length changes in fractions of the mean link: 100
+            prices 10% of a link like one px² of the image terms).
+        sequence_max_steps: the sequence solve's step budget.
+        sequence_lengths: which link lengths the sequence solve estimates beside the roots:
+            ``coxa`` (the first link, whose root end is hidden; the others are measured
+            between joints the clicks saw), ``all`` or ``none``.
+        sequence_roots: which components of the roots' offsets it estimates: ``horizontal``
+            (in the body's plane; the height trades with the coxa's length, see
+            :func:`jaxpose.fit.sequence.fit_sequence`), ``all`` or ``none``.
         keypoint_threshold_px: without init.toml, the animal is measured on the detections
             triangulated frame by frame; a view whose reprojection error exceeds this (px)
             disagrees with the others and is left out of that joint's triangulation.
@@ -105,6 +126,21 @@ class FitConfig:
     paper_max_snap_px: float = 15.0
     compilation_cache_dir: str = "~/.cache/jaxpose/jax"
     keypoint_threshold_px: float = 8.0
+    sequence_frames: int = 20
+    sequence_prior: float = 100.0
+    sequence_max_steps: int = 30
+    sequence_lengths: Literal["coxa", "all", "none"] = "coxa"
+    sequence_roots: Literal["horizontal", "all", "none"] = "horizontal"
+
+    @property
+    def per_frame_methods(self) -> tuple[str, ...]:
+        """The methods the per-frame fitter computes (``sequence`` is a stage of the run)."""
+        return tuple(m for m in self.methods if m != "sequence")
+
+    @property
+    def sequence(self) -> bool:
+        """Whether the run ends with the ``sequence`` method."""
+        return "sequence" in self.methods
 
     def term_weights(self) -> dict[str, float]:
         """Defaults updated by the configured weights."""
@@ -152,14 +188,30 @@ def parse_fit_config(table: dict | None, *, file=None, section: str = "fit") -> 
                 f"weight must be >= 0, got {weight}.", file=file, key=f"{section}.terms.{name}"
             )
     for m in config.methods:
-        if m not in METHODS:
+        if m not in ALL_METHODS:
             raise JaxposeError(
-                f"unknown method '{m}'; choose from {', '.join(METHODS)}.",
+                f"unknown method '{m}'; choose from {', '.join(ALL_METHODS)}.",
                 file=file,
                 key=f"{section}.methods",
             )
-    if not config.methods:
-        raise JaxposeError("lists no method.", file=file, key=f"{section}.methods")
+    if not config.per_frame_methods:
+        raise JaxposeError(
+            "lists no per-frame method (sequence starts from one: add joint before it).",
+            file=file,
+            key=f"{section}.methods",
+        )
+    if config.sequence and config.methods[-1] != "sequence":
+        raise JaxposeError(
+            "sequence runs after the per-frame methods: list it last.",
+            file=file,
+            key=f"{section}.methods",
+        )
+    if config.sequence_frames < 2 or config.sequence_max_steps < 1 or config.sequence_prior < 0:
+        raise JaxposeError(
+            "sequence_frames must be >= 2, sequence_max_steps >= 1, sequence_prior >= 0.",
+            file=file,
+            key=section,
+        )
     if (
         config.max_steps < 1
         or min(config.samples_per_link, config.silhouette_samples_per_link) < 0

@@ -24,12 +24,17 @@ class AnimalModel(eqx.Module):
         rest_joints: ``(legs, J, 3)`` the pose the model was measured on (the first frame).
         rest_reference: ``(n_ref, 3)`` the body's reference points in that pose (may be empty).
         legs: leg names in leg-axis order (static).
+        rest_cov: ``(legs, J, 3, 3)`` mm², the covariance of ``rest_joints`` where they were
+            measured (the clicks' triangulation, :func:`click_covariance`), or None. The fit
+            holds the roots and link lengths from them fixed; each frame's joint covariance
+            then inherits their uncertainty (:func:`jaxpose.fit.pipeline.fit_frame`).
     """
 
     lengths: Float[Array, "legs links"]
     rest_joints: Float[Array, "legs J 3"]
     rest_reference: Float[Array, "n_ref 3"]
     legs: tuple[str, ...] = eqx.field(static=True)
+    rest_cov: Float[Array, "legs J 3 3"] | None = None
 
     @property
     def n_legs(self) -> int:
@@ -55,14 +60,50 @@ def rest_pose_at(model: AnimalModel, roots) -> np.ndarray:
     return umeyama(rest[:, 0], roots, with_scale=False).apply(rest)
 
 
-def model_from_joints(joints, legs: tuple[str, ...], reference=None) -> AnimalModel:
-    """A model whose link lengths are those of the given pose ``(legs, J, 3)``."""
+def model_from_joints(joints, legs: tuple[str, ...], reference=None, cov=None) -> AnimalModel:
+    """A model whose link lengths are those of the given pose ``(legs, J, 3)`` (``cov``: its
+    joints' covariance, ``(legs, J, 3, 3)``, or None)."""
     joints = jnp.asarray(joints, dtype=float)
     if joints.ndim != 3 or joints.shape[0] != len(legs) or joints.shape[2] != 3:
         raise ValueError(f"joints must be (legs={len(legs)}, J, 3), got {joints.shape}")
     lengths = jnp.linalg.norm(jnp.diff(joints, axis=1), axis=-1)
     ref = jnp.zeros((0, 3)) if reference is None else jnp.asarray(reference, dtype=float)
-    return AnimalModel(lengths, joints, ref, tuple(legs))
+    cov = None if cov is None else jnp.asarray(cov, dtype=float)
+    return AnimalModel(lengths, joints, ref, tuple(legs), cov)
+
+
+def click_covariance(rig: Camera, points_2d, points) -> np.ndarray:
+    """The covariance ``(..., 3, 3)`` mm² of points triangulated from 2D clicks.
+
+    ``σ² (Σ_v J_vᵀ J_v)⁻¹`` over the views ``v`` that clicked a point (``J_v`` its projection's
+    Jacobian), with the clicks' noise ``σ²`` estimated per joint index from the triangulation's
+    own reprojection errors, pooled over the legs (``|r|²`` over ``2k − 3`` degrees of freedom
+    for ``k`` views): a joint guessed under the body scatters more than one seen, and says
+    so. A point of one view only gets NaN.
+
+    Args:
+        rig: the cameras.
+        points_2d: ``(cams, legs, J, 2)`` px clicks, NaN where not clicked.
+        points: ``(legs, J, 3)`` their triangulation.
+    """
+    from jaxpose.geometry.camera import project_rig
+
+    uv = np.asarray(points_2d, float)
+    x = jnp.asarray(points, float)
+    seen = np.all(np.isfinite(uv), axis=-1)  # cams, legs, J
+    proj = np.asarray(project_rig(rig, x))
+    jac = np.asarray(jax.vmap(jax.vmap(jax.jacfwd(lambda p: project_rig(rig, p))))(x))
+    jac = np.moveaxis(jac, 2, 0)  # cams, legs, J, 2, 3
+    r2 = np.where(seen, np.sum((np.where(seen[..., None], uv, 0.0) - proj) ** 2, -1), 0.0)
+    k = seen.sum(0)  # legs, J
+    dof = np.maximum(2 * k - 3, 0).sum(0)  # per joint index
+    sigma2 = r2.sum((0, 1)) / np.maximum(dof, 1)
+    sigma2 = np.where(dof > 0, sigma2, np.nan)
+    info = np.einsum("clj,cljai,cljak->ljik", seen.astype(float), jac, jac)
+    cov = np.full(info.shape, np.nan)
+    ok = k >= 2
+    cov[ok] = np.linalg.inv(info[ok])
+    return cov * sigma2[None, :, None, None]
 
 
 def model_from_clicks(clicks, rig: Camera, legs: tuple[str, ...], file=None) -> AnimalModel:
@@ -100,7 +141,8 @@ def model_from_clicks(clicks, rig: Camera, legs: tuple[str, ...], file=None) -> 
         )
     lengths = np.linalg.norm(np.diff(joints, axis=1), axis=-1)
     _refuse_zero_links(lengths, 1e-6, legs, file, "Re-click them (`jaxpose annotate`).")
-    return model_from_joints(joints, legs, reference)
+    cov = click_covariance(rig, joints_2d, joints)
+    return model_from_joints(joints, legs, reference, cov)
 
 
 def _refuse_zero_links(lengths, tol: float, legs, file, fix: str) -> None:

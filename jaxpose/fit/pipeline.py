@@ -22,7 +22,8 @@ from jaxpose.fit.paper import paper_correct
 from jaxpose.fit.solve import SolveResult, least_squares
 from jaxpose.fit.terms import WeightedSum, build_loss
 from jaxpose.geometry.camera import Camera
-from jaxpose.solvers.covariance import gauss_newton_covariance
+from jaxpose.geometry.rotation import kabsch
+from jaxpose.solvers.covariance import gauss_newton_covariance, inherited_covariance
 
 
 class FitResult(eqx.Module):
@@ -58,6 +59,44 @@ def _joint_blocks(cov: Float[Array, "*b n n"], n_joints: int) -> Float[Array, "*
     return jnp.moveaxis(c[..., idx, :, idx, :], 0, -3)
 
 
+def _anchor_inputs(model: AnimalModel, roots: Float[Array, "legs 3"]):
+    """Per leg: the covariance of the inputs the fit holds fixed, its root (the clicked root
+    carried onto this frame: the rest covariance turned with the body) and its link lengths
+    (from the clicked joints' covariances along each link; neighbouring links' correlation
+    through their shared joint is kept)."""
+    rest, cov = model.rest_joints, model.rest_cov
+    rot = kabsch(rest[:, 0], roots) if model.n_legs >= 3 else jnp.eye(3)
+    root_cov = jnp.einsum("ij,ljk,mk->lim", rot, cov[:, 0], rot)
+    d = rest[:, 1:] - rest[:, :-1]
+    u = d / jnp.linalg.norm(d, axis=-1, keepdims=True)  # legs, links, 3
+    # a length is |b - a|: its gradient is -u at a and u at b
+    n_links = u.shape[1]
+    g = jnp.zeros((u.shape[0], n_links, n_links + 1, 3))
+    idx = jnp.arange(n_links)
+    g = g.at[:, idx, idx].set(-u).at[:, idx, idx + 1].set(u)
+    len_cov = jnp.einsum("laji,ljik,lbjk->lab", g, cov, g)
+    k = 3 + n_links
+    out = jnp.zeros((u.shape[0], k, k))
+    return out.at[:, :3, :3].set(root_cov).at[:, 3:, 3:].set(len_cov)
+
+
+def _anchor_covariance(model, loss, joints, ctx, roots) -> Float[Array, "legs n n"]:
+    """Each leg's joint covariance inherited from its clicked root and link lengths (NaN
+    clicks' covariance = nothing known: nothing added)."""
+    inputs_cov = _anchor_inputs(model, roots)
+    inputs_cov = jnp.where(jnp.isfinite(inputs_cov), inputs_cov, 0.0)
+
+    def one(j, c, sigma):
+        def res(params, theta):
+            c2 = eqx.tree_at(lambda x: (x.root, x.lengths), c, (theta[:3], theta[3:]))
+            return loss(params, c2)
+
+        theta = jnp.concatenate([c.root, c.lengths])
+        return inherited_covariance(res, j, theta, sigma)
+
+    return jax.vmap(one, in_axes=(0, leg_axes(), 0))(joints, ctx, inputs_cov)
+
+
 def _limit(config: FitConfig, prev: Float[Array, "J 3"]) -> JointLimit:
     if config.joint_limit == "cone":
         return JointLimit("cone", jnp.deg2rad(config.max_bend_deg))
@@ -85,7 +124,7 @@ def fit_frame(
     """Fit one frame (pure; :class:`FrameFitter` jits it). See :class:`FrameFitter`."""
     ctx = leg_contexts(data, rig, model)
     nearest = data.skeleton_nearest
-    methods = config.methods
+    methods = config.per_frame_methods
 
     def per_leg(c: LegContext):
         prev = c.prev_joints
@@ -128,7 +167,10 @@ def fit_frame(
         cov = jax.vmap(
             lambda j, c: gauss_newton_covariance(loss, j, c).cov, in_axes=(0, leg_axes())
         )
-        joints_cov = _joint_blocks(cov(sol.params, ctx), start.shape[1])
+        full = cov(sol.params, ctx)
+        if model.rest_cov is not None:
+            full = full + _anchor_covariance(model, loss, sol.params, ctx, data.roots)
+        joints_cov = _joint_blocks(full, start.shape[1])
     elif "joint" in methods:
         rest_roots = model.rest_joints[:, 0]
         pairs = list(itertools.combinations(range(n_legs), 2))

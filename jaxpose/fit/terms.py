@@ -47,6 +47,7 @@ def leg_points(joints: Float[Array, "J 3"], samples_per_link: int) -> Float[Arra
 
 
 def _image_residuals(dts, joints, ctx: LegContext, term) -> Residuals:
+    joints = joints[term.first_joint :]
     points = leg_points(joints, term.samples_per_link)
     d = distance_at_points(ctx.rig, dts, points, term.interpolation)
     front = jax.vmap(depth, in_axes=(0, None))(ctx.rig, points) > 0
@@ -60,23 +61,28 @@ class SkeletonTerm(AbstractTerm):
     """Joints and link samples projected onto each view's skeleton distance transform (px).
 
     ``interpolation``: ``"linearized"`` (sub-pixel exact on straight skeletons) or
-    ``"bilinear"``; see :mod:`jaxpose.fit.sampling`.
+    ``"bilinear"``; see :mod:`jaxpose.fit.sampling`. ``first_joint``: the joints before it
+    and their links are left out (1: the root and the coxa, hidden under the body, whose
+    distance maps there are the body's).
     """
 
     samples_per_link: int = eqx.field(static=True, default=3)
     robust: AbstractRobustLoss = Linear()
     interpolation: str = eqx.field(static=True, default="linearized")
+    first_joint: int = eqx.field(static=True, default=0)
 
     def __call__(self, joints, ctx):
         return _image_residuals(ctx.skeleton_dt, joints, ctx, self)
 
 
 class SilhouetteTerm(AbstractTerm):
-    """Joints and link samples inside each view's silhouette (distance to it, px; 0 inside)."""
+    """Joints and link samples inside each view's silhouette (distance to it, px; 0 inside);
+    ``first_joint`` as :class:`SkeletonTerm`'s."""
 
     samples_per_link: int = eqx.field(static=True, default=3)
     robust: AbstractRobustLoss = Linear()
     interpolation: str = eqx.field(static=True, default="bilinear")
+    first_joint: int = eqx.field(static=True, default=0)
 
     def __call__(self, joints, ctx):
         return _image_residuals(ctx.silhouette_dt, joints, ctx, self)

@@ -11,7 +11,7 @@
 - :mod:`~jaxpose.solvers.covariance`: the Gauss–Newton covariance at a solution.
 """
 
-from jaxpose.solvers.covariance import Covariance, gauss_newton_covariance
+from jaxpose.solvers.covariance import Covariance, gauss_newton_covariance, inherited_covariance
 from jaxpose.solvers.dense import AbstractDenseSolver, GaussNewton, OptimistixLM
 from jaxpose.solvers.robust import (
     AbstractRobustLoss,
@@ -52,6 +52,7 @@ __all__ = [
     "StructuredLM",
     "StructuredProblem",
     "gauss_newton_covariance",
+    "inherited_covariance",
     "robust_loss",
     "safe_norm",
     "status_code",

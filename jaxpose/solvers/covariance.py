@@ -66,3 +66,39 @@ def gauss_newton_covariance(
         sigma2 = jnp.sum(r * r) / dof
     cov = jnp.asarray(sigma2, x.dtype) * jnp.linalg.inv(h)
     return Covariance(0.5 * (cov + cov.T), jnp.asarray(sigma2, x.dtype), dof)
+
+
+def inherited_covariance(
+    residuals: Callable[[PyTree, PyTree], Float[Array, " m"]],
+    params: PyTree,
+    inputs: Float[Array, " k"],
+    inputs_cov: Float[Array, "k k"],
+) -> Float[Array, "n n"]:
+    """The covariance a solution inherits from inputs it was fitted to: ``M Σ Mᵀ``.
+
+    ``M = ∂x*/∂θ = −(JᵀJ)⁻¹ Jᵀ ∂r/∂θ``, the solution's sensitivity to the inputs (implicit
+    function theorem at the minimum, Gauss–Newton). For inputs that are themselves estimates
+    held fixed in the fit (an anchor, a measured length), whose uncertainty ``σ²(JᵀJ)⁻¹``
+    cannot see; add the two.
+
+    Args:
+        residuals: ``(params, inputs) -> (m,)``.
+        params: the solution.
+        inputs: the inputs' values, ``(k,)``.
+        inputs_cov: their covariance, ``(k, k)``.
+
+    Returns:
+        ``(n, n)`` in the order of ``ravel_pytree(params)``.
+    """
+    x, unravel = ravel_pytree(params)
+
+    def fn(v, theta):
+        return residuals(unravel(v), theta)
+
+    jx, jt = jax.jacfwd(fn, argnums=(0, 1))(x, inputs)
+    n = x.shape[0]
+    h = jx.T @ jx
+    h = h + jnp.eye(n) * (1e-12 * jnp.max(jnp.diag(h)) + 1e-30)
+    m = -jnp.linalg.solve(h, jx.T @ jt)
+    cov = m @ inputs_cov @ m.T
+    return 0.5 * (cov + cov.T)

@@ -60,6 +60,39 @@ class AbstractAutodiffBlockResidual(AbstractBlockResidual):
         return r, jg, jl
 
 
+class BlockNormal(eqx.Module):
+    """One block's share of the normal equations: ``JgᵀJg``, ``JlᵀJl``, ``JgᵀJl``, ``Jgᵀr``,
+    ``Jlᵀr`` (robust weights included)."""
+
+    gg: Float[Array, "P P"]
+    ll: Float[Array, "Q Q"]
+    gl: Float[Array, "P Q"]
+    rg: Float[Array, " P"]
+    rl: Float[Array, " Q"]
+
+
+class AbstractNormalBlockResidual(AbstractBlockResidual):
+    """A block residual that forms its own share of the normal equations.
+
+    For blocks whose Jacobians are sparse in a way the generic path cannot see (a frame of
+    independent legs: each leg's residuals depend on its own joints and anatomy only), where
+    forming the dense ``m x (P + Q)`` Jacobian and its products would cost far more than the
+    small per-part products. Its problem's robust loss must be :class:`Linear` (robust terms
+    live inside the residuals).
+    """
+
+    @abc.abstractmethod
+    def normal_blocks(
+        self, g: Float[Array, " P"], local: Float[Array, " Q"], block: PyTree
+    ) -> BlockNormal:
+        """The block's ``JᵀJ`` and ``Jᵀr`` pieces at ``(g, local)``."""
+
+    def jacobians(self, g, local, block):
+        r = self(g, local, block)
+        jg, jl = jax.jacfwd(self, argnums=(0, 1))(g, local, block)
+        return r, jg, jl
+
+
 class StructuredProblem(eqx.Module):
     """A block-structured least-squares problem (see the module docstring).
 
@@ -108,6 +141,8 @@ class NormalEquations(eqx.Module):
 def normal_equations(problem: StructuredProblem, g: Globals, loc: Locals) -> NormalEquations:
     """The IRLS-weighted normal equations at ``(g, loc)`` from per-block Jacobians."""
     fn = problem.residual
+    if isinstance(fn, AbstractNormalBlockResidual):
+        return _own_normal_equations(problem, g, loc)
     r, jg, jl = jax.vmap(fn.jacobians)(g[problem.group], loc[problem.local], problem.data)
     n_blocks, k = r.shape[0], problem.group_size
     z = jnp.sum(r.reshape(n_blocks, -1, k) ** 2, axis=-1)
@@ -123,6 +158,23 @@ def normal_equations(problem: StructuredProblem, g: Globals, loc: Locals) -> Nor
     gl = seg(jnp.einsum("vri,vr->vi", jl, r), problem.local, n_l)
     w = jnp.zeros((n_g, n_l, g.shape[1], loc.shape[1]), r.dtype)
     w = w.at[problem.group, problem.local].add(jnp.einsum("vri,vrj->vij", jg, jl))
+    return NormalEquations(u, v, w, gg, gl)
+
+
+def _own_normal_equations(problem: StructuredProblem, g: Globals, loc: Locals) -> NormalEquations:
+    if not isinstance(problem.loss, Linear):
+        raise ValueError("a residual that forms its own normal equations takes a Linear loss")
+    fn = problem.residual
+    b = jax.vmap(fn.normal_blocks)(g[problem.group], loc[problem.local], problem.data)
+    free = problem.free[problem.group]  # (blocks, P): a fixed parameter's rows and columns 0
+    seg = jax.ops.segment_sum
+    n_g, n_l = problem.n_groups, problem.n_locals
+    u = seg(b.gg * free[:, :, None] * free[:, None, :], problem.group, n_g)
+    v = seg(b.ll, problem.local, n_l)
+    gg = seg(b.rg * free, problem.group, n_g)
+    gl = seg(b.rl, problem.local, n_l)
+    w = jnp.zeros((n_g, n_l, g.shape[1], loc.shape[1]), u.dtype)
+    w = w.at[problem.group, problem.local].add(b.gl * free[:, :, None])
     return NormalEquations(u, v, w, gg, gl)
 
 

@@ -329,7 +329,7 @@ def timing_fitters(model, rig, config) -> dict[str, Any]:
     """Fitters that stop after FABRIK and after the paper's correction, to time each method."""
     import dataclasses
 
-    methods = tuple(config.methods)
+    methods = config.per_frame_methods
     out = {}
     for i, m in enumerate(methods[:-1]):
         out[m] = make_fitter(model, rig, dataclasses.replace(config, methods=methods[: i + 1]))

@@ -26,6 +26,7 @@ from jaxpose.io.atomic import write_text
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
 from jaxpose.track import adapters
+from jaxpose.track import sequence as seq
 from jaxpose.track.config import TrackingSettings, tracking_config
 from jaxpose.track.output import (
     empty_poses,
@@ -196,6 +197,15 @@ def _track(session_dir, config, run_name, force, max_chunks, progress, allow_deg
         n_total = reader.n_frames if reader is not None else keypoints.n_frames
         model, clicks, triangulated = adapters.load_model(session, rig, keypoints, cfg.fit)
         body = adapters.load_body(session, rig, keypoints, model, cfg.fit)
+        if cfg.fit.sequence and reader is None:
+            raise JaxposeError(
+                "the sequence method needs the session's videos: it re-estimates the anatomy "
+                "that init.toml's clicks gave (a session of keypoints alone already measures "
+                "its animal on every frame's detections).",
+                file=session.toml_path,
+                key="fit.methods",
+                fix='Drop "sequence" from [fit] methods for this session.',
+            )
     except BaseException:
         getattr(reader, "close", lambda: None)()
         raise
@@ -236,8 +246,18 @@ def _track(session_dir, config, run_name, force, max_chunks, progress, allow_deg
                 getattr(reader, "close", lambda: None)()
         if max_chunks is not None and done + len(todo) < len(bounds):
             return run_dir
+        if max_chunks is not None:
+            max_chunks -= len(todo)
     elif reader is not None:
         getattr(reader, "close", lambda: None)()
+    anatomy = None
+    if cfg.fit.sequence:
+        show = cfg.track.progress if progress is None else progress
+        anatomy = _sequence(
+            run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show, max_chunks
+        )
+        if anatomy is None:
+            return run_dir
     _finish(
         run_dir,
         session,
@@ -249,8 +269,49 @@ def _track(session_dir, config, run_name, force, max_chunks, progress, allow_deg
         {"setup": t_setup, "resumed": resumed, "chunks_before": done},
         cfg.track.allow_degraded if allow_degraded is None else allow_degraded,
         body,
+        anatomy,
     )
     return run_dir
+
+
+def _sequence(run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show, max_chunks):
+    """The ``sequence`` method's stages (:mod:`jaxpose.track.sequence`) once the per-frame
+    tracking has finished: the anatomy, then the run tracked again with it. Returns the
+    anatomy, or None when ``max_chunks`` stopped it before its last chunk."""
+    import dataclasses
+
+    n_total = max(b for _, b in bounds)
+    joints = None
+    for k in range(len(bounds)):
+        arrays, _ = load_chunk(run_dir, k)
+        if joints is None:
+            joints = np.full((n_total, *arrays["joints"].shape[1:]), np.nan)
+        joints[arrays["frames"]] = arrays["joints"]
+    anatomy = seq.ensure_anatomy(
+        run_dir, session, rig, clicks, cfg, model, bounds, joints, keypoints, show
+    )
+    done = finished_chunks(run_dir, len(bounds), seq.STAGE)
+    if done == len(bounds):
+        return anatomy
+    model2 = seq.model_with_anatomy(model, anatomy["lengths"], anatomy["root_offsets"])
+    fit_cfg = dataclasses.replace(cfg.fit, methods=seq.TRACKING_METHODS)
+    start = bounds[0][0]
+    first = adapters.first_pose(model2, None, start)
+    fits = [_FitSlot(seq.STAGE, adapters.make_fitter(model2, rig, fit_cfg), first, {})]
+    saved = _restore(run_dir, done - 1, fits, start, seq.STAGE) if done > 0 else None
+    todo = bounds[done:] if max_chunks is None else bounds[done : done + max_chunks]
+    reader = adapters.open_frames(session)
+    frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
+    shifted = seq.ShiftedRoots(
+        frontend, np.asarray(model.rest_joints)[:, 0], anatomy["root_offsets"]
+    )
+    try:
+        reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
+        _loop(run_dir, todo, done, fits, shifted, reader, reproj, keypoints, show, seq.STAGE)
+    finally:
+        shifted.close()
+        reader.close()
+    return anatomy if done + len(todo) == len(bounds) else None
 
 
 def _toml_ready(data: Any) -> Any:
@@ -261,17 +322,19 @@ def _toml_ready(data: Any) -> Any:
     return data
 
 
-def _restore(run_dir: Path, index: int, fits, start: int):
-    """Continue from the end of chunk ``index``: sets each fit's last pose; returns the front
-    end's saved state as :func:`adapters.make_frontend` takes it."""
-    arrays, meta = load_chunk(run_dir, index)
+def _restore(run_dir: Path, index: int, fits, start: int, stage: str = ""):
+    """Continue from the end of chunk ``index`` (of ``stage``): sets each fit's last pose;
+    returns the front end's saved state as :func:`adapters.make_frontend` takes it."""
+    arrays, meta = load_chunk(run_dir, index, stage)
     for f in fits:
         f.prev = arrays[f"carry_{f.tag}"]
     state = {k[len("frontend_") :]: v for k, v in arrays.items() if k.startswith("frontend_")}
-    return state, start, int(meta["last_frame"]), chunk_path(run_dir, index)
+    return state, start, int(meta["last_frame"]), chunk_path(run_dir, index, stage)
 
 
-def _loop(run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints, show) -> None:
+def _loop(
+    run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints, show, stage=""
+) -> None:
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -283,7 +346,7 @@ def _loop(run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints,
 
     total = sum(b - a for a, b in todo)
     columns = (
-        TextColumn("tracking"),
+        TextColumn(f"tracking again ({stage})" if stage else "tracking"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
@@ -300,7 +363,7 @@ def _loop(run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints,
                 arrays, meta = _track_chunk(
                     a, b, fits, frontend, reader, reproj, keypoints, bar, task
                 )
-            save_chunk(run_dir, k, arrays, meta)
+            save_chunk(run_dir, k, arrays, meta, stage)
 
 
 def _keypoint_chunk(a, b, fits, keypoints, size):
@@ -380,6 +443,7 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
                 put(f"{key}_{f.tag}", res[key])
             if f.name:
                 put(f"joints_{f.name}", final)
+                put(f"cov_{f.name}", res["joints_cov"])
                 scored = {f.name: final}
             else:
                 put("joints", final)
@@ -406,24 +470,71 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
     return arrays, meta
 
 
+def _merge_sequence(arrays: dict, extra: dict, final: bool) -> dict:
+    """A tracking chunk with the same frames' chunk of the sequence pass folded in: its
+    ``*_sequence`` arrays, its timings as ``time_<step>_sequence``, and, when ``sequence`` is
+    the run's answer, its poses, covariances and residuals as the final ones."""
+    if not np.array_equal(arrays["frames"], extra["frames"]):
+        raise JaxposeError(
+            "a chunk of the sequence pass holds other frames than the tracking's chunk.",
+            file=None,
+            fix="Start the run afresh (--force).",
+        )
+    out = dict(arrays)
+    for k, v in extra.items():
+        if k.startswith(("carry_", "frontend_")) or k == "frames":
+            continue
+        if k in ("time_read", "time_frontend", "time_prepare"):
+            k = f"{k}_{seq.STAGE}"
+        out[k] = v
+    if final:
+        out["joints"] = extra[f"joints_{seq.STAGE}"]
+        out["joints_cov"] = extra[f"cov_{seq.STAGE}"]
+        out["rsq_final"], out["rcnt_final"] = extra[f"rsq_{seq.STAGE}"], extra[f"rcnt_{seq.STAGE}"]
+    return out
+
+
 def _finish(
-    run_dir, session, cfg, bounds, n_total, fits, rig_meta, info, allow_degraded=False, body=None
+    run_dir,
+    session,
+    cfg,
+    bounds,
+    n_total,
+    fits,
+    rig_meta,
+    info,
+    allow_degraded=False,
+    body=None,
+    anatomy=None,
 ) -> None:
     from jaxpose.track.summary import assemble, degradation, run_report
 
     t0 = time.perf_counter()
     chunks = [load_chunk(run_dir, k) for k in range(len(bounds))]
+    main_methods = list(MAIN_METHODS)
+    if anatomy is not None:
+        main_methods.append(seq.STAGE)
+        chunks = [
+            (_merge_sequence(arrays, load_chunk(run_dir, k, seq.STAGE)[0], True), meta)
+            for k, (arrays, meta) in enumerate(chunks)
+        ]
     variant_names = [f.name for f in fits if f.name]
     poses, extra = assemble(
         chunks,
         n_total,
         fits[0].prev.shape[0],
         fits[0].prev.shape[1],
-        list(MAIN_METHODS),
+        main_methods,
         variant_names,
     )
-    methods = [*MAIN_METHODS, *variant_names]
+    if anatomy is not None:  # the run's answer is the sequence pass's: its solve's figures
+        frames = extra["frames"]
+        for key in ("status", "steps", "cost"):
+            poses[key][frames] = extra[f"{key}_{seq.STAGE}"]
+    methods = [*main_methods, *variant_names]
     report = run_report(chunks, extra, poses, session, cfg, rig_meta, info)
+    if anatomy is not None:
+        report["sequence"] = seq.anatomy_report(anatomy, session.animal.legs)
     causes = degradation(report, poses)
     report["degraded"] = causes
     if causes and not allow_degraded:

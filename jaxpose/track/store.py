@@ -66,8 +66,14 @@ def manifest_differences(old: dict, new: dict, defaults: dict | None = None) -> 
     return sorted(k for k in set(a) | set(b) if differs(k))
 
 
-def chunk_path(run_dir: Path, index: int) -> Path:
-    return run_dir / "chunks" / f"chunk_{index:06d}.npz"
+def stage_dir(run_dir: Path, stage: str = "") -> Path:
+    """Where a stage of the run keeps its files: ``chunks/`` (the tracking), ``chunks/STAGE/``
+    (a later stage, e.g. ``sequence``)."""
+    return run_dir / "chunks" / stage if stage else run_dir / "chunks"
+
+
+def chunk_path(run_dir: Path, index: int, stage: str = "") -> Path:
+    return stage_dir(run_dir, stage) / f"chunk_{index:06d}.npz"
 
 
 def _clean_temporaries(folder: Path) -> None:
@@ -121,7 +127,8 @@ def prepare_run(
                 ),
             )
     if not resumed:
-        for p in chunks.glob("chunk_*.npz") if chunks.is_dir() else []:
+        # the tracking's chunks and every later stage's files (chunks/STAGE/*.npz)
+        for p in [*chunks.glob("chunk_*.npz"), *chunks.glob("*/*.npz")] if chunks.is_dir() else []:
             p.unlink()
         for name in RUN_OUTPUTS:
             (run_dir / name).unlink(missing_ok=True)
@@ -174,10 +181,10 @@ def run_lock(run_dir: Path) -> Iterator[None]:
                     folder.rmdir()
 
 
-def finished_chunks(run_dir: Path, n_chunks: int) -> int:
+def finished_chunks(run_dir: Path, n_chunks: int, stage: str = "") -> int:
     """How many chunks from the first on are finished and readable (the resume point)."""
     for k in range(n_chunks):
-        path = chunk_path(run_dir, k)
+        path = chunk_path(run_dir, k, stage)
         if not path.is_file():
             return k
         try:
@@ -189,14 +196,17 @@ def finished_chunks(run_dir: Path, n_chunks: int) -> int:
     return n_chunks
 
 
-def save_chunk(run_dir: Path, index: int, arrays: dict[str, np.ndarray], meta: dict) -> Path:
+def save_chunk(
+    run_dir: Path, index: int, arrays: dict[str, np.ndarray], meta: dict, stage: str = ""
+) -> Path:
     """Write one finished chunk atomically; ``meta`` (JSON-able) rides along as a string."""
-    return save_npz(chunk_path(run_dir, index), **arrays, _meta=np.array(json.dumps(meta)))
+    path = chunk_path(run_dir, index, stage)
+    return save_npz(path, **arrays, _meta=np.array(json.dumps(meta)))
 
 
-def load_chunk(run_dir: Path, index: int) -> tuple[dict[str, np.ndarray], dict]:
+def load_chunk(run_dir: Path, index: int, stage: str = "") -> tuple[dict[str, np.ndarray], dict]:
     """Read one chunk back: its arrays and its metadata."""
-    with np.load(chunk_path(run_dir, index), allow_pickle=False) as z:
+    with np.load(chunk_path(run_dir, index, stage), allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files if k != "_meta"}
         meta = json.loads(str(z["_meta"])) if "_meta" in z.files else {}
     return arrays, meta

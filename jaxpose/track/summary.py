@@ -107,16 +107,15 @@ def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, 
         if tag != "main":
             ms_per_frame[tag] = total
             continue
-        ms_per_frame[cfg.fit.methods[-1]] = total
-        for m in cfg.fit.methods[:-1]:
+        methods = cfg.fit.per_frame_methods
+        ms_per_frame[methods[-1]] = total
+        for m in methods[:-1]:
             key = f"time_fit_main_{m}_only"
             if key in extra:
                 ms_per_frame[m] = per_frame[f"fit_main_{m}_only"].get("median_ms", float("nan"))
-        last_before = (
-            f"time_fit_main_{cfg.fit.methods[-2]}_only" if len(cfg.fit.methods) > 1 else ""
-        )
+        last_before = f"time_fit_main_{methods[-2]}_only" if len(methods) > 1 else ""
         if last_before in extra:
-            ms_per_frame[f"{cfg.fit.methods[-1]}_refinement"] = float(
+            ms_per_frame[f"{methods[-1]}_refinement"] = float(
                 1000 * np.median((extra["time_fit_main"] - extra[last_before])[1:])
             )
 

@@ -1,0 +1,97 @@
+"""The uncertainty a fit inherits from the inputs it holds fixed (the clicked roots and link
+lengths): the sensitivity formula against numpy on a linear problem and against re-solving on a
+nonlinear one; the clicks' triangulation covariance against Monte Carlo."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from jaxpose.solvers import inherited_covariance
+
+
+def test_linear_problem_matches_numpy():
+    rng = np.random.default_rng(0)
+    a, b, bt = rng.normal(size=(12, 4)), rng.normal(size=12), rng.normal(size=(12, 3))
+    theta = rng.normal(size=3)
+    q = rng.normal(size=(3, 3))
+    sigma = q @ q.T + 0.1 * np.eye(3)
+
+    def res(x, t):
+        return jnp.asarray(a) @ x - (jnp.asarray(b) + jnp.asarray(bt) @ t)
+
+    x = np.linalg.lstsq(a, b + bt @ theta, rcond=None)[0]
+    got = np.asarray(inherited_covariance(res, jnp.asarray(x), jnp.asarray(theta), sigma))
+    m = np.linalg.solve(a.T @ a, a.T @ bt)  # dx*/dθ
+    np.testing.assert_allclose(got, m @ sigma @ m.T, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("noise, rtol", [(0.0, 1e-6), (0.05, 0.05)])
+def test_nonlinear_sensitivity_matches_resolving(noise, rtol):
+    """A point fitted to ranges from fixed anchors: moving an anchor moves the solution as the
+    sensitivity says (central differences of scipy's own solutions). Exact where the fit's
+    residuals vanish; with residuals, the Gauss–Newton sensitivity leaves out their curvature
+    (here 4% at 1% range noise)."""
+    rng = np.random.default_rng(1)
+    anchors0 = rng.normal(0, 5, (5, 2))
+    point = np.array([0.7, -0.3])
+    ranges = np.linalg.norm(anchors0 - point, axis=1) + rng.normal(0, 1.0, 5) * noise
+
+    def res_np(x, theta):
+        return np.linalg.norm(theta.reshape(5, 2) - x, axis=1) - ranges
+
+    def solve(theta):
+        return least_squares(res_np, point, args=(theta,), xtol=1e-15, ftol=1e-15).x
+
+    theta0 = anchors0.ravel()
+    x0 = solve(theta0)
+    eps = 1e-5
+    fd = np.stack(
+        [(solve(theta0 + eps * e) - solve(theta0 - eps * e)) / (2 * eps) for e in np.eye(10)], 1
+    )
+
+    def res(x, theta):
+        return jnp.linalg.norm(theta.reshape(5, 2) - x, axis=1) - jnp.asarray(ranges)
+
+    sigma = np.diag(rng.uniform(0.01, 0.1, 10))
+    got = np.asarray(inherited_covariance(res, jnp.asarray(x0), jnp.asarray(theta0), sigma))
+    np.testing.assert_allclose(got, fd @ sigma @ fd.T, rtol=rtol, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_click_covariance_matches_monte_carlo():
+    """Clicks with per-view noise of 1 px (seen) and 2 px (guessed): the triangulated points'
+    scatter over many annotators matches the covariance each one's own clicks give."""
+    from jaxpose.fit.model import click_covariance
+    from jaxpose.geometry import project_rig, triangulate
+    from jaxpose.synth.config import load_config
+    from jaxpose.synth.rig import make_rig
+
+    cfg = load_config()
+    rig = make_rig(cfg, 0)
+    rng = np.random.default_rng(2)
+    points = rng.normal(0, 8, (8, 5, 3)) + np.array([0.0, 0.0, 10.0])
+    uv = np.asarray(project_rig(rig, jnp.asarray(points)))  # cams, legs, J, 2
+    noise = np.where(rng.random(uv.shape[:-1]) < 0.5, 1.0, 2.0)[..., None]
+    tri = jax.jit(triangulate)
+    estimates, predicted = [], []
+    for _ in range(200):
+        clicks = uv + rng.normal(size=uv.shape) * noise
+        x = np.asarray(tri(rig, jnp.asarray(clicks)))
+        estimates.append(x)
+        predicted.append(click_covariance(rig, clicks, x))
+    err = np.stack(estimates) - points
+    empirical = np.einsum("tlji,tljk->ljik", err, err) / len(err)
+    predicted = np.mean(predicted, axis=0)
+    ratio = np.trace(predicted, axis1=-2, axis2=-1) / np.trace(empirical, axis1=-2, axis2=-1)
+    # pooled per joint index, one noise scale for the mixed 1 and 2 px views: right on average
+    assert 0.8 < np.median(ratio) < 1.25
+    assert np.all((ratio > 0.4) & (ratio < 2.5))
+    # a point clicked in one view only has no covariance
+    one = uv.copy()
+    one[1:, 0, 0] = np.nan
+    cov = click_covariance(rig, one, points)
+    assert np.all(np.isnan(cov[0, 0])) and np.all(np.isfinite(cov[1:, :]))
