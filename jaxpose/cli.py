@@ -420,7 +420,9 @@ def track(
     config: Path | None = typer.Option(None, help="Experiment config (TOML)."),
     run: str = typer.Option("default", help="Run name: output goes to SESSION/runs/RUN/."),
     force: bool = _switch(
-        False, "force", "Start afresh even if RUN holds a run made with other settings."
+        False,
+        "force",
+        "Start afresh, its finished chunks too, even if RUN holds a run made with other settings.",
     ),
     allow_degraded: bool = typer.Option(
         False,
@@ -452,6 +454,7 @@ def track(
             config=config,
             run_name=run,
             force=force,
+            restart=force,
             allow_degraded=True if allow_degraded else None,
         )
         _track_summary(Path(run_dir))
@@ -547,7 +550,11 @@ def run_cmd(
         None, "--workers", min=1, help="A batch's LocalCluster workers (default: one per core)."
     ),
     force: bool = _switch(
-        False, "force", "Track afresh even if the run holds a run made with other settings."
+        False,
+        "force",
+        "Track afresh (the finished chunks too), even if the run holds a run made with other "
+        "settings; a batch's sessions only start afresh where their settings changed (a "
+        "task restarted after a worker died resumes).",
     ),
     progress: bool = _switch(True, "progress", "Say each step as it runs, with progress bars."),
     plots: bool | None = typer.Option(

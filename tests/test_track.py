@@ -201,6 +201,23 @@ def test_a_changed_config_is_refused_unless_forced(fake_session):
     assert len(list((run / "chunks").glob("chunk_*.npz"))) == 3  # 11 frames in chunks of 4
 
 
+def test_restart_computes_a_finished_run_again(fake_session):
+    """`--force` on the command line starts afresh even where the settings are the same (a
+    plain rerun, or ``force`` alone, reuses the finished run)."""
+    import json
+
+    run = track_session(fake_session, _cfg(fake_session), run_name="again")
+    mtimes = [p.stat().st_mtime_ns for p in sorted((run / "chunks").glob("chunk_*.npz"))]
+    track_session(fake_session, _cfg(fake_session), run_name="again", force=True)
+    report = json.loads((run / "report.json").read_text())
+    assert report["resumed"] and report["chunks_finished_before_this_call"] == 3
+    track_session(fake_session, _cfg(fake_session), run_name="again", restart=True)
+    report = json.loads((run / "report.json").read_text())
+    assert not report["resumed"] and report["chunks_finished_before_this_call"] == 0
+    after = [p.stat().st_mtime_ns for p in sorted((run / "chunks").glob("chunk_*.npz"))]
+    assert len(after) == 3 and all(b > a for a, b in zip(mtimes, after, strict=True))
+
+
 def test_variants_fit_the_same_front_end_output(fake_session):
     cfg = experiment_from_dict(
         {

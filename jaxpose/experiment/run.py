@@ -147,10 +147,11 @@ def run_experiment(
 ) -> Path:
     """Run the experiment of one config file; returns the folder holding report.json/report.md.
 
-    ``force`` (or ``[experiment] force``): track afresh even if the run folder holds a run
-    made with other settings. ``progress``: say each step on stderr as it runs (a spinner
-    with the time elapsed while the session is synthesized, the board detection's bar, the
-    tracking bar). ``plots`` (default ``[experiment] plots``): draw the run's figures after it.
+    ``force`` (or ``[experiment] force``): track afresh, the finished chunks too, even if the
+    run folder holds a run made with other settings. ``progress``: say each step on stderr as
+    it runs (a spinner with the time elapsed while the session is synthesized, the board
+    detection's bar, the tracking bar). ``plots`` (default ``[experiment] plots``): draw the
+    run's figures after it.
     """
     from jaxpose.experiment.evaluate import evaluate_run
     from jaxpose.track.pipeline import track_session
@@ -188,7 +189,7 @@ def run_experiment(
     # a freshly written session makes any run left in it stale
     fresh = force or spec.force or synthesized
     with _step(progress, step, n_steps, f"tracking run '{spec.run}'", spinner=False):
-        run_dir = track_session(spec.session, cfg, run_name=spec.run, force=fresh)
+        run_dir = track_session(spec.session, cfg, run_name=spec.run, force=fresh, restart=fresh)
     timings["track"] = time.perf_counter() - t0
     step += 1
     if (spec.session / "truth" / "joints.npz").is_file():

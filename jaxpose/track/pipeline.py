@@ -143,6 +143,7 @@ def track_session(
     max_chunks: int | None = None,
     progress: bool | None = None,
     allow_degraded: bool | None = None,
+    restart: bool = False,
 ) -> Path:
     """Track every joint through a session; writes ``SESSION/runs/RUN/``.
 
@@ -154,6 +155,7 @@ def track_session(
             read by ``jaxpose.experiment.config.resolve_config`` (the CLI does).
         run_name: the run folder's name.
         force: start afresh even if the run folder holds a run of another config.
+        restart: start afresh whatever the run folder holds (its finished chunks too).
         max_chunks: stop after finishing this many chunks in this call (the run stays
             resumable; poses.npz is written only once every chunk is done).
         progress: show the progress bar (default: ``[track] progress``).
@@ -173,10 +175,14 @@ def track_session(
     enable_compilation_cache(cfg.fit.compilation_cache_dir)
     # one run per run folder at a time: a second (--force or not) is refused, not interleaved
     with run_lock(session.run_dir(run_name)):
-        return _track(session_dir, cfg, run_name, force, max_chunks, progress, allow_degraded)
+        return _track(
+            session_dir, cfg, run_name, force, max_chunks, progress, allow_degraded, restart
+        )
 
 
-def _track(session_dir, config, run_name, force, max_chunks, progress, allow_degraded) -> Path:
+def _track(
+    session_dir, config, run_name, force, max_chunks, progress, allow_degraded, restart=False
+) -> Path:
     t_start = time.perf_counter()
     session_dir = Path(session_dir)
     session = load_session(session_dir)
@@ -215,7 +221,7 @@ def _track(session_dir, config, run_name, force, max_chunks, progress, allow_deg
     bounds = [(a, min(a + chunk, end)) for a in range(start, end, chunk)]
     manifest = _manifest(cfg, session, (start, end), n_total)
     defaults = {"config": _config_manifest(tracking_config(None))}
-    resumed = prepare_run(run_dir, manifest, force=force, defaults=defaults)
+    resumed = prepare_run(run_dir, manifest, force=force, defaults=defaults, restart=restart)
     write_text(run_dir / "config.toml", tomli_w.dumps(_toml_ready(cfg.to_dict())))
     done = finished_chunks(run_dir, len(bounds))
     t_setup = time.perf_counter() - t_start

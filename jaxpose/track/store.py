@@ -84,9 +84,18 @@ def _clean_temporaries(folder: Path) -> None:
 
 
 def prepare_run(
-    run_dir: Path, manifest: dict, force: bool = False, defaults: dict | None = None
+    run_dir: Path,
+    manifest: dict,
+    force: bool = False,
+    defaults: dict | None = None,
+    restart: bool = False,
 ) -> bool:
     """Open (or create) a run folder for ``manifest``.
+
+    ``force``: a folder made with another manifest is started afresh instead of refused.
+    ``restart``: the folder is started afresh whatever it holds (``--force`` on the command
+    line: the user asks for the run to be computed again). A task that may be restarted after
+    a crash (a batch's, on Dask) passes ``force`` alone, so that its restart resumes.
 
     ``defaults``: the manifest of the default settings (see :func:`manifest_differences`): a
     run made before a setting existed resumes when that setting is at its default.
@@ -105,7 +114,7 @@ def prepare_run(
     _clean_temporaries(chunks)
     _clean_temporaries(run_dir)
     resumed = False
-    if manifest_file.is_file():
+    if manifest_file.is_file() and not restart:
         try:
             old = json.loads(manifest_file.read_text())
         except (OSError, json.JSONDecodeError):
