@@ -131,6 +131,35 @@ def test_image_terms_small_at_truth_large_off_it(scene):
         assert np.sqrt(np.mean(off**2)) > 5 * np.sqrt(np.mean(at**2)) + 0.05
 
 
+def test_image_terms_from_a_later_joint_ignore_the_root(scene):
+    """``image_first_joint = 1``: the root and the coxa's samples leave the image terms (the
+    residuals do not move with the root, and are the full term's without them)."""
+    import dataclasses
+
+    truth = jnp.asarray(scene[1][5])
+    ctx = leg_ctx(scene, 5)
+    moved = truth.at[0].add(jnp.array([1.0, -0.7, 0.4]))
+    for name in ("skeleton", "silhouette"):
+        full = REGISTRY[name](FitConfig(robust="none", silhouette_samples_per_link=2))
+        late = dataclasses.replace(full, first_joint=1)
+        built = REGISTRY[name](
+            FitConfig(robust="none", silhouette_samples_per_link=2, image_first_joint=1)
+        )
+        assert built == late
+        a, b = np.asarray(late(truth, ctx)), np.asarray(late(moved, ctx))
+        np.testing.assert_array_equal(a, b)
+        assert not np.allclose(np.asarray(full(truth, ctx)), np.asarray(full(moved, ctx)))
+        # the residuals of joints 1.. and links 1.. as the full term orders them: joints
+        # first, then each link's samples, per view
+        n_cams, n_j, k = ctx.skeleton_dt.shape[0], truth.shape[0], 2
+        f = np.asarray(full(truth, ctx)).reshape(n_cams, -1)
+        keep = [*range(1, n_j), *range(n_j + k, n_j + k * (n_j - 1))]
+        # each term weighs its points as many as its joints
+        per_point = lambda j, p: np.sqrt(j / p)  # noqa: E731
+        scale = per_point(n_j - 1, n_j - 1 + k * (n_j - 2)) / per_point(n_j, n_j + k * (n_j - 1))
+        np.testing.assert_allclose(a.reshape(n_cams, -1), f[:, keep] * scale, rtol=1e-12)
+
+
 def test_linearized_sampling_is_closer_to_zero_on_the_skeleton(scene):
     rig, truth, data, _ = scene
     pts = jnp.asarray(truth.reshape(-1, 3))

@@ -87,6 +87,9 @@ class FitConfig:
         paper_iterations, paper_max_snap_px: the correction's rounds and the largest snap
             (px) a view may make before it is ignored for that joint.
         compilation_cache_dir: JAX's persistent compilation cache ("" = off).
+        image_first_joint: the image terms (skeleton, silhouette) leave out the joints
+            before this one and their links (1: the root and the coxa, which sit under the
+            body, where the distance maps are the body's).
         sequence_frames: how many frames, spread evenly over the run, the ``sequence``
             method estimates the anatomy from (their distance maps stay in memory: ~16 MB a
             frame for 6 cameras of 659x494 px).
@@ -126,6 +129,7 @@ class FitConfig:
     paper_max_snap_px: float = 15.0
     compilation_cache_dir: str = "~/.cache/jaxpose/jax"
     keypoint_threshold_px: float = 8.0
+    image_first_joint: int = 0
     sequence_frames: int = 20
     sequence_prior: float = 100.0
     sequence_max_steps: int = 30

@@ -209,8 +209,12 @@ def _robust(config) -> AbstractRobustLoss:
 
 
 REGISTRY: dict[str, Callable[..., AbstractTerm]] = {
-    "skeleton": lambda c: SkeletonTerm(c.samples_per_link, _robust(c), c.interpolation),
-    "silhouette": lambda c: SilhouetteTerm(c.silhouette_samples_per_link, _robust(c)),
+    "skeleton": lambda c: SkeletonTerm(
+        c.samples_per_link, _robust(c), c.interpolation, c.image_first_joint
+    ),
+    "silhouette": lambda c: SilhouetteTerm(
+        c.silhouette_samples_per_link, _robust(c), first_joint=c.image_first_joint
+    ),
     "length": lambda c: LengthTerm(),
     "tip": lambda c: TipTerm(),
     "root": lambda c: RootTerm(),
