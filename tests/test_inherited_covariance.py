@@ -95,3 +95,46 @@ def test_click_covariance_matches_monte_carlo():
     one[1:, 0, 0] = np.nan
     cov = click_covariance(rig, one, points)
     assert np.all(np.isnan(cov[0, 0])) and np.all(np.isfinite(cov[1:, :]))
+
+
+def test_anchor_inputs_match_autodiff_propagation():
+    """The covariance of the held-fixed inputs (each root carried onto the frame, each link
+    length) equals J Σ Jᵀ with J the autodiff Jacobian of (R a_0, |a_1 - a_0|, ...) in the
+    clicked joints: the root's cross-covariance with the coxa length included."""
+    from jaxpose.fit.model import AnimalModel
+    from jaxpose.fit.pipeline import _anchor_inputs
+    from jaxpose.geometry.rotation import kabsch
+
+    rng = np.random.default_rng(5)
+    legs, n_joints = 4, 4
+    rest = rng.normal(0, 5, (legs, n_joints, 3))
+    a = rng.normal(size=(legs, n_joints, 3, 3))
+    cov = np.einsum("ljik,ljmk->ljim", a, a) * 0.01 + np.eye(3) * 1e-3
+    lengths = np.linalg.norm(np.diff(rest, axis=1), axis=-1)
+    model = AnimalModel(
+        jnp.asarray(lengths),
+        jnp.asarray(rest),
+        jnp.zeros((0, 3)),
+        ("a", "b", "c", "d"),
+        jnp.asarray(cov),
+    )
+    angle = 0.4
+    turn = np.array(
+        [[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1.0]]
+    )
+    roots = rest[:, 0] @ turn.T + np.array([1.0, 2.0, 0.5])
+    got = np.asarray(_anchor_inputs(model, jnp.asarray(roots)))
+    rot = np.asarray(kabsch(jnp.asarray(rest[:, 0]), jnp.asarray(roots)))
+    np.testing.assert_allclose(rot, turn, atol=1e-9)
+
+    def inputs(joints):  # one leg's clicked joints -> (root on this frame, link lengths)
+        return jnp.concatenate(
+            [rot @ joints[0], jnp.linalg.norm(joints[1:] - joints[:-1], axis=-1)]
+        )
+
+    for leg in range(legs):
+        jac = np.asarray(jax.jacfwd(inputs)(jnp.asarray(rest[leg]))).reshape(-1, n_joints * 3)
+        sigma = np.zeros((n_joints * 3, n_joints * 3))
+        for j in range(n_joints):
+            sigma[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = cov[leg, j]
+        np.testing.assert_allclose(got[leg], jac @ sigma @ jac.T, rtol=1e-9, atol=1e-12)

@@ -226,3 +226,17 @@ def test_check_refuses_an_image_session_without_reference_marks(tracked, tmp_pat
     problems = errors(check_session(copy))
     assert any(p.key == "animal.reference_points" for p in problems), problems
     assert observation_sources(load_session(copy)) == ["videos", "keypoints"]
+
+
+def test_the_sequence_method_on_keypoints_alone_is_refused_naming_the_config(tracked, tmp_path):
+    from jaxpose.experiment.config import resolve_config
+    from jaxpose.track.pipeline import track_session
+
+    _, root, _ = tracked
+    exp = tmp_path / "exp.toml"
+    exp.write_text('[fit]\nmethods = ["joint", "sequence"]\n')
+    config = resolve_config(exp, root)
+    with pytest.raises(JaxposeError, match="needs the session's videos") as err:
+        track_session(root, config, run_name="seq")
+    assert err.value.key == "fit.methods" and str(exp.name) in str(err.value)
+    assert not (root / "runs" / "seq" / "chunks").exists()  # refused before any work

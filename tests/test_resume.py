@@ -211,3 +211,34 @@ def test_a_run_made_before_a_setting_existed_resumes_at_its_default(tmp_path):
     other = {"config": {"fit": {"rtol": 0.01, "damping": 1.0}}, "inputs": {"session.toml": "abc"}}
     with pytest.raises(JaxposeError, match="config.fit.rtol"):
         prepare_run(run, other, defaults=defaults)
+
+
+def test_a_fresh_start_leaves_nothing_of_the_old_run(tmp_path):
+    """A restart (--force) removes every stage's chunks (the sequence method's anatomy too),
+    the run's outputs and what was made from them (plots, overlays, exports); a resume keeps
+    them and only sweeps the temporaries of killed writes, in every stage's folder."""
+    from jaxpose.track.store import RUN_FOLDERS, RUN_OUTPUTS, prepare_run
+
+    run = tmp_path / "run"
+    manifest = {"config": {"fit": {"rtol": 0.001}}, "inputs": {}}
+    prepare_run(run, manifest)
+    old = [
+        run / "chunks" / "chunk_000000.npz",
+        run / "chunks" / "sequence" / "anatomy.npz",
+        run / "chunks" / "sequence" / "chunk_000000.npz",
+        *(run / name for name in RUN_OUTPUTS),
+        *(run / name / "figure.png" for name in RUN_FOLDERS),
+    ]
+    temporaries = [
+        run / "chunks" / ".chunk_000001.npz.ab12.tmp",
+        run / "chunks" / "sequence" / ".anatomy.npz.cd34.tmp",
+    ]
+    for p in [*old, *temporaries]:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(b"x")
+    assert prepare_run(run, manifest) is True
+    assert all(p.is_file() for p in old)
+    assert not any(p.exists() for p in temporaries)
+    assert prepare_run(run, manifest, restart=True) is False
+    assert not any(p.exists() for p in old)
+    assert (run / "chunks" / "manifest.json").is_file()

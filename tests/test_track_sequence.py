@@ -81,7 +81,14 @@ def test_sequence_method_row_and_resume(session, tmp_path, frontend_calls):
     assert "sequence" in report["convergence"]
 
     frontend_calls.clear()
-    cut = track_session(session, config, run_name="cut", max_chunks=4)  # 3 tracking + 1
+    n_chunks = -(-END // CHUNK)
+    exact = track_session(session, config, run_name="exact", max_chunks=n_chunks)
+    # the call's chunks went to the tracking: the anatomy waits for the next call
+    assert frontend_calls == list(range(END))
+    assert not anatomy_path(exact).exists() and not (exact / "poses.npz").exists()
+
+    frontend_calls.clear()
+    cut = track_session(session, config, run_name="cut", max_chunks=n_chunks + 1)
     assert not (cut / "poses.npz").exists()
     assert anatomy_path(cut).is_file()
     frontend_calls.clear()
@@ -109,6 +116,33 @@ def test_sequence_comes_last_and_after_a_per_frame_method():
         parse_fit_config({"methods": ["sequence"]})
     with pytest.raises(JaxposeError, match="sequence_frames"):
         parse_fit_config({"methods": ["joint", "sequence"], "sequence_frames": 1})
+    with pytest.raises(JaxposeError, match="image_first_joint"):
+        parse_fit_config({"image_first_joint": -1})
+
+
+def test_a_variant_listing_the_sequence_method_is_refused(tmp_path):
+    from jaxpose.experiment.config import load_experiment
+
+    exp = tmp_path / "exp.toml"
+    exp.write_text(
+        '[experiment]\nsession = "s"\n[[experiment.variants]]\nname = "v"\n'
+        '[experiment.variants.fit]\nmethods = ["joint", "sequence"]\n'
+    )
+    with pytest.raises(JaxposeError, match="stage of the run") as err:
+        load_experiment(exp)
+    assert err.value.key == "experiment.variants[0].fit.methods"
+
+
+def test_the_sequence_loss_leaves_out_at_least_the_root_and_coxa():
+    from jaxpose.fit.config import FitConfig
+    from jaxpose.fit.sequence import sequence_loss
+    from jaxpose.fit.terms import SkeletonTerm
+
+    def first(cfg):
+        return {t.first_joint for t in sequence_loss(cfg).terms if isinstance(t, SkeletonTerm)}
+
+    assert first(FitConfig()) == {1}
+    assert first(FitConfig(image_first_joint=2)) == {2}
 
 
 def test_anatomy_frames_spread_over_the_run():

@@ -65,7 +65,8 @@ class ExperimentSpec:
             truth/calibration.toml, "existing" = use the session's calibration.toml (false).
         methods: the methods to compare in the report (variants are added to them).
         run: the run name (``SESSION/runs/RUN/``).
-        force: start the run afresh even if its folder holds a run of another config.
+        force: compute the run afresh, its finished chunks too, whatever its folder holds
+            (as ``--force``).
         variants: extra fits with other fit settings on the same front-end output.
         plots: draw the run's figures (``runs/RUN/plots/``, as `jaxpose plot`) after it.
         overlays: with ``plots``, also the reprojected skeletons (``runs/RUN/overlays/``).
@@ -253,6 +254,16 @@ def experiment_from_dict(data: dict[str, Any], file: str | Path | None = None) -
                 f"unknown method '{m}'; choose from {', '.join(ALL_METHODS)}.",
                 file=file,
                 key=f"experiment.methods[{i}]",
+            )
+    for i, v in enumerate(spec.variants):
+        if "sequence" in ((v.fit or {}).get("methods") or ()):
+            raise JaxposeError(
+                f"variant '{v.name}' lists the sequence method: a variant is one more "
+                "per-frame fit of the same front-end output, and the sequence method is a "
+                "stage of the run (it tracks the run again).",
+                file=file,
+                key=f"experiment.variants[{i}].fit.methods",
+                fix='List "sequence" in [fit] methods instead.',
             )
     names = [v.name for v in spec.variants]
     for i, n in enumerate(names):

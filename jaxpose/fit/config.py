@@ -76,7 +76,9 @@ class FitConfig:
         solver: ``gauss_newton`` (damped Gauss–Newton, stops once converged; the default) or
             ``optimistix_lm`` (optimistix's Levenberg–Marquardt).
         mode: ``per_leg`` (legs independent, roots anchored) or ``whole_body`` (all legs as one
-            problem with the roots held rigid to one another rather than anchored).
+            problem with the roots held rigid to one another rather than anchored). Only
+            ``per_leg`` joint covariances inherit the clicked roots' and link lengths'
+            uncertainty; ``whole_body`` ones are the fit's alone (narrower than the truth).
         max_steps, rtol, atol: convergence tolerances and a step budget that is a safeguard,
             not a stopping rule (the solve stops once converged; a run reports the leg-frames
             that reached the budget).
@@ -220,9 +222,11 @@ def parse_fit_config(table: dict | None, *, file=None, section: str = "fit") -> 
         config.max_steps < 1
         or min(config.samples_per_link, config.silhouette_samples_per_link) < 0
         or config.paper_iterations < 0
+        or config.image_first_joint < 0
     ):
         raise JaxposeError(
-            "max_steps must be >= 1, samples_per_link and paper_iterations >= 0.",
+            "max_steps must be >= 1, samples_per_link, paper_iterations and image_first_joint "
+            ">= 0.",
             file=file,
             key=section,
         )

@@ -63,7 +63,8 @@ def _anchor_inputs(model: AnimalModel, roots: Float[Array, "legs 3"]):
     """Per leg: the covariance of the inputs the fit holds fixed, its root (the clicked root
     carried onto this frame: the rest covariance turned with the body) and its link lengths
     (from the clicked joints' covariances along each link; neighbouring links' correlation
-    through their shared joint is kept)."""
+    through their shared joint is kept, and so is the root's with the coxa's length, which
+    is measured from the clicked root)."""
     rest, cov = model.rest_joints, model.rest_cov
     rot = kabsch(rest[:, 0], roots) if model.n_legs >= 3 else jnp.eye(3)
     root_cov = jnp.einsum("ij,ljk,mk->lim", rot, cov[:, 0], rot)
@@ -75,9 +76,11 @@ def _anchor_inputs(model: AnimalModel, roots: Float[Array, "legs 3"]):
     idx = jnp.arange(n_links)
     g = g.at[:, idx, idx].set(-u).at[:, idx, idx + 1].set(u)
     len_cov = jnp.einsum("laji,ljik,lbjk->lab", g, cov, g)
+    cross = -jnp.einsum("ij,ljk,lk->li", rot, cov[:, 0], u[:, 0])  # cov(root, coxa length)
     k = 3 + n_links
     out = jnp.zeros((u.shape[0], k, k))
-    return out.at[:, :3, :3].set(root_cov).at[:, 3:, 3:].set(len_cov)
+    out = out.at[:, :3, :3].set(root_cov).at[:, 3:, 3:].set(len_cov)
+    return out.at[:, :3, 3].set(cross).at[:, 3, :3].set(cross)
 
 
 def _anchor_covariance(model, loss, joints, ctx, roots) -> Float[Array, "legs n n"]:

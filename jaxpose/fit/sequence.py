@@ -157,11 +157,12 @@ class _FrameResidual(AbstractNormalBlockResidual):
         return jnp.concatenate([r.ravel(), prior]), jg, jl
 
 
-def sequence_loss(config, first_joint: int = 1) -> WeightedSum:
+def sequence_loss(config, first_joint: int | None = None) -> WeightedSum:
     """The per-frame loss as the sequence solve takes it (``config``: a FitConfig).
 
     Two changes: no smoothness term (the solve's frames may lie far apart: no previous frame
-    of theirs is in the problem), and the image terms without the root and the coxa. A root
+    of theirs is in the problem), and the image terms from joint ``first_joint`` on (default:
+    ``config.image_first_joint``, at least 1), so without the root and the coxa. A root
     sits under the body, where each view's skeleton is the body's: per frame the root term
     holds it on its anchor, but in the sequence solve the anchor itself moves, and those
     distances would pull every root toward the body's axis. The coxa's swing about its root
@@ -171,6 +172,8 @@ def sequence_loss(config, first_joint: int = 1) -> WeightedSum:
 
     from jaxpose.fit.terms import SilhouetteTerm, SkeletonTerm, build_loss
 
+    if first_joint is None:
+        first_joint = max(1, config.image_first_joint)
     loss = build_loss(dataclasses.replace(config, terms={**config.terms, "smooth": 0.0}))
     terms = tuple(
         dataclasses.replace(t, first_joint=first_joint)

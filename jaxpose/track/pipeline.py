@@ -200,23 +200,33 @@ def _track(
                 fix="Add videos/<camera>.mp4, or keypoints/<camera>.csv with a [keypoints] "
                 "table in session.toml.",
             )
-        n_total = reader.n_frames if reader is not None else keypoints.n_frames
-        model, clicks, triangulated = adapters.load_model(session, rig, keypoints, cfg.fit)
-        body = adapters.load_body(session, rig, keypoints, model, cfg.fit)
         if cfg.fit.sequence and reader is None:
             raise JaxposeError(
-                "the sequence method needs the session's videos: it re-estimates the anatomy "
-                "that init.toml's clicks gave (a session of keypoints alone already measures "
-                "its animal on every frame's detections).",
-                file=session.toml_path,
+                f"the sequence method needs the session's videos ({session.root} has keypoints "
+                "alone): it re-estimates the anatomy that init.toml's clicks gave, and a "
+                "session of keypoints alone already measures its animal on every frame's "
+                "detections.",
+                file=getattr(cfg, "source", None),
                 key="fit.methods",
                 fix='Drop "sequence" from [fit] methods for this session.',
             )
+        n_total = reader.n_frames if reader is not None else keypoints.n_frames
+        model, clicks, triangulated = adapters.load_model(session, rig, keypoints, cfg.fit)
+        body = adapters.load_body(session, rig, keypoints, model, cfg.fit)
     except BaseException:
         getattr(reader, "close", lambda: None)()
         raise
     init_frame = int(clicks.frame) if clicks is not None else 0
     start, end = _frame_range(cfg, init_frame, n_total, session)
+    if cfg.fit.sequence and end - start < 2:
+        getattr(reader, "close", lambda: None)()
+        raise JaxposeError(
+            f"the sequence method needs 2 frames or more; this run tracks frame {start} alone.",
+            file=getattr(cfg, "source", None) or session.toml_path,
+            key="track.end_frame",
+            fix='Track more frames ([track] start_frame / end_frame), or drop "sequence" '
+            "from [fit] methods.",
+        )
     chunk = cfg.track.chunk_size
     bounds = [(a, min(a + chunk, end)) for a in range(start, end, chunk)]
     manifest = _manifest(cfg, session, (start, end), n_total)
@@ -286,6 +296,9 @@ def _sequence(run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show
     anatomy, or None when ``max_chunks`` stopped it before its last chunk."""
     import dataclasses
 
+    done = finished_chunks(run_dir, len(bounds), seq.STAGE)
+    if done < len(bounds) and max_chunks is not None and max_chunks <= 0:
+        return None  # the per-frame pass used this call's chunks up
     n_total = max(b for _, b in bounds)
     joints = None
     for k in range(len(bounds)):
@@ -296,7 +309,6 @@ def _sequence(run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show
     anatomy = seq.ensure_anatomy(
         run_dir, session, rig, clicks, cfg, model, bounds, joints, keypoints, show
     )
-    done = finished_chunks(run_dir, len(bounds), seq.STAGE)
     if done == len(bounds):
         return anatomy
     model2 = seq.model_with_anatomy(model, anatomy["lengths"], anatomy["root_offsets"])
@@ -307,15 +319,17 @@ def _sequence(run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show
     saved = _restore(run_dir, done - 1, fits, start, seq.STAGE) if done > 0 else None
     todo = bounds[done:] if max_chunks is None else bounds[done : done + max_chunks]
     reader = adapters.open_frames(session)
-    frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
-    shifted = seq.ShiftedRoots(
-        frontend, np.asarray(model.rest_joints)[:, 0], anatomy["root_offsets"]
-    )
     try:
-        reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
-        _loop(run_dir, todo, done, fits, shifted, reader, reproj, keypoints, show, seq.STAGE)
+        frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
+        shifted = seq.ShiftedRoots(
+            frontend, np.asarray(model.rest_joints)[:, 0], anatomy["root_offsets"]
+        )
+        try:
+            reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
+            _loop(run_dir, todo, done, fits, shifted, reader, reproj, keypoints, show, seq.STAGE)
+        finally:
+            shifted.close()
     finally:
-        shifted.close()
         reader.close()
     return anatomy if done + len(todo) == len(bounds) else None
 
@@ -476,14 +490,14 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
     return arrays, meta
 
 
-def _merge_sequence(arrays: dict, extra: dict, final: bool) -> dict:
-    """A tracking chunk with the same frames' chunk of the sequence pass folded in: its
-    ``*_sequence`` arrays, its timings as ``time_<step>_sequence``, and, when ``sequence`` is
-    the run's answer, its poses, covariances and residuals as the final ones."""
+def _merge_sequence(arrays: dict, extra: dict, file: Path) -> dict:
+    """A tracking chunk with the same frames' chunk of the sequence pass (``file``) folded
+    in: its ``*_sequence`` arrays, its timings as ``time_<step>_sequence``, and its poses,
+    covariances and residuals as the final ones (the sequence method is the run's answer)."""
     if not np.array_equal(arrays["frames"], extra["frames"]):
         raise JaxposeError(
-            "a chunk of the sequence pass holds other frames than the tracking's chunk.",
-            file=None,
+            "this chunk of the sequence pass holds other frames than the tracking's chunk.",
+            file=file,
             fix="Start the run afresh (--force).",
         )
     out = dict(arrays)
@@ -493,10 +507,9 @@ def _merge_sequence(arrays: dict, extra: dict, final: bool) -> dict:
         if k in ("time_read", "time_frontend", "time_prepare"):
             k = f"{k}_{seq.STAGE}"
         out[k] = v
-    if final:
-        out["joints"] = extra[f"joints_{seq.STAGE}"]
-        out["joints_cov"] = extra[f"cov_{seq.STAGE}"]
-        out["rsq_final"], out["rcnt_final"] = extra[f"rsq_{seq.STAGE}"], extra[f"rcnt_{seq.STAGE}"]
+    out["joints"] = extra[f"joints_{seq.STAGE}"]
+    out["joints_cov"] = extra[f"cov_{seq.STAGE}"]
+    out["rsq_final"], out["rcnt_final"] = extra[f"rsq_{seq.STAGE}"], extra[f"rcnt_{seq.STAGE}"]
     return out
 
 
@@ -521,7 +534,12 @@ def _finish(
     if anatomy is not None:
         main_methods.append(seq.STAGE)
         chunks = [
-            (_merge_sequence(arrays, load_chunk(run_dir, k, seq.STAGE)[0], True), meta)
+            (
+                _merge_sequence(
+                    arrays, load_chunk(run_dir, k, seq.STAGE)[0], chunk_path(run_dir, k, seq.STAGE)
+                ),
+                meta,
+            )
             for k, (arrays, meta) in enumerate(chunks)
         ]
     variant_names = [f.name for f in fits if f.name]

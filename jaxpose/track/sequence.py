@@ -31,7 +31,7 @@ from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import umeyama
 from jaxpose.io.atomic import save_npz
 from jaxpose.track import adapters
-from jaxpose.track.store import chunk_path, stage_dir
+from jaxpose.track.store import stage_dir
 
 STAGE = "sequence"
 TRACKING_METHODS = ("fabrik", "joint")
@@ -217,7 +217,3 @@ def anatomy_report(anatomy: dict[str, np.ndarray], legs) -> dict:
             for i, leg in enumerate(legs)
         },
     }
-
-
-def sequence_chunk_done(run_dir: Path, index: int) -> bool:
-    return chunk_path(run_dir, index, STAGE).is_file()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import shutil
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,7 +25,16 @@ from jaxpose.io.atomic import save_npz, write_text
 
 MANIFEST_VERSION = 1
 # Files of a run that a fresh (--force) start removes; nothing else in the folder is touched.
-RUN_OUTPUTS = ("poses.npz", "poses.csv", "config.toml", "report.json", "report.md")
+RUN_OUTPUTS = (
+    "poses.npz",
+    "poses.csv",
+    "body_points.csv",
+    "config.toml",
+    "report.json",
+    "report.md",
+)
+# what is made from a run's poses (jaxpose plot, jaxpose export): gone with them on a fresh start
+RUN_FOLDERS = ("plots", "overlays", "export")
 
 
 def file_digest(path: Path) -> str | None:
@@ -111,8 +121,8 @@ def prepare_run(
     manifest_file = chunks / "manifest.json"
     manifest = json.loads(json.dumps(manifest))  # normalize tuples, paths were stringified
     defaults = None if defaults is None else json.loads(json.dumps(defaults))
-    _clean_temporaries(chunks)
-    _clean_temporaries(run_dir)
+    for folder in [run_dir, chunks, *(chunks.iterdir() if chunks.is_dir() else ())]:
+        _clean_temporaries(folder)
     resumed = False
     if manifest_file.is_file() and not restart:
         try:
@@ -141,6 +151,8 @@ def prepare_run(
             p.unlink()
         for name in RUN_OUTPUTS:
             (run_dir / name).unlink(missing_ok=True)
+        for name in RUN_FOLDERS:
+            shutil.rmtree(run_dir / name, ignore_errors=True)
         write_text(manifest_file, json.dumps(manifest, indent=1, sort_keys=True))
     return resumed
 
