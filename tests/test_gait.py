@@ -241,15 +241,16 @@ def test_edges_from_rest_are_not_pushed_outwards():
 @pytest.mark.parametrize("scale", [1.0, 0.05])
 def test_duty_factor_within_a_hundredth_of_the_generator(scale):
     """100-frame walks (one complete cycle per leg at most), tracking-like noise (0.06 mm), at
-    full size and at a fly's (x0.05): every leg with a complete cycle gives the generator's
-    duty factor within 0.01, and so do the generator's own contact flags. Counting whole frames
+    full size and at a fly's (x0.05): every leg with a complete cycle between onsets gives the
+    generator's duty factor within 0.01, one between lift-offs within 0.015, and the generator's
+    own contact flags within 0.01. Counting whole frames
     was off by up to a frame per edge, 1/64 of the duty factor (the flags gave 0.609 for 0.6)."""
     animal = pytest.importorskip("jaxpose.synth.animal")
     from jaxpose.synth.config import LEGS, load_config
 
     cfg = load_config()
     fps, duty = cfg.gait.fps, cfg.gait.duty_factor
-    found_errors, flag_errors = [], []
+    found_errors, flag_errors = {"onset": [], "lift-off": []}, []
     for seed in range(6):
         motion = animal.simulate_walk(100, seed, cfg)
         noise = np.random.default_rng(seed + 10).normal(0, 0.06, motion.joints.shape)
@@ -258,10 +259,23 @@ def test_duty_factor_within_a_hundredth_of_the_generator(scale):
         for i, leg in enumerate(LEGS):
             flags = leg_gait(motion.contacts[:, i], motion.joints[:, i, -1] * scale, fps)
             found = summary["legs"][leg]
-            if flags.steps >= 2:
+            if _cycles(motion.contacts[:, i]):
                 flag_errors.append(flags.duty_factor - duty)
-            if found.steps >= 2:
-                found_errors.append(found.duty_factor - duty)
-    assert len(found_errors) >= 20 and len(flag_errors) >= 20
+            kind = _cycles(summary["contacts"][:, i])
+            if kind:
+                found_errors[kind].append(found.duty_factor - duty)
+    assert len(found_errors["onset"]) >= 20 and len(flag_errors) >= 40
     assert np.max(np.abs(flag_errors)) < 0.01, flag_errors
-    assert np.max(np.abs(found_errors)) < 0.01, found_errors
+    assert np.max(np.abs(found_errors["onset"])) < 0.01, found_errors
+    # two lift-offs but one onset (the record's stance share gave 0.74 for 0.6): a cycle
+    # between lift-offs, whose instants the tips place less sharply than touchdowns
+    assert len(found_errors["lift-off"]) >= 10
+    assert np.max(np.abs(found_errors["lift-off"])) < 0.015, found_errors
+
+
+def _cycles(contact: np.ndarray) -> str | None:
+    """The edges a leg's complete cycles run between: two onsets, else two lift-offs."""
+    change = np.diff(contact.astype(int))
+    if np.sum(change == 1) >= 2:
+        return "onset"
+    return "lift-off" if np.sum(change == -1) >= 2 else None

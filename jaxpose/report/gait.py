@@ -418,35 +418,37 @@ def edge_instants(contact: np.ndarray, tip: np.ndarray) -> dict[int, float]:
 def leg_gait(contact: np.ndarray, tip: np.ndarray, fps: float) -> LegGait:
     """Steps of one leg from its contacts ``(frames,)`` and tip ``(frames, 3)``.
 
-    Step frequency = 1 / median time between stance onsets; stride length = median distance
+    Step frequency = 1 / median time between stance onsets (or lift-offs, as for the duty
+    factor); stride length = median distance
     between consecutive footholds (median tip position of a stance phase: the tip stands still
     on its foothold, so a phase cut by the record's ends gives its foothold too); duty factor =
-    stance share of the complete cycles (onset to onset), of the whole record without two
-    onsets (in frames). The cycles' times are taken between the sub-frame instants of the
-    contacts' changes (:func:`edge_instants`), not counted in whole frames.
+    stance share of the complete cycles, onset to onset, or lift-off to lift-off where the
+    record holds two lift-offs but not two onsets (a 100-frame record of a 64-frame cycle often
+    does: swing, stance, then the next swing begun); without either, the record's stance share.
+    The cycles' times are taken between the sub-frame instants of the contacts' changes
+    (:func:`edge_instants`), not counted in whole frames; a stance cut by the record's ends ends
+    there (half a frame outside its first and last frames).
     """
     contact = np.asarray(contact, bool)
     n = len(contact)
     runs = _runs(contact)
     onsets = [a for i, (a, _, v) in enumerate(runs) if v and i > 0]
+    liftoffs = [a for i, (a, _, v) in enumerate(runs) if not v and i > 0]
     stances = [(a, b) for a, b, v in runs if v]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a stance of unknown tips only
         footholds = [np.nanmedian(tip[a:b], axis=0) for a, b in stances]
     instant = edge_instants(contact, tip)
-    if len(onsets) >= 2:
-        # a stance cut by the record's ends lies outside the cycles: any end instant does
-        spans = [(instant.get(a, a - 0.5), instant.get(b, b - 0.5)) for a, b in stances]
-        on = np.array([instant[a] for a in onsets])
-        frequency = float(1.0 / np.median(np.diff(on) / fps))
-        held = sum(max(0.0, min(e, on[-1]) - max(s, on[0])) for s, e in spans)
-        duty = float(held / (on[-1] - on[0]))
+    spans = [(instant.get(a, a - 0.5), instant.get(b, b - 0.5)) for a, b in stances]
+    frequency = float("nan")
+    if len(onsets) >= 2 or len(liftoffs) >= 2:
+        edges = np.array([instant[a] for a in (onsets if len(onsets) >= 2 else liftoffs)])
+        frequency = float(1.0 / np.median(np.diff(edges) / fps))
+        window = (edges[0], edges[-1])
     else:
-        # no complete cycle: the record's stance share, in frames (its phases are cut by the
-        # record's ends, where a lift-off or touchdown under a frame from the end cannot be
-        # seen: a rough figure at best)
-        frequency = float("nan")
-        duty = float(contact.mean()) if n else float("nan")
+        window = (-0.5, n - 0.5)
+    held = sum(max(0.0, min(e, window[1]) - max(s, window[0])) for s, e in spans)
+    duty = float(held / (window[1] - window[0])) if n else float("nan")
     known = [f for f in footholds if np.all(np.isfinite(f))]
     if len(known) >= 2:
         stride = float(np.median(np.linalg.norm(np.diff(np.array(known), axis=0), axis=-1)))
