@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -28,6 +29,7 @@ output = "out"
 chunk_size = 2
 end_frame = 6
 progress = false
+frontend_workers = 2  # the views as tasks of their own on the cluster
 
 [fit]
 methods = ["fabrik"]
@@ -79,7 +81,7 @@ def _digest(path: Path) -> str:
 
 @pytest.mark.slow
 def test_batch_equals_serial_survives_a_killed_worker_and_reports_a_failure(batch_dir):
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster, get_task_stream
 
     from jaxpose.experiment.batch import load_batch, run_batch
     from jaxpose.track.pipeline import track_session
@@ -110,8 +112,12 @@ def test_batch_equals_serial_survives_a_killed_worker_and_reports_a_failure(batc
     ) as cluster, Client(cluster) as client:  # fmt: skip
         watcher = threading.Thread(target=kill_the_worker_tracking_a, args=(client,), daemon=True)
         watcher.start()
-        out, results = run_batch(config, client=client, progress=False)
+        with get_task_stream(client) as stream:
+            out, results = run_batch(config, client=client, progress=False)
         watcher.join(timeout=5)
+    views = [t for t in stream.data if str(t["key"]).startswith("compute_views_and_problems")]
+    # the views on both workers (and on the one started in place of the killed one)
+    assert len({t["worker"] for t in views}) >= 2
 
     assert "pid" in killed, "the session's track task was not found running"
     assert not killed["finished"], "the run finished before its worker could be killed"
@@ -129,8 +135,10 @@ def test_batch_equals_serial_survives_a_killed_worker_and_reports_a_failure(batc
     report = json.loads((batch_dir / "s-a" / "runs" / "r" / "report.json").read_text())
     assert report["resumed"] and report["chunks_finished_before_this_call"] >= 1
 
-    # the same poses as a serial run
+    # the same poses as a serial run (its views in this process)
     cfg = load_batch(config).sessions[0]
+    assert cfg.track.frontend_workers == 2
+    cfg = dataclasses.replace(cfg, track=dataclasses.replace(cfg.track, frontend_workers=1))
     serial = track_session(batch_dir / "serial", cfg, "r", progress=False)
     with np.load(serial / "poses.npz") as z:
         want = {k: z[k] for k in z.files}

@@ -10,7 +10,10 @@ relative to the config file) instead of one ``session`` runs as a batch::
     output = "out/archive"        # batch.json and batch.md (default: out/NAME beside the config)
 
 Each session is a chain of three tasks, calibrate -> track -> evaluate (the evaluation only
-where the session has truth/); the chains run in parallel, one per worker thread. The track
+where the session has truth/); the chains run in parallel, one per worker thread. With
+``[track] frontend_workers`` above 1 the track task hands the front end's per-view work of its
+frames to the cluster as tasks of their own (:mod:`jaxpose.track.split`), a few pieces of
+frames in flight, and associates and fits them in frame order. The track
 task is the resumable tracking loop: each finished chunk is saved with the front end's state,
 so a task restarted after its worker died (Dask reschedules it) goes on after the last saved
 chunk and recomputes none. A session that fails is reported with its message; the others
@@ -169,7 +172,21 @@ def track_task(cfg: ExperimentConfig, calibrated: dict) -> dict:
     t0 = time.perf_counter()
     spec = cfg.experiment
     try:
-        run_dir = track_session(spec.session, cfg, spec.run, force=spec.force, progress=False)
+        with contextlib.ExitStack() as stack:
+            submit = None
+            if cfg.track.frontend_workers > 1:
+                # the views go to the cluster's workers as tasks of their own (this task
+                # secedes while it waits; a worker process cannot start processes of its own)
+                from distributed import worker_client
+
+                client = stack.enter_context(worker_client())
+
+                def submit(fn, *args):
+                    return client.submit(fn, *args, pure=False)
+
+            run_dir = track_session(
+                spec.session, cfg, spec.run, force=spec.force, progress=False, submit=submit
+            )
     except Exception as e:
         failed = _failure(cfg, "track", e, t0)
         failed["calibration"] = calibrated["calibration"]

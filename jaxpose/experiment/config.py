@@ -159,6 +159,8 @@ def _parse_track(table: dict, file: Path | None) -> TrackConfig:
     cfg = parse_section(TrackConfig, table, file=file, section="track")
     if cfg.chunk_size < 1:
         raise JaxposeError("must be at least 1.", file=file, key="track.chunk_size")
+    if cfg.frontend_workers < 1:
+        raise JaxposeError("must be at least 1.", file=file, key="track.frontend_workers")
     return cfg
 
 

@@ -25,6 +25,10 @@ class TrackConfig:
             run's median are flagged in the report.
         time_methods: also run the fit stopped after FABRIK and after the paper's correction
             on every frame, to report each method's time per frame (costs their compiles).
+        frontend_workers: processes that compute the front end's per-view work (silhouettes,
+            skeletons, distance maps, tip candidates: ~all of its time) ahead of the sequential
+            tracking (:mod:`jaxpose.track.split`); 1 = in the tracking's own process. The poses
+            are the same either way. A batch on Dask uses its cluster's workers instead.
         allow_degraded: write the poses of a run that could not do its job (more than half
             of the leg-frames without a pose or with a failed solve, or every frame flagged)
             rather than exit non-zero with the causes (``--allow-degraded``).
@@ -37,6 +41,7 @@ class TrackConfig:
     flag_rms_px: float = 3.0
     time_methods: bool = False
     allow_degraded: bool = False
+    frontend_workers: int = 1
 
 
 class TrackingSettings(Protocol):

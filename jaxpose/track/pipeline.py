@@ -84,10 +84,9 @@ class _FitSlot:
 
 
 def _config_manifest(cfg: TrackingSettings) -> dict:
-    # how a run is shown or judged is not part of what it computes
-    track = {
-        k: v for k, v in cfg.to_dict()["track"].items() if k not in ("progress", "allow_degraded")
-    }
+    # how a run is shown, judged or spread over processes is not part of what it computes
+    shown = ("progress", "allow_degraded", "frontend_workers")
+    track = {k: v for k, v in cfg.to_dict()["track"].items() if k not in shown}
     variants = [{"name": v.name, "fit": v.fit} for v in cfg.variants]
     return {
         "frontend": cfg.to_dict()["frontend"],
@@ -144,6 +143,7 @@ def track_session(
     progress: bool | None = None,
     allow_degraded: bool | None = None,
     restart: bool = False,
+    submit=None,
 ) -> Path:
     """Track every joint through a session; writes ``SESSION/runs/RUN/``.
 
@@ -162,6 +162,10 @@ def track_session(
         allow_degraded: write the poses of a run that could not do its job (most legs
             failed, or every frame flagged) instead of refusing (default: ``[track]
             allow_degraded``).
+        submit: ``submit(fn, *args) -> future`` (a Dask client's, for instance) to compute the
+            front end's per-view work on, ahead of the sequential tracking
+            (:mod:`jaxpose.track.split`); None: on ``[track] frontend_workers`` processes
+            started here where that is above 1, else in this process. The poses are the same.
 
     Returns:
         The run folder.
@@ -176,12 +180,28 @@ def track_session(
     # one run per run folder at a time: a second (--force or not) is refused, not interleaved
     with run_lock(session.run_dir(run_name)):
         return _track(
-            session_dir, cfg, run_name, force, max_chunks, progress, allow_degraded, restart
+            session_dir,
+            cfg,
+            run_name,
+            force,
+            max_chunks,
+            progress,
+            allow_degraded,
+            restart,
+            submit,
         )
 
 
 def _track(
-    session_dir, config, run_name, force, max_chunks, progress, allow_degraded, restart=False
+    session_dir,
+    config,
+    run_name,
+    force,
+    max_chunks,
+    progress,
+    allow_degraded,
+    restart=False,
+    submit=None,
 ) -> Path:
     t_start = time.perf_counter()
     session_dir = Path(session_dir)
@@ -253,12 +273,17 @@ def _track(
         if reader is None:
             _loop(run_dir, todo, done, fits, None, None, None, keypoints, show)
         else:
-            frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
             try:
-                reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
-                _loop(run_dir, todo, done, fits, frontend, reader, reproj, keypoints, show)
+                frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
+                frontend, frames = _frontend_for(session, rig, frontend, reader, cfg, todo, submit)
+                try:
+                    reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
+                    _loop(run_dir, todo, done, fits, frontend, frames, reproj, keypoints, show)
+                finally:
+                    adapters.close_frontend(frontend)
+                    if frames is not reader:
+                        frames.close()
             finally:
-                adapters.close_frontend(frontend)
                 getattr(reader, "close", lambda: None)()
         if max_chunks is not None and done + len(todo) < len(bounds):
             return run_dir
@@ -270,7 +295,7 @@ def _track(
     if cfg.fit.sequence:
         show = cfg.track.progress if progress is None else progress
         anatomy = _sequence(
-            run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show, max_chunks
+            run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show, max_chunks, submit
         )
         if anatomy is None:
             return run_dir
@@ -290,7 +315,26 @@ def _track(
     return run_dir
 
 
-def _sequence(run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show, max_chunks):
+def _frontend_for(session, rig, frontend, reader, cfg, todo, submit):
+    """The loop's front end and reader: ``frontend`` and ``reader`` themselves, or, with
+    ``submit`` or ``[track] frontend_workers`` above 1, the split front end whose views of the
+    ``todo`` chunks are computed ahead on other processes (:mod:`jaxpose.track.split`)."""
+    workers = cfg.track.frontend_workers
+    if submit is None and workers <= 1:
+        return frontend, reader
+    from jaxpose.track.split import split_frontend
+
+    frames = range(todo[0][0], todo[-1][1])
+    try:
+        return split_frontend(session, rig, frontend, reader, cfg.frontend, frames, workers, submit)
+    except BaseException:
+        adapters.close_frontend(frontend)
+        raise
+
+
+def _sequence(
+    run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show, max_chunks, submit=None
+):
     """The ``sequence`` method's stages (:mod:`jaxpose.track.sequence`) once the per-frame
     tracking has finished: the anatomy, then the run tracked again with it. Returns the
     anatomy, or None when ``max_chunks`` stopped it before its last chunk."""
@@ -321,14 +365,17 @@ def _sequence(run_dir, session, rig, clicks, cfg, model, bounds, keypoints, show
     reader = adapters.open_frames(session)
     try:
         frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
+        frontend, frames = _frontend_for(session, rig, frontend, reader, cfg, todo, submit)
         shifted = seq.ShiftedRoots(
             frontend, np.asarray(model.rest_joints)[:, 0], anatomy["root_offsets"]
         )
         try:
             reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
-            _loop(run_dir, todo, done, fits, shifted, reader, reproj, keypoints, show, seq.STAGE)
+            _loop(run_dir, todo, done, fits, shifted, frames, reproj, keypoints, show, seq.STAGE)
         finally:
             shifted.close()
+            if frames is not reader:
+                frames.close()
     finally:
         reader.close()
     return anatomy if done + len(todo) == len(bounds) else None

@@ -10,13 +10,23 @@ the skeleton and to the silhouette, nearest skeleton pixel). Across views: the 3
 :class:`FrontEndState` (``FrontEnd.state()``, ``FrontEnd.from_state(...)``; flat numpy arrays
 through ``to_arrays`` / ``from_arrays``), so a run can stop after any frame and go on later or
 elsewhere from exactly where it was, without replaying the frames before.
+
+A frame's work splits in two. :meth:`FrontEnd.observe_views` (silhouettes, skeletons, endpoints,
+tip candidates: most of the time) depends on the images alone, so any worker may compute it for
+any frame, given the same settings, rig and background models; it gives a :class:`FrameViews`
+(plain arrays, ~0.5 MB a frame: pickled or saved as they are). :meth:`FrontEnd.associate` (the
+distance maps from the views' bits, the marks, the roots, the tips matched to the previous
+frame's) is the sequential rest and carries the state. ``process(t, images)`` is
+``associate(t, images, observe_views(t, images))``.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
+from functools import partial
 
 import cv2
 import numpy as np
@@ -30,7 +40,13 @@ from jaxpose.vision.config import FrontendConfig, SilhouetteConfig, silhouette_c
 from jaxpose.vision.roots import MarkTracker, MarkTrackerState, carry_points
 from jaxpose.vision.silhouette import median_background, silhouette_and_outline
 from jaxpose.vision.skeleton import dce_skeleton
-from jaxpose.vision.tips import TipTracker, TipTrackerState, tip_candidates, up_axis
+from jaxpose.vision.tips import (
+    TipCandidates,
+    TipTracker,
+    TipTrackerState,
+    tip_candidates,
+    up_axis,
+)
 
 
 @dataclass
@@ -86,6 +102,129 @@ class ViewResult:
     skeleton: np.ndarray | None = None
     endpoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameViews:
+    """What the images of one frame give on their own: per view the silhouette, the pruned
+    skeleton and its endpoints, across views the 3D tip candidates
+    (:meth:`FrontEnd.observe_views`).
+
+    Nothing in it depends on an earlier frame, so it may be computed on any worker;
+    :meth:`FrontEnd.associate` turns it into the frame's :class:`FrameObservations`. The
+    silhouettes and skeletons travel as bits (~0.5 MB a frame of six 659x494 views) and the
+    distance maps are computed again from them in :meth:`FrontEnd.associate`: the maps
+    themselves (float32, ~16 MB a frame) cost more to pickle across processes than to compute.
+
+    Attributes:
+        frame: the frame index.
+        view_ok: bool (cams,) False = view unusable this frame.
+        reasons: per view what degraded it (None = nothing); the frame's first flags.
+        endpoints: per view a (k, 2) float array of pruned skeleton endpoints (px) off the
+            image border (empty where the view is not ok).
+        view_shapes: int (cams, 2) (h, w) of each view's silhouette before padding ((0, 0)
+            where there is none).
+        silhouette_bits: uint8 (cams, H, ceil(W / 8)), :func:`numpy.packbits` along x of the
+            padded silhouettes (:meth:`silhouettes`).
+        skeleton_bits: the same of the pruned skeletons (none where the view is not ok).
+        width: W, the padded width.
+        candidates: the 3D tip candidates of the endpoints.
+        view_timings_ms: per view stage → ms (``silhouette`` and ``skeleton`` where the view
+            is ok, ``view_total``).
+        timings_ms: ``views`` (all views, wall) and ``candidates`` (ms).
+    """
+
+    frame: int
+    view_ok: np.ndarray
+    reasons: tuple[str | None, ...]
+    endpoints: tuple[np.ndarray, ...]
+    view_shapes: np.ndarray
+    silhouette_bits: np.ndarray
+    skeleton_bits: np.ndarray
+    width: int
+    candidates: TipCandidates
+    view_timings_ms: tuple[dict[str, float], ...]
+    timings_ms: dict[str, float]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W), the padded shape of every view's maps."""
+        return int(self.silhouette_bits.shape[1]), self.width
+
+    def silhouettes(self) -> np.ndarray:
+        """uint8 (cams, H, W), 255 on the animal."""
+        bits = np.unpackbits(self.silhouette_bits, axis=-1, count=self.width)
+        return bits * np.uint8(255)
+
+    def skeletons(self) -> np.ndarray:
+        """bool (cams, H, W), the pruned skeletons."""
+        return np.unpackbits(self.skeleton_bits, axis=-1, count=self.width).view(bool)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Flat ``name -> array`` (for ``np.savez``, no pickles); :meth:`from_arrays` reads it
+        back exactly. The endpoints are concatenated (``endpoint_counts`` splits them), a
+        reason of None is ``""``, a stage a view did not reach is NaN."""
+        out = {
+            "frame": np.array(self.frame, np.int64),
+            "view_ok": np.asarray(self.view_ok, bool),
+            "reasons": np.array([r or "" for r in self.reasons], str),
+            "endpoint_counts": np.array([len(e) for e in self.endpoints], np.int64),
+            "endpoints": np.concatenate(
+                [np.asarray(e, float).reshape(-1, 2) for e in self.endpoints]
+            ),
+            "view_shapes": np.asarray(self.view_shapes, np.int64),
+            "silhouette_bits": self.silhouette_bits,
+            "skeleton_bits": self.skeleton_bits,
+            "width": np.array(self.width, np.int64),
+        }
+        for f in fields(TipCandidates):
+            out[f"candidates.{f.name}"] = np.asarray(getattr(self.candidates, f.name))
+        stages = dict.fromkeys(k for t in self.view_timings_ms for k in t)
+        for stage in stages:
+            out[f"view_timings_ms.{stage}"] = np.array(
+                [t.get(stage, np.nan) for t in self.view_timings_ms], float
+            )
+        for key, value in self.timings_ms.items():
+            out[f"timings_ms.{key}"] = np.array(value, float)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> FrameViews:
+        """The views written by :meth:`to_arrays` (a dict or an opened .npz).
+
+        Raises:
+            KeyError: an array is missing (the views were cut or are of another version).
+        """
+        counts = np.asarray(arrays["endpoint_counts"], np.int64)
+        ends = np.asarray(arrays["endpoints"], float).reshape(-1, 2)
+        view_timings: list[dict[str, float]] = [{} for _ in counts]
+        timings: dict[str, float] = {}
+        for key in arrays:
+            if key.startswith("view_timings_ms."):
+                stage = key[len("view_timings_ms.") :]
+                for c, v in enumerate(np.asarray(arrays[key], float)):
+                    if not np.isnan(v):
+                        view_timings[c][stage] = float(v)
+            elif key.startswith("timings_ms."):
+                timings[key[len("timings_ms.") :]] = float(arrays[key])
+        return cls(
+            frame=int(arrays["frame"]),
+            view_ok=np.asarray(arrays["view_ok"], bool),
+            reasons=tuple(str(r) or None for r in np.asarray(arrays["reasons"]).tolist()),
+            endpoints=tuple(np.array(e) for e in np.split(ends, np.cumsum(counts)[:-1])),
+            view_shapes=np.asarray(arrays["view_shapes"], np.int64),
+            silhouette_bits=np.asarray(arrays["silhouette_bits"], np.uint8),
+            skeleton_bits=np.asarray(arrays["skeleton_bits"], np.uint8),
+            width=int(arrays["width"]),
+            candidates=TipCandidates(
+                **{
+                    f.name: np.asarray(arrays[f"candidates.{f.name}"])
+                    for f in fields(TipCandidates)
+                }
+            ),
+            view_timings_ms=tuple(view_timings),
+            timings_ms=timings,
+        )
 
 
 def distance_maps(
@@ -476,27 +615,35 @@ class FrontEnd:
         timings = {"silhouette": (t1 - t0) * 1e3, "skeleton": (t2 - t1) * 1e3}
         return ViewResult(True, reason, mask, skel, ends[inner], timings)
 
-    def _view_maps(self, c: int, image: np.ndarray | None):
+    def _view_bitmaps(self, c: int, image: np.ndarray | None):
+        """A view's result and its silhouette and skeleton padded to the frame's shape."""
         t0 = time.perf_counter()
         view = self._view(c, image)
-        t1 = time.perf_counter()
         shape = self.shape or (image.shape[:2] if image is not None else (1, 1))
+        mask = np.zeros(shape, np.uint8) if view.mask is None else _pad(view.mask, shape)
+        skel = _pad(view.skeleton, shape) if view.ok else np.zeros(shape, bool)
+        view.timings_ms["view_total"] = (time.perf_counter() - t0) * 1e3
+        return view, mask, skel
+
+    def _view_maps(self, views: FrameViews, skeletons, silhouettes, c: int):
+        """One view's distance maps (padded), and the milliseconds they took."""
+        t0 = time.perf_counter()
+        shape = views.shape
         with_nearest = self.config.nearest_map
-        if view.ok:
-            skel_dt, sil_dt, nearest = distance_maps(view.skeleton, view.mask, with_nearest)
+        if views.view_ok[c]:
+            h, w = (int(v) for v in views.view_shapes[c])
+            skeleton = np.ascontiguousarray(skeletons[c, :h, :w])
+            mask = np.ascontiguousarray(silhouettes[c, :h, :w])
+            skel_dt, sil_dt, nearest = distance_maps(skeleton, mask, with_nearest)
             near = None if nearest is None else _pad(nearest, shape)
             maps = (_pad(skel_dt, shape), _pad(sil_dt, shape), near)
-            mask = _pad(view.mask, shape)
         else:
             maps = (
                 np.zeros(shape, np.float32),
                 np.zeros(shape, np.float32),
                 np.full(shape + (2,), -1, np.int16) if with_nearest else None,
             )
-            mask = np.zeros(shape, np.uint8) if view.mask is None else _pad(view.mask, shape)
-        view.timings_ms["distance_maps"] = (time.perf_counter() - t1) * 1e3
-        view.timings_ms["view_total"] = (time.perf_counter() - t0) * 1e3
-        return view, maps, mask
+        return maps, (time.perf_counter() - t0) * 1e3
 
     # ------------------------------------------------------------------ per frame
     def _update_roots(self, images, view_ok, flags) -> np.ndarray:
@@ -561,19 +708,31 @@ class FrontEnd:
         for k, c in enumerate(self.root_cams):
             self.roots_2d[k] = self.rig.project(c, self.roots)
 
-    def process(self, frame_index: int, images: list[np.ndarray | None]) -> FrameObservations:
-        """Observations of one frame (call on consecutive frames from the init frame on)."""
-        self._need_clicks()
+    def _check_images(self, images) -> None:
         n_cams = self.session.n_cams
         if len(images) != n_cams:
             raise JaxposeError(f"got {len(images)} images for {n_cams} cameras.", key="images")
+
+    def observe_views(self, frame_index: int, images: list[np.ndarray | None]) -> FrameViews:
+        """Each view's silhouette, pruned skeleton and endpoints, and the frame's tip candidates.
+
+        Reads no state carried between frames and changes none (only the settings, the rig
+        and the background models): any frame, in any order, on any worker.
+
+        Args:
+            frame_index: the frame's index (kept with the views).
+            images: one image per camera (session order), None where a view has none.
+
+        Returns:
+            The frame's :class:`FrameViews`, for :meth:`associate`.
+        """
+        self._check_images(images)
         t0 = time.perf_counter()
         if self.pool is not None:
-            results = list(self.pool.map(self._view_maps, range(n_cams), images))
+            results = list(self.pool.map(self._view_bitmaps, range(len(images)), images))
         else:
-            results = [self._view_maps(c, im) for c, im in enumerate(images)]
+            results = [self._view_bitmaps(c, im) for c, im in enumerate(images)]
         t1 = time.perf_counter()
-        flags = [v.reason for v, _, _ in results if v.reason]
         view_ok = np.array([v.ok for v, _, _ in results])
         endpoints = [v.endpoints for v, _, _ in results]
         cfg = self.config
@@ -586,15 +745,70 @@ class FrontEnd:
             cfg.min_views,
             cfg.cluster_mm,
         )
-        t_cands = time.perf_counter()
+        t2 = time.perf_counter()
+        masks = np.stack([m for _, m, _ in results])
+        return FrameViews(
+            frame=int(frame_index),
+            view_ok=view_ok,
+            reasons=tuple(v.reason for v, _, _ in results),
+            endpoints=tuple(endpoints),
+            view_shapes=np.array(
+                [(0, 0) if v.mask is None else v.mask.shape for v, _, _ in results], np.int64
+            ),
+            silhouette_bits=np.packbits(masks != 0, axis=-1),
+            skeleton_bits=np.packbits(np.stack([k for _, _, k in results]), axis=-1),
+            width=int(masks.shape[-1]),
+            candidates=cands,
+            view_timings_ms=tuple(dict(v.timings_ms) for v, _, _ in results),
+            timings_ms={"views": (t1 - t0) * 1e3, "candidates": (t2 - t1) * 1e3},
+        )
+
+    def associate(
+        self, frame_index: int, images: list[np.ndarray | None], views: FrameViews
+    ) -> FrameObservations:
+        """The sequential part of a frame: marks, roots, and tips matched to the last frame's.
+
+        Call on consecutive frames from the init frame on, as :meth:`process`.
+
+        Args:
+            frame_index: the frame's index.
+            images: one entry per camera (session order); only the root cameras' images are
+                read (the marks), the others may be None.
+            views: :meth:`observe_views` of this frame, by this front end or one made with the
+                same session, rig, settings and background models.
+
+        Returns:
+            The frame's observations; the distance maps are computed here, from the views'
+            skeletons and silhouettes (``[frontend] workers`` threads).
+        """
+        self._need_clicks()
+        self._check_images(images)
+        n_cams = self.session.n_cams
+        if views.frame != frame_index or len(views.view_ok) != n_cams:
+            raise JaxposeError(
+                f"the views given for frame {frame_index} are of frame {views.frame} "
+                f"({len(views.view_ok)} cameras, the session has {n_cams}).",
+                key="views",
+                fix="Associate each frame's own views, in frame order.",
+            )
+        t0 = time.perf_counter()
+        skeletons, silhouettes = views.skeletons(), views.silhouettes()
+        one_view = partial(self._view_maps, views, skeletons, silhouettes)
+        if self.pool is not None:
+            maps = list(self.pool.map(one_view, range(n_cams)))
+        else:
+            maps = [one_view(c) for c in range(n_cams)]
+        t_maps = time.perf_counter()
+        flags = [r for r in views.reasons if r]
+        view_ok = views.view_ok
         carried = self._update_roots(images, view_ok, flags)
         self._triangulate_roots(carried, flags)
         self._frames_done += 1
         self._last_frame = int(frame_index)
-        t2 = time.perf_counter()
+        t1 = time.perf_counter()
         # the roots first: a tip not seen rides with the body they carry
         missed_before = self.tracker.missed.copy()
-        tips, found, _ = self.tracker.update(cands.points, self.roots)
+        tips, found, _ = self.tracker.update(views.candidates.points, self.roots)
         reacquired = found & (missed_before >= self.config.reacquire_frames)
         for li in np.flatnonzero(reacquired):
             flags.append(
@@ -602,20 +816,21 @@ class FrontEnd:
             )
         for li in np.flatnonzero(~found):
             flags.append(f"{self.session.animal.legs[li]}: tip not found, predicted")
-        t3 = time.perf_counter()
+        t2 = time.perf_counter()
         timings = {
-            "views": (t1 - t0) * 1e3,
-            "roots": (t2 - t_cands) * 1e3,
-            "tips": (t_cands - t1 + t3 - t2) * 1e3,
+            "views": views.timings_ms["views"] + (t_maps - t0) * 1e3,
+            "roots": (t1 - t_maps) * 1e3,
+            "tips": views.timings_ms["candidates"] + (t2 - t1) * 1e3,
         }
-        for stage in ("silhouette", "skeleton", "distance_maps"):
-            timings[stage + "_sum"] = sum(v.timings_ms.get(stage, 0.0) for v, _, _ in results)
+        for stage in ("silhouette", "skeleton"):
+            timings[stage + "_sum"] = sum(t.get(stage, 0.0) for t in views.view_timings_ms)
+        timings["distance_maps_sum"] = sum(ms for _, ms in maps)
         return FrameObservations(
             frame=frame_index,
-            skeleton_dt=np.stack([m[0] for _, m, _ in results]),
-            silhouette_dt=np.stack([m[1] for _, m, _ in results]),
+            skeleton_dt=np.stack([m[0] for m, _ in maps]),
+            silhouette_dt=np.stack([m[1] for m, _ in maps]),
             skeleton_nearest=(
-                np.stack([m[2] for _, m, _ in results]) if self.config.nearest_map else None
+                np.stack([m[2] for m, _ in maps]) if self.config.nearest_map else None
             ),
             view_ok=view_ok,
             tips=tips,
@@ -624,15 +839,21 @@ class FrontEnd:
             roots=self.roots.copy(),
             reference=self.reference.copy(),
             flags=flags,
-            endpoints_2d=endpoints,
-            silhouettes=np.stack([s for _, _, s in results]),
+            endpoints_2d=list(views.endpoints),
+            silhouettes=silhouettes,
             roots_2d=self.roots_2d.copy(),
             timings_ms=timings,
         )
+
+    def process(self, frame_index: int, images: list[np.ndarray | None]) -> FrameObservations:
+        """Observations of one frame (call on consecutive frames from the init frame on):
+        :meth:`associate` of :meth:`observe_views`."""
+        self._need_clicks()
+        return self.associate(frame_index, images, self.observe_views(frame_index, images))
 
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown()
 
 
-__all__ = ["FrameObservations", "FrontEnd", "FrontEndState", "distance_maps"]
+__all__ = ["FrameObservations", "FrameViews", "FrontEnd", "FrontEndState", "distance_maps"]
