@@ -12,7 +12,8 @@ Every step is resumable: the session is kept once written (a stamp records its s
 tracking run resumes from its last finished chunk (kill this script at any time and start it
 again), and the memory samples are appended to ``memory.csv``.
 
-    python experiments/long_run.py --out out/long_run [--frames 1000] [--seed 0]
+    python experiments/long_run.py --out out/long_run [--frames 1000] [--seed 0] [--sequence]
+        [--frontend-workers 2]
 """
 
 from __future__ import annotations
@@ -84,10 +85,16 @@ def _rss_kib(pid: int) -> tuple[int, int] | None:
         return None
 
 
-def track_with_memory_log(session: Path, out: Path, run: str, chunk: int) -> None:
-    """Run `jaxpose track` in a child process, sampling its memory once a second."""
+def track_with_memory_log(
+    session: Path, out: Path, run: str, chunk: int, sequence: bool = False, workers: int = 1
+) -> None:
+    """Run `jaxpose track` in a child process, sampling its memory once a second
+    (``sequence``: with the sequence method; ``workers``: ``[track] frontend_workers``)."""
     config = out / "track.toml"
-    config.write_text(f"[track]\nchunk_size = {chunk}\nprogress = false\n")
+    text = f"[track]\nchunk_size = {chunk}\nprogress = false\nfrontend_workers = {workers}\n"
+    if sequence:
+        text += '[fit]\nmethods = ["fabrik", "paper", "joint", "sequence"]\n'
+    config.write_text(text)
     log = out / "memory.csv"
     new = not log.is_file()
     cmd = [
@@ -201,12 +208,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--chunk", type=int, default=50)
     parser.add_argument("--run", default="long")
+    parser.add_argument("--sequence", action="store_true", help="with the sequence method")
+    parser.add_argument("--frontend-workers", type=int, default=1)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     session = ensure_session(args.out, args.frames, args.seed)
     t0 = time.perf_counter()
     if not (session / "runs" / args.run / "poses.npz").is_file():
-        track_with_memory_log(session, args.out, args.run, args.chunk)
+        track_with_memory_log(
+            session, args.out, args.run, args.chunk, args.sequence, args.frontend_workers
+        )
     wall = time.perf_counter() - t0
     report = {
         "frames": args.frames,
