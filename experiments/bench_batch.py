@@ -2,15 +2,19 @@
 
 Four synthetic sessions (the true rig as calibration.toml, so the batch is track + evaluate)
 run as one batch twice: on a LocalCluster of one single-threaded worker, then of two. Each
-worker does one thing
-at a time with one thread (``[frontend] workers = 1``, XLA and OpenMP on one thread), so a
-worker stands for one core; the clusters are started and their workers have imported jaxpose
-before the clock starts. An untimed batch first fills a persistent compilation cache that both
-timed runs load the compiled fit from (XLA's compiler uses every core whatever the worker
-count, so with compiles in the clock a short session measures the compiler). The poses of the
-two runs are compared (they must be equal).
+worker does one thing at a time with one thread (``[frontend] workers = 1``, XLA, OpenMP and
+OpenCV on one thread), so a worker stands for one core; the clusters are started and their
+workers have imported jaxpose before the clock starts. An untimed batch first fills a
+persistent compilation cache that both timed runs load the compiled fit from (XLA's compiler
+uses every core whatever the worker count, so with compiles in the clock a short session
+measures the compiler). The poses of the two runs are compared (the largest difference is
+printed: 0 at 12 and 48 frames, 3.6e-8 mm once at 100).
 
-    python experiments/bench_batch.py [--frames 12] [--out out/bench_batch]
+    python experiments/bench_batch.py [--frames 48] [--out out/bench_batch]
+
+A 12-frame session is mostly its setup (the imports, the compiled fit loaded from the cache,
+the fitters traced: about 14 of its 17 s on one core), which a lab's hours-long sessions pay
+once; the default of 48 frames is still short of any real recording.
 
 The last line printed is the ratio of the throughputs (2 workers / 1 worker).
 """
@@ -25,6 +29,9 @@ from pathlib import Path
 
 # one thread per worker process (set before the workers are spawned: they inherit it)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# OpenCV's own thread pool (distance transforms, filters) is sized by the cores, not by OMP:
+# left alone, the one-worker batch would use both cores in its OpenCV calls
+os.environ.setdefault("OPENCV_FOR_THREADS_NUM", "1")
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 )
@@ -82,7 +89,7 @@ def _batch(folder: Path, run: str, workers: int) -> tuple[float, list]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=12)
+    parser.add_argument("--frames", type=int, default=48)
     parser.add_argument("--sessions", type=int, default=4)
     parser.add_argument("--out", type=Path, default=Path("out/bench_batch"))
     parser.add_argument(
