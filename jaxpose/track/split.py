@@ -1,7 +1,7 @@
 """The tracking loop's front end with its per-view work on other processes.
 
-:func:`jaxpose.track.views.compute_views` computes the views of a piece of frames anywhere;
-:class:`ViewsAhead` keeps a few pieces in flight on an executor (a
+:func:`jaxpose.track.views.compute_views_and_problems` computes the views of a piece of frames
+anywhere; :class:`ViewsAhead` keeps a few pieces in flight on an executor (a
 ``concurrent.futures.ProcessPoolExecutor`` of ``[track] frontend_workers`` processes, or a
 ``dask.distributed`` client: anything with ``submit(fn, *args) -> future``) and hands the
 views back in frame order; :class:`SplitFrontEnd` is the front end the loop sees: its
@@ -28,9 +28,12 @@ class ViewsAhead:
 
     Args:
         submit: ``submit(fn, *args) -> future`` (an executor's or a Dask client's).
-        args: the arguments of :func:`compute_views` before ``frames`` and after it:
-            ``(session_dir, rig, config)`` and ``(backgrounds,)``.
+        args, tail: the arguments of
+            :func:`~jaxpose.track.views.compute_views_and_problems` before ``frames`` and
+            after it: ``(session_dir, rig, config)`` and ``(backgrounds,)``.
         frames: every frame to be asked for, in order.
+        piece: frames a task.
+        ahead: tasks kept in flight.
     """
 
     def __init__(self, submit, args: tuple, tail: tuple, frames: range, piece: int, ahead: int):
