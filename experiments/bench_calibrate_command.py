@@ -32,6 +32,12 @@ import json, sys, time
 from pathlib import Path
 import numpy as np
 t0 = time.perf_counter()
+import cv2
+_find = cv2.findChessboardCorners
+def _find_as_opencv4(*args, **kwargs):  # OpenCV 5 returns an empty array, not None, when
+    found, corners = _find(*args, **kwargs)  # no board is found; aniposelib (written for
+    return found, (corners if found else None)  # OpenCV 4) then fails in cornerSubPix
+cv2.findChessboardCorners = _find_as_opencv4
 from aniposelib.boards import Checkerboard
 from aniposelib.cameras import CameraGroup
 import tomllib
@@ -50,7 +56,6 @@ t1 = time.perf_counter()
 rows_ = [checker.detect_images(imgs, progress=False) for imgs in images]
 t2 = time.perf_counter()
 group = CameraGroup.from_names(cams)
-import cv2
 for cam, imgs in zip(group.cameras, images):
     h, w = cv2.imread(imgs[0], cv2.IMREAD_GRAYSCALE).shape
     cam.set_size((w, h))

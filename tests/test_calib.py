@@ -155,15 +155,42 @@ def test_real_board_score_no_worse_than_stereo_calibrate(stereo_result):
 
 
 def test_real_detection_agrees_with_sector_detector(stereo_result):
-    """Our corners vs findChessboardCornersSB on the same real images (same orientation)."""
+    """Our corners vs OpenCV's own findChessboardCornersSB (with CALIB_CB_ACCURACY, no
+    refinement of ours) on the same real images, in either corner order."""
     det = stereo_result.detections
     diffs = []
     for c, _cam in enumerate(det.cameras):
         for b in range(0, len(det.instants), 4):
             gray = cv2.imread(det.sources[c][b], cv2.IMREAD_GRAYSCALE)
-            sb = detect_chessboard(gray, (9, 6), first="sb")
-            diffs.append(np.linalg.norm(sb - det.corners[c, b], axis=1).mean())
+            flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
+            ok, sb = cv2.findChessboardCornersSB(gray, (9, 6), flags=flags)
+            assert ok
+            sb = sb.reshape(-1, 2)
+            ours = det.corners[c, b]
+            diffs.append(min(np.linalg.norm(s - ours, axis=1).mean() for s in (sb, sb[::-1])))
     assert np.median(diffs) < 0.3
+
+
+@pytest.mark.slow
+def test_sector_fallback_finds_the_true_corners(synth_session):
+    """Where the classic detector misses a whole rendered board, the sector detector's
+    corners (refined like the classic ones) lie within 0.1 px of the generator's."""
+    boards = np.load(synth_session / "truth" / "boards.npz")
+    truth, in_view = boards["corners_2d"], boards["corners_in_view"]
+    errors = []
+    for c in range(truth.shape[0]):
+        for k in np.nonzero(in_view[c].all(axis=1))[0]:
+            gray = cv2.imread(str(synth_session / "calibration" / f"cam{c}" / f"{k:04d}.png"), 0)
+            if detect_mod._classic(gray, (9, 6)) is not None:
+                continue
+            if not cv2.checkChessboard(gray, (9, 6)):
+                continue
+            corners = detect_chessboard(gray, (9, 6))
+            if corners is not None:
+                d = np.linalg.norm(corners[:, None] - truth[c, k][None], axis=-1).min(axis=1)
+                errors.append(d.mean())
+    assert len(errors) >= 5, errors
+    assert max(errors) < 0.1, errors
 
 
 def test_orientation_survives_a_half_turn(stereo):

@@ -97,30 +97,37 @@ def orient_chessboard(gray: np.ndarray, corners: np.ndarray, inner: tuple[int, i
     return corners
 
 
-def _classic(gray: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+def _refine(gray: np.ndarray, corners: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``cornerSubPix`` with a window that stays inside each corner's own squares."""
     import cv2
 
-    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
-    ok, corners = cv2.findChessboardCorners(gray, size, flags=flags)
-    if not ok:
-        return None
+    corners = np.ascontiguousarray(corners, dtype=np.float32).reshape(-1, 1, 2)
     grid = corners.reshape(size[1], size[0], 2)
     spacing = min(
         np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(),
         np.linalg.norm(np.diff(grid, axis=1), axis=-1).min(),
     )
-    # the refinement window must stay inside the corner's own squares
     half = int(np.clip(0.4 * spacing, 2, 10))
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
     return cv2.cornerSubPix(gray, corners, (half, half), (-1, -1), criteria)
 
 
+def _classic(gray: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+    import cv2
+
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    ok, corners = cv2.findChessboardCorners(gray, size, flags=flags)
+    return _refine(gray, corners, size) if ok else None
+
+
 def _sector(gray: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
     import cv2
 
-    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
-    ok, corners = cv2.findChessboardCornersSB(gray, size, flags=flags)
-    return corners if ok else None
+    # without CALIB_CB_ACCURACY (which upsamples the image: twice the time), refined like the
+    # classic corners: on the rendered boards the classic detector missed, 0.04 px mean
+    # against 0.65 px with ACCURACY (one board 6.9 px off), in 0.14 s against 0.26 s
+    ok, corners = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+    return _refine(gray, corners, size) if ok else None
 
 
 def detect_chessboard(
@@ -130,8 +137,9 @@ def detect_chessboard(
 
     ``first = "classic"``: ``findChessboardCorners`` + ``cornerSubPix`` (window sized to the
     squares), then ``findChessboardCornersSB`` where that fails; ``"sb"``: the other way round.
-    On rendered boards with known corners the classic path was 3x more accurate (mean 0.04 px
-    against 0.10 px) and 20x faster.
+    On rendered boards with known corners the classic path was 3x more accurate than the sector
+    detector with ``CALIB_CB_ACCURACY`` (mean 0.04 px against 0.10 px) and 20x faster; the
+    sector detector's corners are refined by ``cornerSubPix`` like the classic ones.
     """
     import cv2
 

@@ -87,6 +87,12 @@ def _initial_matrix(size: tuple[int, int], obj, img) -> np.ndarray:
     return k
 
 
+# calibrateCamera's default stops at a relative step of DBL_EPSILON, i.e. after all 30 of its
+# iterations; at 1e-10 the held-out RMS agree with it to 1e-7 px (the same models chosen on
+# a 6-camera synthetic rig), and each fold starts from the all-view fit
+CRITERIA = (3, 30, 1e-10)  # cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS
+
+
 def heldout_errors(
     model: LensModel,
     obj: list[np.ndarray],
@@ -94,21 +100,30 @@ def heldout_errors(
     size: tuple[int, int],
     folds: np.ndarray,
 ) -> np.ndarray:
-    """``(views,)`` summed squared held-out corner error (px²) of each view under a model."""
+    """``(views,)`` summed squared held-out corner error (px²) of each view under a model.
+
+    Each fold's fit starts from the model fitted to every view (the same optimum's
+    neighbourhood: a few iterations instead of a solve from a bare camera matrix).
+    """
     import cv2
 
     out = np.zeros(len(obj))
     flags = _flags(model)
+    wh = (int(size[0]), int(size[1]))
     k0 = _initial_matrix(size, obj, img)
+    _, k_all, d_all, _, _ = cv2.calibrateCamera(
+        obj, img, wh, k0, np.zeros(5), flags=flags, criteria=CRITERIA
+    )
     for f in np.unique(folds):
         train = np.nonzero(folds != f)[0]
         _, k, d, _, _ = cv2.calibrateCamera(
             [obj[i] for i in train],
             [img[i] for i in train],
-            (int(size[0]), int(size[1])),
-            k0.copy(),
-            np.zeros(5),
+            wh,
+            k_all.copy(),
+            d_all.copy(),
             flags=flags,
+            criteria=CRITERIA,
         )
         for i in np.nonzero(folds == f)[0]:
             _, r, t = cv2.solvePnP(obj[i], img[i], k, d)
