@@ -589,6 +589,11 @@ def plot(
     session: Path = typer.Argument(..., help="Session folder."),
     run: str = typer.Option("default", help="Run name."),
     overlays: bool = _switch(True, "overlays", "Also draw the reprojected skeletons (overlays/)."),
+    ellipses: bool = _switch(
+        False,
+        "ellipses",
+        "Ring each joint in the overlays with the outline of its 90% ellipsoid (joints_cov).",
+    ),
 ) -> None:
     """Draw the figures (plots/) and overlays (overlays/) of a run, with gait figures.
 
@@ -598,7 +603,7 @@ def plot(
 
     with _guard("plot"):
         with _progress("drawing figures and overlays") as advance:
-            paths = plot_run(session, run, overlays=overlays, progress=advance)
+            paths = plot_run(session, run, overlays=overlays, ellipses=ellipses, progress=advance)
         _plot_summary(Path(session), run, paths)
 
 

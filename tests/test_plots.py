@@ -15,7 +15,13 @@ from jaxpose.cli import app
 from jaxpose.errors import JaxposeError
 from jaxpose.io.atomic import save_npz
 from jaxpose.io.rigfile import read_rig
-from jaxpose.report.overlays import draw_skeleton, project_joints
+from jaxpose.report.overlays import (
+    CHI2_3DOF_90,
+    draw_skeleton,
+    ellipse_axes,
+    project_covariances,
+    project_joints,
+)
 from jaxpose.report.plots import plot_run
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -31,7 +37,7 @@ def run_session(tmp_path_factory) -> Path:
         session / "runs" / "r1" / "poses.npz",
         joints=noisy,
         joints_fabrik=noisy + 0.5,
-        # the covariance of joints: no method, drawn in no figure
+        # the covariance of joints (std 0.2 mm): no method, drawn only in the uncertainty figure
         joints_cov=np.broadcast_to(0.04 * np.eye(3), joints.shape + (3,)).copy(),
         status=np.zeros(joints.shape[:2], int),
     )
@@ -53,6 +59,7 @@ def test_plot_run_writes_figures_and_overlays(run_session, plotted):
         "tip_heights",
         "gait",
         "joint_angles",
+        "uncertainty",
     ):
         assert f"plots/{fig}.png" in names
         assert (run / "plots" / f"{fig}.png").read_bytes().startswith(PNG)
@@ -117,6 +124,8 @@ def test_untracked_frames_are_left_out(run_session):
     )
     paths = plot_run(run_session, "gappy", overlays=False)
     assert {p.name for p in paths} >= {"gait.png", "gait.json", "errors.png"}
+    # no joints_cov: no uncertainty figure, and no error
+    assert "uncertainty.png" not in {p.name for p in paths}
     assert not (run_session / "runs" / "gappy" / "overlays").exists()
 
 
@@ -254,3 +263,129 @@ def test_run_says_each_step_and_draws_the_plots(run_session, tmp_path, monkeypat
     assert f"[2/{total}] tracking run 'r1': done in" in err
     assert drawn == ([((run_session, "r1"), {"overlays": False})] if plots else [])
     assert ("figures" in err) == plots
+
+
+def test_projected_covariance_matches_opencv_jacobian_and_monte_carlo(run_session):
+    import equinox as eqx
+
+    rig, _ = read_rig(run_session / "calibration.toml")
+    dist = np.array([-0.2, 0.05, 0.001, -0.002, 0.0])
+    rig = eqx.tree_at(lambda r: r.dist, rig, np.tile(dist, (rig.n_cams, 1)))
+    joints, _ = truth_points()
+    joints = joints[:1]  # (1, legs, J, 3)
+    a = np.random.default_rng(1).normal(size=(3, 3))
+    cov3 = a @ a.T + 0.2 * np.eye(3)  # mm², anisotropic
+    covs = np.broadcast_to(cov3, joints.shape + (3,)).copy()
+    covs[0, 1, 2] = np.nan
+    got = project_covariances(rig, joints, covs)
+    assert got.shape == (len(CAMERAS),) + joints.shape[:-1] + (2, 2)
+    assert np.all(np.isnan(got[:, 0, 1, 2])) and np.all(np.isfinite(got[:, 0, 0]))
+    rvecs, tvecs = _rig_arrays()
+    point = joints[0, 0, 1]
+    samples = np.random.default_rng(2).multivariate_normal(point, cov3, 40000)
+    for c in range(len(CAMERAS)):
+        # OpenCV's Jacobian w.r.t. t is d px / d x_cam; d x_cam / d X = R
+        _, jac = cv2.projectPoints(point[None], rvecs[c], tvecs[c], _k(), dist)
+        j_point = jac[:, 3:6] @ cv2.Rodrigues(rvecs[c])[0]
+        np.testing.assert_allclose(got[c, 0, 0, 1], j_point @ cov3 @ j_point.T, rtol=1e-6)
+        # the samples' pixels through OpenCV: their covariance within 3% (first order holds)
+        px, _ = cv2.projectPoints(samples, rvecs[c], tvecs[c], _k(), dist)
+        sample_cov = np.cov(px.reshape(-1, 2).T)
+        assert np.linalg.norm(got[c, 0, 0, 1] - sample_cov) < 0.03 * np.linalg.norm(sample_cov)
+
+
+def test_ellipse_axes_of_a_known_covariance():
+    from scipy import stats
+
+    assert CHI2_3DOF_90 == pytest.approx(stats.chi2.ppf(0.9, 3))
+    theta = np.radians(30.0)
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    cov = rot @ np.diag([16.0, 4.0]) @ rot.T
+    major, minor, angle = ellipse_axes(np.stack([cov, np.full((2, 2), np.nan)]))
+    k = np.sqrt(CHI2_3DOF_90)  # 2.50 sigma: the outline of the 3D 90% ellipsoid
+    np.testing.assert_allclose([major[0], minor[0], angle[0]], [4 * k, 2 * k, 30.0])
+    assert np.isnan(major[1]) and np.isnan(minor[1]) and np.isnan(angle[1])
+    # 1 sigma; the major axis along -30 deg (up-right on screen: y points down)
+    major, minor, angle = ellipse_axes(rot.T @ np.diag([9.0, 1.0]) @ rot, quantile=1.0)
+    np.testing.assert_allclose([major, minor, angle], [3.0, 1.0, -30.0])
+
+
+def test_overlay_ellipse_rings_a_joint_with_covariance_only():
+    from jaxpose.report.overlays import LEG_COLOURS
+
+    image = np.zeros((80, 100, 3), np.uint8)
+    legs = np.array([[[30.0, 30.0], [70.0, 60.0]]])
+    # joint 0: semi-axes 12 px along x, 5 px along y; joint 1: no covariance
+    covariances = np.array([[np.diag([12.0**2, 5.0**2]) / CHI2_3DOF_90, np.full((2, 2), np.nan)]])
+    plain = draw_skeleton(image, legs)
+    ringed = draw_skeleton(image, legs, covariances=covariances)
+    changed = np.any(ringed != plain, axis=-1)
+    assert changed[29:32, 41:44].any() and changed[29:32, 16:19].any()  # x ends of the ellipse
+    assert changed[34:36, 29:32].any()  # its bottom, 5 px below the joint
+    assert not changed[40:44, 28:32].any()  # not 12 px below: the major axis lies along x
+    assert not changed[50:71, 60:81].any()  # nothing around the joint without covariance
+    colour = ringed[30, 42] if changed[30, 42] else ringed[30, 41]
+    assert np.all(np.abs(colour.astype(int) - LEG_COLOURS[0]) < 90)
+
+
+def test_write_overlays_draws_ellipses_only_when_given(run_session, tmp_path):
+    from jaxpose.io.session import load_session
+    from jaxpose.report.overlays import write_overlays
+
+    session = load_session(run_session)
+    rig, _ = read_rig(run_session / "calibration.toml")
+    joints, _ = truth_points()
+    cov = np.broadcast_to(100.0 * np.eye(3), joints.shape + (3,))  # std 10 mm: ~9 px ellipses
+    plain = write_overlays(session, rig, joints, tmp_path / "a", 1, video=False)
+    ringed = write_overlays(session, rig, joints, tmp_path / "b", 1, video=False, cov=cov)
+    assert [p.name for p in plain] == [p.name for p in ringed] and plain
+    diff = [
+        np.sum(cv2.imread(str(a)) != cv2.imread(str(b))) for a, b in zip(plain, ringed, strict=True)
+    ]
+    assert all(d > 0 for d in diff)
+
+
+def test_uncertainty_figure_shows_the_ellipsoid_radius_and_the_error(run_session):
+    import matplotlib.pyplot as plt
+
+    from jaxpose.report.plots import draw_figures
+
+    plt.close("all")  # the figures earlier tests left open
+    drawn = draw_figures(run_session, "r1")
+    ax = drawn.figures["uncertainty"].axes[0]
+    lines = ax.get_lines()
+    # the fixture's covariance is 0.04 I mm²: every joint's 90% radius is 2.50 x 0.2 mm
+    radii = [line for line in lines if line.get_linestyle() == "-"]
+    assert len(radii) == 3
+    for line in radii:
+        np.testing.assert_allclose(line.get_ydata(), 0.2 * np.sqrt(CHI2_3DOF_90))
+    (dots,) = [line for line in lines if line.get_linestyle() == "None"]
+    joints, _ = truth_points()
+    poses = np.load(run_session / "runs" / "r1" / "poses.npz")
+    error = np.linalg.norm(poses["joints"][:, 0, -1] - joints[:, 0, -1], axis=-1)
+    np.testing.assert_allclose(dots.get_ydata(), error, rtol=1e-6)
+    assert ax.get_yscale() == "log"
+    plt.close("all")
+
+
+def test_uncertainty_figure_is_skipped_without_finite_covariances(run_session):
+    import matplotlib.pyplot as plt
+
+    from jaxpose.report.plots import draw_figures
+
+    plt.close("all")  # the figures earlier tests left open
+    joints, _ = truth_points()
+    save_npz(
+        run_session / "runs" / "nancov" / "poses.npz",
+        joints=joints,  # and no joints_<method>: the error figure's legend is empty
+        joints_cov=np.full(joints.shape + (3,), np.nan),
+        status=np.zeros(joints.shape[:2], int),
+    )
+    drawn = draw_figures(run_session, "nancov")
+    assert "uncertainty" not in drawn.figures and "trajectories" in drawn.figures
+    plt.close("all")
+    # asked for ellipses where there are none: said before anything is drawn
+    with pytest.raises(JaxposeError, match="joints_cov") as info:
+        plot_run(run_session, "nancov", ellipses=True)
+    assert info.value.file.name == "poses.npz"
+    assert not (run_session / "runs" / "nancov" / "plots").exists()

@@ -2,7 +2,8 @@
 
 The MP4s are H.264 (yuv420p, even width and height: a frame of odd size is padded by one
 black pixel at its right or bottom edge) through PyAV, the format browsers play. Each frame
-carries a key of the leg colours.
+carries a key of the leg colours. With the run's covariances, each joint is ringed by the outline
+of its 90% ellipsoid as seen by the camera (:func:`project_covariances`, :func:`ellipse_axes`).
 """
 
 from __future__ import annotations
@@ -12,14 +13,27 @@ from collections.abc import Callable, Iterator
 from fractions import Fraction
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from jaxpose.geometry import depth, project, project_rig
 from jaxpose.io.atomic import write_image
 from jaxpose.io.session import IMAGE_SUFFIXES, Session
 from jaxpose.report.style import LEG_COLOURS_BGR
 
 # BGR, one per leg (cycled): left legs warm, right legs cool
 LEG_COLOURS = LEG_COLOURS_BGR
+# chi-square quantile of 0.9 with 3 degrees of freedom: the 90% ellipsoid of a 3D Gaussian is
+# x^T C^-1 x <= 6.2514 (the quantile `jaxpose evaluate` counts its coverage with)
+CHI2_3DOF_90 = 6.251388631170325
+
+
+# compiled once per process (per shape), for every camera and point at once
+_project_rig = jax.jit(project_rig)
+_depths = jax.jit(jax.vmap(depth, in_axes=(0, None)))
+_pixel_jacobians = jax.jit(
+    jax.vmap(jax.vmap(jax.jacfwd(project, argnums=1), in_axes=(None, 0)), in_axes=(0, None))
+)
 
 
 def project_joints(rig, joints: np.ndarray) -> np.ndarray:
@@ -27,18 +41,60 @@ def project_joints(rig, joints: np.ndarray) -> np.ndarray:
 
     Points behind a camera are NaN as well (they would otherwise project mirrored).
     """
-    import jax
-
-    from jaxpose.geometry import depth, project_rig
-
     flat = np.asarray(joints, float).reshape(-1, 3)
     finite = np.all(np.isfinite(flat), axis=1)
     safe = np.where(finite[:, None], flat, 0.0)
     # one compiled call for every camera and frame (eager op-by-op dispatch is far slower)
-    px = np.array(jax.jit(project_rig)(rig, safe))
-    z = np.asarray(jax.jit(jax.vmap(depth, in_axes=(0, None)))(rig, safe))
+    px = np.array(_project_rig(rig, safe))
+    z = np.asarray(_depths(rig, safe))
     px[~finite[None] | (z <= 0)] = np.nan
     return px.reshape((rig.n_cams,) + joints.shape[:-1] + (2,))
+
+
+def project_covariances(rig, joints: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Pixel covariances ``(cams, frames, legs, J, 2, 2)`` px² of joints ``(frames, legs, J, 3)``
+    with covariances ``cov`` ``(frames, legs, J, 3, 3)`` mm².
+
+    First order: ``Σ2d = J Σ3d Jᵀ`` with ``J`` the 2x3 Jacobian of the camera's projection
+    (:func:`jaxpose.geometry.project`, distortion included) at the joint, by ``jax.jacfwd``.
+    NaN where the joint or its covariance is unknown, or the joint is behind the camera.
+    """
+    lead = np.shape(joints)[:-1]
+    flat = np.asarray(joints, float).reshape(-1, 3)
+    c3 = np.asarray(cov, float).reshape(-1, 3, 3)
+    finite = np.all(np.isfinite(flat), axis=1) & np.all(np.isfinite(c3), axis=(1, 2))
+    safe = np.where(finite[:, None], flat, 0.0)
+    # d pixels / d point for every camera and point, in one compiled call
+    jac = np.asarray(_pixel_jacobians(rig, safe))
+    z = np.asarray(_depths(rig, safe))
+    c2 = np.einsum("cnij,njk,cnlk->cnil", jac, np.where(finite[:, None, None], c3, 0.0), jac)
+    c2[~finite[None] | (z <= 0)] = np.nan
+    return c2.reshape((rig.n_cams,) + lead + (2, 2))
+
+
+def ellipse_axes(
+    cov: np.ndarray, quantile: float = CHI2_3DOF_90
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Semi-axes (px) and angle of the ellipse ``xᵀ C⁻¹ x = quantile`` of 2x2 covariances
+    ``cov`` ``(..., 2, 2)`` px².
+
+    The default is the 3-dof quantile (sqrt(6.251) = 2.50 sigma): with ``cov`` the projection
+    ``J Σ Jᵀ`` of a 3D covariance, that ellipse is the outline of the 3D 90% ellipsoid in the
+    image, i.e. of the region `jaxpose evaluate` counts coverage in. (The 90% region of the
+    projected 2D marginal itself is smaller: the 2-dof quantile, 4.605, 2.15 sigma.)
+
+    Returns:
+        ``(major, minor, angle)``: semi-axis lengths in px and the major axis' angle in degrees
+        from the image's +x towards +y (clockwise on screen, as ``cv2.ellipse`` takes it).
+        NaN where ``cov`` is.
+    """
+    cov = np.asarray(cov, float)
+    a, b, d = cov[..., 0, 0], 0.5 * (cov[..., 0, 1] + cov[..., 1, 0]), cov[..., 1, 1]
+    mean, half = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+    major = np.sqrt(quantile * np.maximum(mean + half, 0.0))
+    minor = np.sqrt(quantile * np.maximum(mean - half, 0.0))
+    angle = np.degrees(0.5 * np.arctan2(2.0 * b, a - d))
+    return major, minor, angle
 
 
 def draw_skeleton(
@@ -46,9 +102,11 @@ def draw_skeleton(
     points: np.ndarray,
     label: str | None = None,
     legs: tuple[str, ...] | None = None,
+    covariances: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draw legs ``(legs, J, 2)`` px on a copy of a BGR (or gray) image (with ``legs``, their
-    colour key)."""
+    colour key; with ``covariances`` ``(legs, J, 2, 2)`` px², each joint's ellipse of
+    :func:`ellipse_axes` around it, none where NaN)."""
     import cv2
 
     canvas = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
@@ -63,6 +121,8 @@ def draw_skeleton(
             if np.all(np.isfinite(p)):
                 radius = 3 if j == len(pts) - 1 else 2
                 cv2.circle(canvas, _fixed(p, scale), radius * scale, colour, 1, cv2.LINE_AA, shift)
+        if covariances is not None:
+            _draw_ellipses(canvas, pts, covariances[leg], colour, scale, shift)
     if label:
         cv2.putText(
             canvas, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA
@@ -70,6 +130,19 @@ def draw_skeleton(
     if legs:
         draw_leg_key(canvas, legs)
     return canvas
+
+
+def _draw_ellipses(canvas, pts, cov, colour, scale: int, shift: int) -> None:
+    import cv2
+
+    major, minor, angle = ellipse_axes(cov)
+    # at most twice the image's size: a huge covariance is a ring around the whole frame
+    cap = 2 * max(canvas.shape[:2]) * scale
+    for p, a, b, theta in zip(pts, major, minor, angle, strict=True):
+        if np.all(np.isfinite(p)) and np.isfinite(a) and np.isfinite(b):
+            axes = (int(min(round(a * scale), cap)), int(min(round(b * scale), cap)))
+            centre = _fixed(p, scale)
+            cv2.ellipse(canvas, centre, axes, float(theta), 0, 360, colour, 1, cv2.LINE_AA, shift)
 
 
 def draw_leg_key(canvas: np.ndarray, legs: tuple[str, ...] | list[str]) -> np.ndarray:
@@ -130,15 +203,19 @@ def write_overlays(
     video: bool = True,
     fps: float | None = None,
     progress: Callable[[int, int], None] | None = None,
+    cov: np.ndarray | None = None,
 ) -> list[Path]:
     """Draw the run's joints on every camera's frames.
 
     ``progress(done, total)`` is called after each drawn frame (total = cameras x frames).
+    With ``cov`` ``(frames, legs, J, 3, 3)`` mm² (the run's ``joints_cov``), each joint is
+    ringed by the outline of its 90% ellipsoid (see :func:`ellipse_axes`).
 
     Writes ``<cam>_NNNNNN.png`` for ``still_frames`` frames spread over the tracked range and,
     with ``video``, ``<cam>.mp4`` of every frame. Untracked frames are drawn bare.
     """
     pixels = project_joints(rig, joints)
+    ellipses = None if cov is None else project_covariances(rig, joints, cov)
     tracked = np.flatnonzero(np.any(np.isfinite(joints), axis=(1, 2, 3)))
     if tracked.size:
         stills = set(
@@ -166,7 +243,13 @@ def write_overlays(
                     break
                 if image is None:
                     continue
-                drawn = draw_skeleton(image, pixels[c, t], f"{cam} frame {t}", legs)
+                drawn = draw_skeleton(
+                    image,
+                    pixels[c, t],
+                    f"{cam} frame {t}",
+                    legs,
+                    None if ellipses is None else ellipses[c, t],
+                )
                 done += 1
                 if progress is not None:
                     progress(done, total)

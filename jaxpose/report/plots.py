@@ -2,7 +2,8 @@
 
 Figures (PNG, matplotlib's Agg backend): joint errors per leg and joint (with truth), joint
 trajectories, tip heights above the fitted ground, the gait diagram (stance/swing per leg),
-joint angles per leg; ``gait.json`` holds step frequency, stride length and duty factor per leg.
+joint angles per leg, each joint's uncertainty over time (with ``joints_cov``; the actual error
+beside it with truth); ``gait.json`` holds step frequency, stride length and duty factor per leg.
 Everything is drawn into a temporary folder first and moved into place at the end, so a failed
 plot leaves the previous figures untouched.
 """
@@ -105,10 +106,16 @@ def _to_truth_frame(session: Session, poses: dict[str, np.ndarray]) -> dict[str,
         with_scale=True,
         use_orientations=False,
     ).similarity
-    return {
+    out = {
         k: (sim.apply(np.asarray(v, float)) if k in _method_keys(poses) or k == "joints" else v)
         for k, v in poses.items()
     }
+    if "joints_cov" in poses:  # C -> s² R C Rᵀ
+        rot = sim.rotation
+        out["joints_cov"] = sim.scale**2 * np.einsum(
+            "ij,...jk,lk->...il", rot, poses["joints_cov"], rot
+        )
+    return out
 
 
 def _method_keys(poses: dict[str, np.ndarray]) -> list[str]:
@@ -191,6 +198,14 @@ def draw_figures(
         agree = np.mean(gait["contacts"] == contacts_true[segment].astype(bool))
         gait_out["contact_agreement"] = round(float(agree), 4)
     figures["joint_angles"] = _plot_angles(joints, t, legs)
+    cov = poses_true.get("joints_cov")
+    # no figure without covariances (an older run, or a method that has none)
+    if cov is not None and cov.shape == joints.shape + (3,) and np.isfinite(cov).any():
+        true_joints = None if truth is None else truth.get("joints")
+        if true_joints is not None and true_joints.shape[1:] != joints.shape[1:]:
+            true_joints = None
+        cover = (report.get("evaluation", {}).get("coverage") or {}).get("all")
+        figures["uncertainty"] = _plot_uncertainty(joints, cov, true_joints, t, legs, cover)
     return Figures(figures, gait_out)
 
 
@@ -202,16 +217,29 @@ def plot_run(
     overlay_stills: int = 4,
     thresholds: GaitThresholds = GaitThresholds(),
     progress: Callable[[int, int], None] | None = None,
+    ellipses: bool = False,
 ) -> list[Path]:
     """Draw a run's figures into ``runs/RUN/plots/`` and overlays into ``runs/RUN/overlays/``.
 
-    ``progress(done, total)`` follows the overlay frames (the long part).
+    ``progress(done, total)`` follows the overlay frames (the long part). With ``ellipses``,
+    the overlays ring each joint with its 90% ellipsoid's outline (from ``joints_cov``; off by
+    default: at the recordings' scale most are about as small as the joint's own circle).
 
     Returns:
         The files written (final paths).
     """
     session = load_session(session_dir)
     run_dir = session.run_dir(run_name)
+    if ellipses and overlays:
+        cov = load_run(session, run_name).get("joints_cov")
+        if cov is None or not np.isfinite(cov).any():
+            raise JaxposeError(
+                "ellipses were asked for, but the run keeps no joint covariances (joints_cov "
+                "is missing or NaN throughout: a run from an older jaxpose, or of a method "
+                "without them).",
+                file=run_dir / "poses.npz",
+                fix="Draw the overlays without --ellipses, or track the session again.",
+            )
     drawn = draw_figures(session_dir, run_name, thresholds=thresholds)
     written: list[Path] = []
     with tempfile.TemporaryDirectory(prefix=".plots-", dir=run_dir) as tmp:
@@ -227,13 +255,15 @@ def plot_run(
 
             rig = read_rig(session.calibration_toml)[0]
             # overlays use the run's own frame (that of calibration.toml)
+            poses = load_run(session, run_name)
             write_overlays(
                 session,
                 rig,
-                load_run(session, run_name)["joints"],
+                poses["joints"],
                 out_overlays,
                 overlay_stills,
                 progress=progress,
+                cov=poses.get("joints_cov") if ellipses else None,
             )
         written += _move_into_place(plots, run_dir / "plots")
         if out_overlays.is_dir():
@@ -303,6 +333,8 @@ def _figure(*args, **kwargs):
 
 
 def _legend_below(fig, handles, labels, ncol: int | None = None) -> None:
+    if not labels:
+        return  # e.g. a run with truth but no method's joints besides the final ones
     fig.legend(
         handles,
         labels,
@@ -457,6 +489,64 @@ def _plot_gait(contacts, contacts_true, t, tracked, legs):
         handles.append(Patch(color=truth_colour, label="stance, truth"))
     _legend_below(fig, handles, [h.get_label() for h in handles])
     return fig
+
+
+def _plot_uncertainty(joints, cov, true_joints, t, legs, coverage: float | None = None):
+    """Per leg, each joint's 90% ellipsoid radius along its widest axis over time (mm, log
+    scale); with the truth, the tip's actual error as dots (above the tip's line = outside its
+    ellipsoid)."""
+    from matplotlib.lines import Line2D
+
+    from jaxpose.report.overlays import CHI2_3DOF_90
+
+    ok = np.all(np.isfinite(cov), axis=(-1, -2))
+    largest = np.linalg.eigvalsh(np.where(ok[..., None, None], cov, 0.0))[..., -1]
+    radius = np.where(ok, np.sqrt(CHI2_3DOF_90 * np.maximum(largest, 0.0)), np.nan)
+    n = len(t) if true_joints is None else min(len(t), len(true_joints))
+    names = joint_names(joints.shape[2])
+    tip_colour = "#000000"
+    fig, axes = _grid(len(legs))
+    for i, leg in enumerate(legs):
+        ax = axes[i]
+        for j, name in enumerate(names[:-1]):
+            colour = _ANGLE_COLOURS[j % len(_ANGLE_COLOURS)]
+            ax.plot(t[:n], radius[:n, i, j], lw=0.8, color=colour, label=name)
+        ax.plot(t[:n], radius[:n, i, -1], lw=1.6, color=tip_colour, label=names[-1])
+        if true_joints is not None:
+            error = np.linalg.norm(joints[:n, i, -1] - true_joints[:n, i, -1], axis=-1)
+            ax.plot(t[:n], error, ".", ms=3, color="#D55E00")
+        _log_y(ax)
+        ax.set_title(f"{leg}")
+        ax.set_ylabel("mm")
+        ax.set_xlabel("time (s)")
+    title = (
+        "uncertainty over time: each joint's 90% ellipsoid, its radius along the widest axis "
+        f"({np.sqrt(CHI2_3DOF_90):.2f} sigma)"
+    )
+    handles, labels = axes[0].get_legend_handles_labels()
+    if true_joints is not None:
+        title += "\ndots: the tip's actual error against the truth (above its line = outside it)"
+        if coverage is not None:
+            title += f"; the ellipsoids hold the truth for {coverage:.2f} of all joints"
+        handles.append(Line2D([], [], ls="", marker=".", color="#D55E00"))
+        labels.append("tip's actual error")
+    fig.suptitle(title, fontsize=10)
+    _legend_below(fig, handles, labels, ncol=len(labels))
+    return fig
+
+
+def _log_y(ax) -> None:
+    """A log y axis labelled in plain numbers (0.5, not 5e-01), between decades too when the
+    range is narrow."""
+    from matplotlib.ticker import LogFormatter
+
+    class Plain(LogFormatter):
+        def __call__(self, x, pos=None):
+            return f"{x:g}" if super().__call__(x, pos) else ""
+
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(Plain())
+    ax.yaxis.set_minor_formatter(Plain(labelOnlyBase=False))
 
 
 def _plot_angles(joints, t, legs):
