@@ -39,7 +39,7 @@ LENSES = {
 }
 
 
-def _boards(lens: str):
+def _boards(lens: str, noise_px: float = 0.04):
     base = ring_rig(6, seed=1)
     rng = np.random.default_rng(2)
     dist = np.array([LENSES[lens][1](rng) for _ in range(base.n_cams)])
@@ -47,7 +47,7 @@ def _boards(lens: str):
         base.rvec, base.tvec, base.focal, base.center, dist, names=base.names, sizes=base.sizes
     )
     # 0.04 px: the corner error measured on rendered boards (calib/detect.py)
-    return synthetic_boards(rig, 250, noise_px=0.04, seed=3, spread_mm=120.0, square_mm=35.0)
+    return synthetic_boards(rig, 250, noise_px=noise_px, seed=3, spread_mm=120.0, square_mm=35.0)
 
 
 def _session(tmp_path, sb):
@@ -100,6 +100,23 @@ def test_calibrated_with_the_chosen_model_centres_hold(tmp_path, monkeypatch):
     # issue 14 asks 0.03 mm; measured on this scene (6 cameras, 250 boards, 0.04 px): k1
     # 0.026 mm max, 5-term 0.051 (the more free terms, the more the lens trades with the pose)
     assert a.centre_errors_mm.max() <= 0.03, a.centre_errors_mm
+
+
+@pytest.mark.slow
+def test_five_term_centres_are_exact_without_noise(tmp_path, monkeypatch):
+    """The 5-term scene's centre errors (0.04 px: 0.037-0.088 mm max over seeds 3-8) are the
+    noise's, not a bias of the pipeline: noise-free corners give the true rig back."""
+    sb = _boards("5-term", noise_px=0.0)
+    monkeypatch.setattr(pipeline, "detect_session", lambda session, cfg: _detections(sb))
+    cfg = dataclasses.replace(
+        CalibrationConfig(progress=False, report_png=False),
+        lens_model="config",
+        distortion=LENSES["5-term"][0],
+    )
+    result = pipeline.calibrate(_session(tmp_path, sb), cfg)
+    a = align_rig(result.rig, sb.rig)
+    assert a.centre_errors_mm.max() < 1e-4, a.centre_errors_mm
+    np.testing.assert_allclose(np.asarray(result.rig.dist), np.asarray(sb.rig.dist), atol=1e-6)
 
 
 def test_one_standard_error_rule_prefers_the_simpler_of_equals():

@@ -115,7 +115,10 @@ def _refine(gray: np.ndarray, corners: np.ndarray, size: tuple[int, int]) -> np.
 def _classic(gray: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
     import cv2
 
-    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    # no CALIB_CB_NORMALIZE_IMAGE: with the adaptive threshold it found the same boards (660
+    # rendered and 26 real images; corners within 6e-4 px) in half the time; an image too dim
+    # for it still gets the sector detector, which normalizes
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_FAST_CHECK
     ok, corners = cv2.findChessboardCorners(gray, size, flags=flags)
     return _refine(gray, corners, size) if ok else None
 
