@@ -126,3 +126,71 @@ def test_track_in_one_compiled_loop_equals_frame_by_frame():
     assert np.all(np.isfinite(cov)) and np.all(np.trace(cov, axis1=-2, axis2=-1) > 0)
     np.testing.assert_allclose(cov, np.stack(covs), rtol=1e-6, atol=1e-12)
     assert np.linalg.norm(scanned - joints, axis=-1).mean() < 0.5  # and it tracks the truth
+
+
+@pytest.mark.slow
+def test_previous_pose_covariance_is_inherited_and_grows_where_the_leg_is_hidden():
+    """With the previous pose's covariance, the joint solve's covariance adds M Σ Mᵀ, M the
+    solution's sensitivity to the previous pose (through the smoothness prior, and a predicted
+    tip that moves with the previous tip): against central differences of re-solved frames.
+    A leg no view sees follows its previous pose: its uncertainty grows; a leg the views hold
+    barely inherits."""
+    rig, motion = world()
+    truth = motion.joints[1]
+    uv = np.array(project_rig(rig, jnp.asarray(truth)))  # cams, legs, J, 2
+    hidden = 5
+    uv[:, hidden] = np.nan  # this leg is seen by no camera
+    model = model_from_joints(motion.joints[0], LEGS)
+    terms = {"skeleton": 0.0, "silhouette": 0.0, "keypoints": 1.0}
+    config = FitConfig(
+        methods=("joint",), terms=terms, compilation_cache_dir="", rtol=1e-13, max_steps=200
+    )
+    fitter = FrameFitter(model, rig, config)
+    blank = np.zeros((rig.n_cams, 2, 2))
+    prev = motion.joints[0]
+    predicted = np.zeros(len(LEGS))
+    predicted[hidden] = 1.0
+    weight = np.where(predicted > 0, 0.2, 1.0)
+    sigma = np.broadcast_to(0.04 * np.eye(3), (*prev.shape, 3)).copy()
+
+    def fit(prev_pose, cov=None):
+        tips = truth[:, -1].copy()
+        tips[hidden] = prev_pose[hidden, -1]  # predicted: where the last frame left it
+        data = make_frame_data(
+            prev_pose,
+            skeleton_dt=blank,
+            tips=tips,
+            tip_weight=weight,
+            roots=truth[:, 0],
+            keypoints_2d=uv,
+            prev_cov=cov,
+            tip_predicted=predicted,
+        )
+        return fitter.fit(data)
+
+    with_prev = fit(prev, sigma)
+    alone = fit(prev, None)
+    np.testing.assert_allclose(np.asarray(with_prev.joints), np.asarray(alone.joints))
+    added = np.asarray(with_prev.joints_cov) - np.asarray(alone.joints_cov)
+    # the reference: d(solution)/d(previous pose) of the hidden leg by central differences
+    eps = 1e-4
+    cols = []
+    for k in range(prev[hidden].size):
+        step = np.zeros(prev.shape)
+        step[hidden].flat[k] = eps
+        up = np.asarray(fit(prev + step).joints)[hidden]
+        down = np.asarray(fit(prev - step).joints)[hidden]
+        cols.append(((up - down) / (2 * eps)).ravel())
+    m = np.stack(cols, axis=1)
+    ref = m @ np.kron(np.eye(prev.shape[1]), 0.04 * np.eye(3)) @ m.T
+    blocks = np.stack([ref[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] for j in range(prev.shape[1])])
+    # (Gauss–Newton leaves out the residuals' curvature: 2% here)
+    np.testing.assert_allclose(added[hidden], blocks, rtol=0.05, atol=5e-4)
+    assert np.abs(added[hidden]).max() > 0.03
+    # the hidden leg's tip, which only its last place holds, is at least as unsure as before
+    trace = np.trace(np.asarray(with_prev.joints_cov), axis1=-2, axis2=-1)
+    assert trace[hidden, -1] >= 0.9 * np.trace(sigma[hidden, -1])
+    # a leg the views hold inherits little of it
+    seen = [i for i in range(len(LEGS)) if i != hidden]
+    share = np.trace(added[seen], axis1=-2, axis2=-1) / np.trace(sigma[seen], axis1=-2, axis2=-1)
+    assert share.max() < 0.1, share

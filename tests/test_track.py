@@ -101,8 +101,8 @@ def fake_session(tmp_path, monkeypatch):
     monkeypatch.setattr(adapters, "open_frames", lambda s: _Frames())
     monkeypatch.setattr(adapters, "make_frontend", _make_frontend)
     monkeypatch.setattr(adapters, "make_fitter", lambda *a: SimpleNamespace())
-    monkeypatch.setattr(adapters, "frame_data", lambda obs, prev, kp=None: (obs, prev))
-    monkeypatch.setattr(adapters, "with_prev", lambda data, prev: (data[0], prev))
+    monkeypatch.setattr(adapters, "frame_data", lambda obs, prev, kp=None, cov=None: (obs, prev))
+    monkeypatch.setattr(adapters, "with_prev", lambda data, prev, cov=None: (data[0], prev))
     monkeypatch.setattr(adapters, "fit_data", _fake_fit)
     monkeypatch.setattr(adapters, "load_keypoints", lambda s, n, rig: None)
     return root

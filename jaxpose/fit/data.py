@@ -35,6 +35,13 @@ class FrameData(eqx.Module):
         skeleton_nearest: optional ``(cams, H, W, 2)`` (x, y) of the nearest skeleton pixel of
             every pixel (for the paper's snapping); without it the snap follows the gradient of
             ``skeleton_dt``.
+        prev_cov: optional ``(legs, J, 3, 3)`` mm², the covariance of ``prev_joints`` (the
+            previous frame's ``joints_cov``). With it, the per-leg joint solve's covariance also
+            inherits the previous pose's, through the terms that read it (the smoothness
+            prior, and a predicted tip, which moves with the previous tip): a leg the images
+            no longer hold grows its uncertainty frame by frame instead of keeping the last.
+        tip_predicted: optional ``(legs,)`` 1 where the tip target was predicted from the
+            previous frames, not found (read with ``prev_cov``).
     """
 
     skeleton_dt: Float[Array, "cams H W"]
@@ -47,6 +54,8 @@ class FrameData(eqx.Module):
     keypoint_conf: Float[Array, "cams legs J"]
     prev_joints: Float[Array, "legs J 3"]
     skeleton_nearest: Int[Array, "cams H W 2"] | None = None
+    prev_cov: Float[Array, "legs J 3 3"] | None = None
+    tip_predicted: Float[Array, " legs"] | None = None
 
     @property
     def n_legs(self) -> int:
@@ -69,6 +78,8 @@ def make_frame_data(
     keypoints_2d=None,
     keypoint_conf=None,
     skeleton_nearest=None,
+    prev_cov=None,
+    tip_predicted=None,
 ) -> FrameData:
     """Build a FrameData (on the default device) from array-likes, filling what is not given.
 
@@ -103,12 +114,25 @@ def make_frame_data(
         conf = np.ones(kp.shape[:-1]) if keypoint_conf is None else np.asarray(keypoint_conf, float)
         conf = np.where(np.all(np.isfinite(kp), axis=-1), conf, 0.0)
     nearest = None if skeleton_nearest is None else np.asarray(skeleton_nearest)
+    pcov = pred = None
+    if prev_cov is not None:
+        pcov = np.asarray(prev_cov, dtype=float)
+        pcov = np.where(np.isfinite(pcov), pcov, 0.0)  # unknown: nothing inherited
+        pred = np.zeros(n_legs) if tip_predicted is None else np.asarray(tip_predicted, float)
     # one transfer of the whole pytree: later fits do not copy the images again
-    return jax.device_put(FrameData(skel, sil, vw, tips_a, tw, roots_a, kp, conf, prev, nearest))
+    return jax.device_put(
+        FrameData(skel, sil, vw, tips_a, tw, roots_a, kp, conf, prev, nearest, pcov, pred)
+    )
 
 
 def from_observations(
-    obs, prev_joints, keypoints_2d=None, keypoint_conf=None, *, predicted_tip_weight: float = 0.2
+    obs,
+    prev_joints,
+    keypoints_2d=None,
+    keypoint_conf=None,
+    *,
+    predicted_tip_weight: float = 0.2,
+    prev_cov=None,
 ) -> FrameData:
     """FrameData from the front end's ``FrameObservations`` (duck-typed: reads its fields).
 
@@ -118,6 +142,7 @@ def from_observations(
         prev_joints: ``(legs, J, 3)`` the previous frame's fitted pose.
         keypoints_2d, keypoint_conf: this frame's 2D detections, if any.
         predicted_tip_weight: tip anchor weight of a tip that was predicted, not found.
+        prev_cov: the covariance of ``prev_joints`` (see :class:`FrameData`), or None.
     """
     tip_found = np.asarray(obs.tip_found, dtype=bool)
     return make_frame_data(
@@ -131,6 +156,8 @@ def from_observations(
         keypoints_2d=keypoints_2d,
         keypoint_conf=keypoint_conf,
         skeleton_nearest=getattr(obs, "skeleton_nearest", None),
+        prev_cov=prev_cov,
+        tip_predicted=(~tip_found).astype(float),
     )
 
 

@@ -100,6 +100,30 @@ def _anchor_covariance(model, loss, joints, ctx, roots) -> Float[Array, "legs n 
     return jax.vmap(one, in_axes=(0, leg_axes(), 0))(joints, ctx, inputs_cov)
 
 
+def _previous_covariance(loss, joints, ctx, prev_cov, predicted) -> Float[Array, "legs n n"]:
+    """Each leg's joint covariance inherited from the previous pose's (``prev_cov`` ``(legs,
+    J, 3, 3)``, its joints' blocks), through the terms that read the previous pose: the
+    smoothness prior, and a predicted tip target (``predicted`` 1), which moves one to one
+    with the previous tip. Where the images hold the leg the solution barely depends on the
+    previous pose and little is added; where they do not (a hidden leg) it follows it, and
+    its covariance grows frame by frame like a random walk's."""
+    n_joints = joints.shape[1]
+
+    def one(j, c, blocks, pred):
+        # block diagonal: the blocks joints_cov keeps
+        sigma = jax.scipy.linalg.block_diag(*(blocks[i] for i in range(n_joints)))
+
+        def res(params, theta):
+            prev = theta.reshape(n_joints, 3)
+            tip = c.tip + pred * (prev[-1] - c.prev_joints[-1])
+            c2 = eqx.tree_at(lambda x: (x.prev_joints, x.tip), c, (prev, tip))
+            return loss(params, c2)
+
+        return inherited_covariance(res, j, c.prev_joints.reshape(-1), sigma)
+
+    return jax.vmap(one, in_axes=(0, leg_axes(), 0, 0))(joints, ctx, prev_cov, predicted)
+
+
 def _limit(config: FitConfig, prev: Float[Array, "J 3"]) -> JointLimit:
     if config.joint_limit == "cone":
         return JointLimit("cone", jnp.deg2rad(config.max_bend_deg))
@@ -173,6 +197,9 @@ def fit_frame(
         full = cov(sol.params, ctx)
         if model.rest_cov is not None:
             full = full + _anchor_covariance(model, loss, sol.params, ctx, data.roots)
+        if data.prev_cov is not None:
+            pred = jnp.zeros(n_legs) if data.tip_predicted is None else data.tip_predicted
+            full = full + _previous_covariance(loss, sol.params, ctx, data.prev_cov, pred)
         joints_cov = _joint_blocks(full, start.shape[1])
     elif "joint" in methods:
         rest_roots = model.rest_joints[:, 0]

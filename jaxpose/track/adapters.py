@@ -131,8 +131,9 @@ def make_fitter(model, rig, config):
     return FrameFitter(model, rig, config)
 
 
-def frame_data(obs, prev_joints, keypoints=None):
-    """The fit's FrameData of one frame's observations, starting from ``prev_joints``.
+def frame_data(obs, prev_joints, keypoints=None, prev_cov=None):
+    """The fit's FrameData of one frame's observations, starting from ``prev_joints`` (with
+    its covariance ``prev_cov`` ``(legs, J, 3, 3)``, or None).
 
     ``keypoints``: this frame's 2D detections ``(points (cams, legs, J, 2), conf (cams, legs,
     J))`` or None.
@@ -142,9 +143,9 @@ def frame_data(obs, prev_joints, keypoints=None):
     from jaxpose.fit.data import from_observations
 
     if keypoints is None:
-        data = from_observations(obs, prev_joints)
+        data = from_observations(obs, prev_joints, prev_cov=prev_cov)
     else:
-        data = from_observations(obs, prev_joints, keypoints[0], keypoints[1])
+        data = from_observations(obs, prev_joints, keypoints[0], keypoints[1], prev_cov=prev_cov)
     # finish the copies now, so the fits' timings hold only the fits
     return jax.block_until_ready(data)
 
@@ -305,12 +306,26 @@ def start_pose(fitter, prev_joints, obs) -> np.ndarray:
     return np.where(np.asarray(again, bool)[:, None, None], rest, prev)
 
 
-def with_prev(data, prev_joints):
-    """The same FrameData with another start pose (the big image arrays are shared)."""
+def start_cov(prev_cov, obs) -> np.ndarray:
+    """The covariance of :func:`start_pose`'s pose: the last one's, except for the legs that
+    restart from the rest pose (their previous pose no longer enters the fit: zeros)."""
+    again = getattr(obs, "tip_reacquired", None)
+    cov = np.asarray(prev_cov, float)
+    if again is None or not np.any(again):
+        return cov
+    return np.where(np.asarray(again, bool)[:, None, None, None], 0.0, cov)
+
+
+def with_prev(data, prev_joints, prev_cov=None):
+    """The same FrameData with another start pose (and its covariance, where the data has
+    one) (the big image arrays are shared)."""
     import equinox as eqx
     import jax.numpy as jnp
 
-    return eqx.tree_at(lambda d: d.prev_joints, data, jnp.asarray(prev_joints, float))
+    data = eqx.tree_at(lambda d: d.prev_joints, data, jnp.asarray(prev_joints, float))
+    if prev_cov is not None and data.prev_cov is not None:
+        data = eqx.tree_at(lambda d: d.prev_cov, data, jnp.asarray(prev_cov, float))
+    return data
 
 
 def fit_data(fitter, data) -> dict[str, np.ndarray]:

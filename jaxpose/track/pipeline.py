@@ -71,12 +71,19 @@ def load_rig_for(session: Session):
 
 @dataclass
 class _FitSlot:
-    """One fit of the run: its name, its fitter, the pose it starts the next frame from."""
+    """One fit of the run: its name, its fitter, the pose it starts the next frame from and
+    that pose's covariance (``joints_cov``'s blocks; zeros for the clicked first pose, whose
+    uncertainty the fit inherits through the clicked roots and lengths)."""
 
     name: str
     fitter: Any
     prev: np.ndarray
     timers: dict[str, Any]
+    prev_cov: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.prev_cov is None:
+            self.prev_cov = np.zeros((*np.shape(self.prev), 3))
 
     @property
     def tag(self) -> str:
@@ -395,6 +402,8 @@ def _restore(run_dir: Path, index: int, fits, start: int, stage: str = ""):
     arrays, meta = load_chunk(run_dir, index, stage)
     for f in fits:
         f.prev = arrays[f"carry_{f.tag}"]
+        # chunks written before the covariance was carried: start it afresh
+        f.prev_cov = arrays.get(f"carrycov_{f.tag}", np.zeros((*np.shape(f.prev), 3)))
     state = {k[len("frontend_") :]: v for k, v in arrays.items() if k.startswith("frontend_")}
     return state, start, int(meta["last_frame"]), chunk_path(run_dir, index, stage)
 
@@ -487,14 +496,15 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
         t2 = time.perf_counter()
         kp = None if keypoints is None else (keypoints.points[t], keypoints.confidence[t])
         starts = [adapters.start_pose(f.fitter, f.prev, obs) for f in fits]
-        data = adapters.frame_data(obs, starts[0], kp)
+        start_covs = [adapters.start_cov(f.prev_cov, obs) for f in fits]
+        data = adapters.frame_data(obs, starts[0], kp, start_covs[0])
         times["read"][i], times["frontend"][i] = t1 - t0, t2 - t1
         times["prepare"][i] = time.perf_counter() - t2
         frame_flags = [*problems, *(str(s) for s in (getattr(obs, "flags", None) or []))]
         if frame_flags:
             flags[str(t)] = frame_flags
-        for f, start in zip(fits, starts, strict=True):
-            d = data if f is fits[0] else adapters.with_prev(data, start)
+        for f, start, start_cov in zip(fits, starts, start_covs, strict=True):
+            d = data if f is fits[0] else adapters.with_prev(data, start, start_cov)
             for m, timer in f.timers.items():  # the same frame, stopping after method m
                 t3 = time.perf_counter()
                 adapters.fit_data(timer, d)
@@ -506,6 +516,9 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
             # the next frame starts from this one; a leg without a pose keeps its last one
             ok = np.all(np.isfinite(final), axis=(-1, -2))
             f.prev = np.where(ok[:, None, None], final, f.prev)
+            cov = res.get("joints_cov")
+            if cov is not None:
+                f.prev_cov = np.where(ok[:, None, None, None], np.nan_to_num(cov), f.prev_cov)
             for key in ("status", "steps", "cost"):
                 put(f"{key}_{f.tag}", res[key])
             if f.name:
@@ -531,6 +544,7 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
         arrays[f"time_{k}"] = v
     for f in fits:
         arrays[f"carry_{f.tag}"] = f.prev
+        arrays[f"carrycov_{f.tag}"] = f.prev_cov
     for k, v in adapters.frontend_state(frontend).items():
         arrays[f"frontend_{k}"] = v
     meta = {"first_frame": a, "last_frame": b - 1, "flags": flags}
@@ -549,7 +563,7 @@ def _merge_sequence(arrays: dict, extra: dict, file: Path) -> dict:
         )
     out = dict(arrays)
     for k, v in extra.items():
-        if k.startswith(("carry_", "frontend_")) or k == "frames":
+        if k.startswith(("carry_", "carrycov_", "frontend_")) or k == "frames":
             continue
         if k in ("time_read", "time_frontend", "time_prepare"):
             k = f"{k}_{seq.STAGE}"
