@@ -234,7 +234,9 @@ def guess_dictionary(images: list[np.ndarray], min_markers: int = 4) -> tuple[st
 
 
 def detection_key(spec: BoardSpec, config: CalibrationConfig) -> str:
-    """What a cached detection depends on: every board field, the detector settings, OpenCV.
+    """What a cached detection depends on: every board field, the detector settings, OpenCV,
+    and the detection code's own version (the last field: raise it with any change to what
+    the detectors return).
 
     (A ChArUco board's corners are interpolated from its markers with the board's geometry,
     so even ``square_mm`` changes them.)
@@ -243,7 +245,7 @@ def detection_key(spec: BoardSpec, config: CalibrationConfig) -> str:
 
     board = sorted(dataclasses.asdict(spec).items())
     settings = (config.detector, config.fallback, config.min_corners)
-    text = f"{board}|{settings}|{cv2.__version__}|v2"
+    text = f"{board}|{settings}|{cv2.__version__}|v3"
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
