@@ -22,7 +22,7 @@ from jaxpose.cli import app
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import align_rig
 from jaxpose.io.rigfile import read_rig
-from jaxpose.io.session import BoardSpec
+from jaxpose.io.session import BoardSpec, load_session
 
 QUIET = CalibrationConfig(progress=False)
 
@@ -216,13 +216,13 @@ def test_calibration_files_written(stereo, stereo_result):
 
 def test_rerun_uses_the_detection_cache(stereo, stereo_result, monkeypatch):
     calls = []
-    real = detect_mod.detect_image
+    real = detect_mod.detect_chessboard
 
     def counting(*args, **kwargs):
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(detect_mod, "detect_image", counting)
+    monkeypatch.setattr(detect_mod, "detect_chessboard", counting)
     touched = stereo / "calibration" / "right" / "03.jpg"
     touched.write_bytes(touched.read_bytes())  # new mtime: only this image is detected again
     cfg = CalibrationConfig(progress=False, report_png=False)
@@ -342,6 +342,13 @@ def test_synthetic_session_matches_truth(synth_copy):
             )
         )
     assert np.median(errs) < 0.1
+    # the sector detector, deferred until the chained rig shows where the board is, was
+    # tried on fewer images but missed no board it finds when tried on all of them
+    det, tally = result.detections, result.metadata["sector_detector"]
+    everywhere = detect_mod.detect_deferred(load_session(synth_copy), det, QUIET, det.deferred)
+    assert tally["found"] == int((everywhere.found & det.deferred).sum()) >= 5
+    assert tally["tried"] < tally["deferred"] == int(det.deferred.sum())
+    np.testing.assert_array_equal(everywhere.corners, det.corners)
 
 
 # ---- ChArUco ---------------------------------------------------------------------------------

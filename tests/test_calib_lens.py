@@ -91,7 +91,7 @@ def test_calibrated_with_the_chosen_model_centres_hold(tmp_path, monkeypatch):
     """The whole calibration (lens choice, intrinsics, chaining, bundle adjustment) on the
     fisheye-like lenses, against the truth."""
     sb = _boards("fisheye-like")
-    monkeypatch.setattr(pipeline, "detect_session", lambda session, cfg: _detections(sb))
+    monkeypatch.setattr(pipeline, "detect_session", lambda session, cfg, **kw: _detections(sb))
     cfg = CalibrationConfig(progress=False, report_png=False)
     result = pipeline.calibrate(_session(tmp_path, sb), cfg)
     truth = LensModel(LENSES["fisheye-like"][0])
@@ -107,7 +107,7 @@ def test_five_term_centres_are_exact_without_noise(tmp_path, monkeypatch):
     """The 5-term scene's centre errors (0.04 px: 0.037-0.088 mm max over seeds 3-8) are the
     noise's, not a bias of the pipeline: noise-free corners give the true rig back."""
     sb = _boards("5-term", noise_px=0.0)
-    monkeypatch.setattr(pipeline, "detect_session", lambda session, cfg: _detections(sb))
+    monkeypatch.setattr(pipeline, "detect_session", lambda session, cfg, **kw: _detections(sb))
     cfg = dataclasses.replace(
         CalibrationConfig(progress=False, report_png=False),
         lens_model="config",

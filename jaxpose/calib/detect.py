@@ -46,6 +46,10 @@ class Detections:
         sources: per camera, the image file (or ``video#frame``) of each instant ("" if none).
         board_points: ``(n_corners, 3)`` mm.
         symmetric: the board looks the same turned by 180° (orientation left to geometry).
+        deferred: ``(cams, instants)`` images where the classic chessboard detector failed
+            but ``checkChessboard`` sees a board, and the sector detector was left for
+            :func:`detect_deferred` (``detect_session(..., defer_fallback=True)``), or None.
+        keys: per camera, each instant's detection-cache key ("" where none), or None.
     """
 
     cameras: tuple[str, ...]
@@ -56,6 +60,8 @@ class Detections:
     sources: tuple[tuple[str, ...], ...]
     board_points: np.ndarray
     symmetric: bool
+    deferred: np.ndarray | None = None
+    keys: tuple[tuple[str, ...], ...] | None = None
 
     @property
     def found(self) -> np.ndarray:
@@ -298,12 +304,36 @@ def _video_frames(path: Path, camera: str, step: int):
         cap.release()
 
 
-def detect_session(session: Session, config: CalibrationConfig | None = None) -> Detections:
+def _deferring(spec: BoardSpec, config: CalibrationConfig) -> bool:
+    return spec.kind == "chessboard" and config.detector == "classic" and config.fallback
+
+
+def _classic_or_candidate(gray: np.ndarray, spec: BoardSpec) -> tuple[np.ndarray, bool]:
+    """The classic detector's corners (all NaN if it fails), and whether the sector detector
+    is worth a try later (``checkChessboard`` sees a board)."""
+    import cv2
+
+    corners = detect_chessboard(gray, spec.inner_corners, "classic", fallback=False)
+    if corners is not None:
+        return corners, False
+    size = (int(spec.inner_corners[0]), int(spec.inner_corners[1]))
+    return np.full((spec.n_corners, 2), np.nan), bool(cv2.checkChessboard(gray, size))
+
+
+def detect_session(
+    session: Session, config: CalibrationConfig | None = None, defer_fallback: bool = False
+) -> Detections:
     """Detect the board in every calibration image (or video frame) of every camera.
 
     Uses ``config.workers`` threads (OpenCV releases the GIL), shows a progress bar, and keeps
     results in ``calibration/.cache/detections.npz`` keyed by file, mtime, size and board, so a
     second run detects nothing again.
+
+    ``defer_fallback``: for chessboard images (not video frames), the sector detector (about
+    0.14 s an image, 12 boards found in 55 tries on the default session: most of the others
+    run off the image's edge) is not run here; the images it would be tried on are marked
+    ``deferred`` for :func:`detect_deferred`, which tries it where the rig, calibrated from
+    the other views, shows the whole board inside the image.
 
     Raises:
         JaxposeError: a camera has no images, or an image cannot be read.
@@ -336,15 +366,26 @@ def detect_session(session: Session, config: CalibrationConfig | None = None) ->
                 f"or a video calibration/{cam}.mp4.",
             )
 
+    defer = defer_fallback and _deferring(spec, config)
+
     def work(job):
         c, inst, label, key, load = job
+        if defer and "#" not in label:  # an image file: the sector detector can wait
+            if key + "|classic" in cache:
+                corners, size = cache[key + "|classic"]
+                return corners, size, key + "|candidate" in cache
+            gray = load()
+            corners, candidate = _classic_or_candidate(gray, spec)
+            return corners, np.array([gray.shape[1], gray.shape[0]]), candidate
         if key in cache:
-            return cache[key]
+            return (*cache[key], False)
         gray = load()
         corners = detect_image(gray, spec, config.min_corners, config.detector, config.fallback)
-        return corners, np.array([gray.shape[1], gray.shape[0]])
+        return corners, np.array([gray.shape[1], gray.shape[0]]), False
 
-    todo = [j for j in jobs if j[3] not in cache]
+    todo = [
+        j for j in jobs if (j[3] + "|classic" if defer and "#" not in j[2] else j[3]) not in cache
+    ]
     results = [None] * len(jobs)
     from rich.progress import Progress
 
@@ -363,11 +404,15 @@ def detect_session(session: Session, config: CalibrationConfig | None = None) ->
     present = np.zeros((n_cams, n_inst), bool)
     sources = [[""] * n_inst for _ in range(n_cams)]
     sizes: list[dict[tuple[int, int], str]] = [{} for _ in range(n_cams)]
-    for job, (cn, size) in zip(jobs, results, strict=False):
+    deferred = np.zeros((n_cams, n_inst), bool)
+    keys = [[""] * n_inst for _ in range(n_cams)]
+    for job, (cn, size, candidate) in zip(jobs, results, strict=False):
         c, inst, label = job[0], inst_index[job[1]], job[2]
         corners[c, inst] = cn
         present[c, inst] = True
         sources[c][inst] = label
+        deferred[c, inst] = candidate
+        keys[c][inst] = job[3]
         sizes[c].setdefault((int(size[0]), int(size[1])), label)
     image_sizes = np.zeros((n_cams, 2), int)
     for c, cam in enumerate(session.cameras):
@@ -381,13 +426,18 @@ def detect_session(session: Session, config: CalibrationConfig | None = None) ->
         image_sizes[c] = next(iter(sizes[c]))
 
     if config.cache and todo:
-        keys = np.array([j[3] for j in jobs])
-        save_npz(
-            cache_path,
-            keys=keys,
-            corners=np.stack([r[0] for r in results]),
-            sizes=np.stack([r[1] for r in results]),
-        )
+        entries: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for job, (cn, size, candidate) in zip(jobs, results, strict=True):
+            key = job[3]
+            if defer and "#" not in job[2]:
+                entries[key + "|classic"] = (cn, size)
+                if candidate:
+                    entries[key + "|candidate"] = (np.full_like(cn, np.nan), size)
+                if key + "|sector" in cache:  # the sector detector's answer stays cached
+                    entries[key + "|sector"] = cache[key + "|sector"]
+            else:
+                entries[key] = (cn, size)
+        _save_cache(cache_path, entries)
     return Detections(
         tuple(session.cameras),
         instants,
@@ -397,4 +447,50 @@ def detect_session(session: Session, config: CalibrationConfig | None = None) ->
         tuple(tuple(s) for s in sources),
         board_points(spec),
         is_symmetric(spec),
+        deferred if defer else None,
+        tuple(tuple(k) for k in keys),
     )
+
+
+def _save_cache(path: Path, entries: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    save_npz(
+        path,
+        keys=np.array(list(entries)),
+        corners=np.stack([v[0] for v in entries.values()]),
+        sizes=np.stack([np.asarray(v[1]) for v in entries.values()]),
+    )
+
+
+def detect_deferred(
+    session: Session, det: Detections, config: CalibrationConfig, todo: np.ndarray
+) -> Detections:
+    """Run the sector detector on the deferred images marked in ``todo`` ``(cams,
+    instants)``; returns the detections with the boards it found (cached like the others)."""
+    config = config or CalibrationConfig()
+    spec = session.board
+    cache_path = session.root / "calibration" / ".cache" / CACHE_NAME
+    cache = _load_cache(cache_path) if config.cache else {}
+    views = [(int(c), int(b)) for c, b in zip(*np.nonzero(todo), strict=True)]
+
+    def work(view):
+        c, b = view
+        key = det.keys[c][b] + "|sector"
+        if key in cache:
+            return cache[key][0], False
+        gray = _read_gray(Path(det.sources[c][b]), det.cameras[c])
+        corners = detect_chessboard(gray, spec.inner_corners, "sb", fallback=False)
+        if corners is None:
+            corners = np.full((spec.n_corners, 2), np.nan)
+        return corners, True
+
+    workers = config.workers or os.cpu_count() or 1
+    with ThreadPoolExecutor(max_workers=min(workers, max(len(views), 1))) as pool:
+        found = list(pool.map(work, views))
+    corners = det.corners.copy()
+    for (c, b), (cn, _) in zip(views, found, strict=True):
+        corners[c, b] = cn
+    if config.cache and any(new for _, new in found):
+        for (c, b), (cn, _) in zip(views, found, strict=True):
+            cache[det.keys[c][b] + "|sector"] = (cn, det.image_sizes[c])
+        _save_cache(cache_path, cache)
+    return dataclasses.replace(det, corners=corners)

@@ -10,6 +10,7 @@ reference_camera``, default the first camera): x right, y down, z along its opti
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import os
 import time
@@ -23,7 +24,7 @@ import numpy as np
 
 from jaxpose.calib import bundle
 from jaxpose.calib.config import CalibrationConfig, load_calibration_config
-from jaxpose.calib.detect import Detections, detect_session
+from jaxpose.calib.detect import Detections, detect_deferred, detect_session
 from jaxpose.calib.extrinsics import connection_table, init_extrinsics
 from jaxpose.calib.intrinsics import Intrinsics, calibrate_intrinsics, free_distortion_mask
 from jaxpose.calib.lens import LensChoice, LensModel, choose_lens_model
@@ -208,6 +209,41 @@ def _board_poses_per_view(intr: list[Intrinsics], n_inst: int):
     return rv, tv, valid, err
 
 
+def _board_inside(det: Detections, intr: list[Intrinsics], ext) -> np.ndarray:
+    """``(cams, instants)`` True where the board of an instant, posed by the chained views,
+    projects wholly inside a camera's image (or where the instant has no pose yet)."""
+    import cv2
+
+    n_cams, n_inst = det.found.shape
+    out = np.ones((n_cams, n_inst), bool)
+    placed = np.all(np.isfinite(ext.board_poses), axis=1)
+    for c in range(n_cams):
+        w, h = (int(v) for v in det.image_sizes[c])
+        k, dist = intr[c].matrix, intr[c].dist
+        # the field of view's radius in normalized coordinates (the image border undistorted):
+        # a point beyond it is outside, however the distortion polynomial folds it back
+        border = np.array(
+            [[x, y] for x in np.linspace(0, w - 1, 9) for y in (0, h - 1)]
+            + [[x, y] for y in np.linspace(0, h - 1, 9) for x in (0, w - 1)],
+            dtype=np.float64,
+        )
+        norm = cv2.undistortPoints(border.reshape(-1, 1, 2), k, dist).reshape(-1, 2)
+        r_max = float(np.max(np.linalg.norm(norm, axis=1)))
+        r_cw = cv2.Rodrigues(ext.rvecs[c])[0]
+        for b in np.nonzero(det.deferred[c] & placed)[0]:
+            r_bw = cv2.Rodrigues(ext.board_poses[b, :3])[0]
+            cam = (det.board_points @ r_bw.T + ext.board_poses[b, 3:]) @ r_cw.T + ext.tvecs[c]
+            if np.any(cam[:, 2] <= 0):
+                out[c, b] = False
+                continue
+            xy = cam[:, :2] / cam[:, 2:]
+            uv, _ = cv2.projectPoints(cam, np.zeros(3), np.zeros(3), k, dist)
+            uv = uv.reshape(-1, 2)
+            inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+            out[c, b] = bool(np.all(inside) and np.max(np.linalg.norm(xy, axis=1)) < r_max)
+    return out
+
+
 def bundle_adjust_views(
     params: bundle.BundleParams,
     data: bundle.BundleData,
@@ -354,8 +390,14 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
     """The calibration itself, writing nothing (see :func:`calibrate_session`)."""
     ref = reference_index(session, cfg)
     clock = _Clock()
-    det = detect_session(session, cfg)
+    det = detect_session(session, cfg, defer_fallback=True)
     clock.lap("detection")
+    if det.deferred is not None:
+        # a camera the classic detector sees too seldom gets the sector detector at once
+        short = det.found.sum(axis=1) < cfg.min_views
+        if short.any():
+            det = detect_deferred(session, det, cfg, det.deferred & short[:, None])
+            det = dataclasses.replace(det, deferred=det.deferred & ~short[:, None])
     check_detections(det, session, cfg)
     names = det.cameras
     n_cams, n_inst = det.found.shape
@@ -396,7 +438,39 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
     clock.lap("lens models and intrinsics")
     rv, tv, valid, err = _board_poses_per_view(intr, n_inst)
     syms = board_symmetries(session.board, det.board_points)
-    ext = init_extrinsics(names, rv, tv, valid, err, ref, syms, file=folder)
+    try:
+        ext = init_extrinsics(names, rv, tv, valid, err, ref, syms, file=folder)
+        inside = None
+    except JaxposeError:
+        if det.deferred is None or not det.deferred.any():
+            raise
+        ext, inside = None, np.ones_like(det.deferred)  # no chain yet: try every one
+    fallback = {"deferred": 0, "tried": 0, "found": 0}
+    if det.deferred is not None and det.deferred.any():
+        # the sector detector where the rig, chained from the other views, shows the whole
+        # board inside the image (or cannot place the instant)
+        todo = det.deferred & (_board_inside(det, intr, ext) if inside is None else inside)
+        det2 = detect_deferred(session, det, cfg, todo)
+        new = det2.found & ~det.found
+        fallback = {
+            "deferred": int(det.deferred.sum()),
+            "tried": int(todo.sum()),
+            "found": int(new.sum()),
+        }
+        if new.any() or ext is None:
+            det = det2
+
+            def refit(c: int) -> Intrinsics:
+                size = tuple(int(v) for v in det.image_sizes[c])
+                return calibrate_intrinsics(det.corners[c], det.board_points, size, lens_cfgs[c])
+
+            again = [int(c) for c in np.nonzero(new.any(axis=1))[0]]
+            with ThreadPoolExecutor(max_workers=min(workers, max(len(again), 1))) as pool:
+                for c, it in zip(again, pool.map(refit, again), strict=True):
+                    intr[c] = it
+            rv, tv, valid, err = _board_poses_per_view(intr, n_inst)
+            ext = init_extrinsics(names, rv, tv, valid, err, ref, syms, file=folder)
+        clock.lap("sector detector on deferred views")
 
     corners = np.full_like(det.corners, np.nan)
     for c in range(n_cams):
@@ -497,6 +571,7 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         "boards_detected": int(det.found.any(0).sum()),
         "boards_used": int(len(boards_used)),
         "views_rejected": len(rejected),
+        "sector_detector": fallback,
         "rejected": [f"{r.camera}/{r.instant}: {r.reason}" for r in rejected],
         "solver": figures,
         "lens_model": {
