@@ -54,11 +54,25 @@ def free_distortion_mask(config: CalibrationConfig) -> np.ndarray:
     return np.array([t in config.distortion for t in DISTORTION_TERMS], dtype=float)
 
 
+# calibrateCamera's default stops at a relative step of DBL_EPSILON, i.e. after all 30 of its
+# iterations; at 1e-10 the lens cross-validation's held-out RMS agree with it to 1e-7 px (the
+# same models chosen on a 6-camera synthetic rig) and the calibrated rig to 1e-15 px RMS, in
+# about half the time. (Starting each fold from the all-view fit was slower: most of a call is
+# its per-view initialisation, which a warm start does not skip.)
+CRITERIA = (3, 30, 1e-10)  # cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS
+
+
 def _calibrate(obj, img, size, flags):
     import cv2
 
     rms, k, d, rv, tv, _, _, per_view = cv2.calibrateCameraExtended(
-        obj, img, (int(size[0]), int(size[1])), np.eye(3), np.zeros(5), flags=flags
+        obj,
+        img,
+        (int(size[0]), int(size[1])),
+        np.eye(3),
+        np.zeros(5),
+        flags=flags,
+        criteria=CRITERIA,
     )
     return rms, k, np.asarray(d, float).ravel()[:5], rv, tv, np.asarray(per_view).ravel()
 
@@ -112,3 +126,34 @@ def calibrate_intrinsics(
         proj, _ = cv2.projectPoints(obj[i], r, t, k, d)
         errors[i] = np.sqrt(np.mean(np.sum((proj - img[i]) ** 2, axis=-1)))
     return Intrinsics(np.asarray(k, float), d, float(rms), views, rvecs, tvecs, errors, used)
+
+
+def with_views(
+    intr: Intrinsics, corners: np.ndarray, board_points: np.ndarray, instants: np.ndarray
+) -> Intrinsics:
+    """The same intrinsics with more views (``instants`` of ``corners`` ``(instants, n, 2)``):
+    each new view's board pose by ``solvePnP`` and its error under them, not used in the
+    calibration itself (the bundle adjustment refines the lens on every view)."""
+    import cv2
+
+    rvecs, tvecs, errors = [], [], []
+    for b in instants:
+        ok = np.all(np.isfinite(corners[b]), axis=-1)
+        obj = board_points[ok].astype(np.float32)
+        img = corners[b][ok].astype(np.float32).reshape(-1, 1, 2)
+        _, r, t = cv2.solvePnP(obj, img, intr.matrix, intr.dist)
+        proj, _ = cv2.projectPoints(obj, r, t, intr.matrix, intr.dist)
+        rvecs.append(r.ravel())
+        tvecs.append(t.ravel())
+        errors.append(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=-1))))
+    order = np.argsort(np.r_[intr.views, instants], kind="stable")
+    return Intrinsics(
+        intr.matrix,
+        intr.dist,
+        intr.rms,
+        np.r_[intr.views, instants][order],
+        np.concatenate([intr.rvecs, np.reshape(rvecs, (-1, 3))])[order],
+        np.concatenate([intr.tvecs, np.reshape(tvecs, (-1, 3))])[order],
+        np.r_[intr.view_errors, errors][order],
+        np.r_[intr.used, np.zeros(len(instants), bool)][order],
+    )

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jaxpose.calib.config import CalibrationConfig
+from jaxpose.calib.intrinsics import CRITERIA
 
 DISTORTION_LADDER: tuple[tuple[str, ...], ...] = (
     ("k1",),
@@ -87,12 +88,6 @@ def _initial_matrix(size: tuple[int, int], obj, img) -> np.ndarray:
     return k
 
 
-# calibrateCamera's default stops at a relative step of DBL_EPSILON, i.e. after all 30 of its
-# iterations; at 1e-10 the held-out RMS agree with it to 1e-7 px (the same models chosen on
-# a 6-camera synthetic rig), and each fold starts from the all-view fit
-CRITERIA = (3, 30, 1e-10)  # cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS
-
-
 def heldout_errors(
     model: LensModel,
     obj: list[np.ndarray],
@@ -100,28 +95,21 @@ def heldout_errors(
     size: tuple[int, int],
     folds: np.ndarray,
 ) -> np.ndarray:
-    """``(views,)`` summed squared held-out corner error (px²) of each view under a model.
-
-    Each fold's fit starts from the model fitted to every view (the same optimum's
-    neighbourhood: a few iterations instead of a solve from a bare camera matrix).
-    """
+    """``(views,)`` summed squared held-out corner error (px²) of each view under a model."""
     import cv2
 
     out = np.zeros(len(obj))
     flags = _flags(model)
     wh = (int(size[0]), int(size[1]))
     k0 = _initial_matrix(size, obj, img)
-    _, k_all, d_all, _, _ = cv2.calibrateCamera(
-        obj, img, wh, k0, np.zeros(5), flags=flags, criteria=CRITERIA
-    )
     for f in np.unique(folds):
         train = np.nonzero(folds != f)[0]
         _, k, d, _, _ = cv2.calibrateCamera(
             [obj[i] for i in train],
             [img[i] for i in train],
             wh,
-            k_all.copy(),
-            d_all.copy(),
+            k0.copy(),
+            np.zeros(5),
             flags=flags,
             criteria=CRITERIA,
         )

@@ -26,7 +26,12 @@ from jaxpose.calib import bundle
 from jaxpose.calib.config import CalibrationConfig, load_calibration_config
 from jaxpose.calib.detect import Detections, detect_deferred, detect_session
 from jaxpose.calib.extrinsics import connection_table, init_extrinsics
-from jaxpose.calib.intrinsics import Intrinsics, calibrate_intrinsics, free_distortion_mask
+from jaxpose.calib.intrinsics import (
+    Intrinsics,
+    calibrate_intrinsics,
+    free_distortion_mask,
+    with_views,
+)
 from jaxpose.calib.lens import LensChoice, LensModel, choose_lens_model
 from jaxpose.calib.observations import pack_views, with_mask
 from jaxpose.calib.referee import BoardScore, board_score
@@ -460,14 +465,12 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         if new.any() or ext is None:
             det = det2
 
-            def refit(c: int) -> Intrinsics:
-                size = tuple(int(v) for v in det.image_sizes[c])
-                return calibrate_intrinsics(det.corners[c], det.board_points, size, lens_cfgs[c])
-
-            again = [int(c) for c in np.nonzero(new.any(axis=1))[0]]
-            with ThreadPoolExecutor(max_workers=min(workers, max(len(again), 1))) as pool:
-                for c, it in zip(again, pool.map(refit, again), strict=True):
-                    intr[c] = it
+            # the new views' board poses under each camera's intrinsics (the bundle
+            # adjustment refines the lens on every view)
+            for c in np.nonzero(new.any(axis=1))[0]:
+                intr[c] = with_views(
+                    intr[c], det.corners[c], det.board_points, np.nonzero(new[c])[0]
+                )
             rv, tv, valid, err = _board_poses_per_view(intr, n_inst)
             ext = init_extrinsics(names, rv, tv, valid, err, ref, syms, file=folder)
         clock.lap("sector detector on deferred views")
