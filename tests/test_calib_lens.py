@@ -98,7 +98,9 @@ def test_calibrated_with_the_chosen_model_centres_hold(tmp_path, monkeypatch):
     assert result.metadata["lens_model"] == dict.fromkeys(sb.rig.names, truth.name)
     a = align_rig(result.rig, sb.rig)
     # issue 14 asks 0.03 mm; measured on this scene (6 cameras, 250 boards, 0.04 px): k1
-    # 0.026 mm max, 5-term 0.051 (the more free terms, the more the lens trades with the pose)
+    # 0.026 mm max, 5-term 0.051 (the more free terms, the more the lens trades with the pose;
+    # the noise's share: 0.037-0.088 over seeds 3-8, 0.017-0.033 with 1000 boards, and exact
+    # without noise, test below)
     assert a.centre_errors_mm.max() <= 0.03, a.centre_errors_mm
 
 

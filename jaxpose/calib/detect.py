@@ -330,7 +330,7 @@ def detect_session(
     second run detects nothing again.
 
     ``defer_fallback``: for chessboard images (not video frames), the sector detector (about
-    0.14 s an image, 12 boards found in 55 tries on the default session: most of the others
+    0.14 s an image, 11 boards found in 55 tries on the default session: most of the others
     run off the image's edge) is not run here; the images it would be tried on are marked
     ``deferred`` for :func:`detect_deferred`, which tries it where the rig, calibrated from
     the other views, shows the whole board inside the image.
