@@ -150,21 +150,20 @@ def test_previous_pose_covariance_is_inherited_and_grows_where_the_leg_is_hidden
     prev = motion.joints[0]
     predicted = np.zeros(len(LEGS))
     predicted[hidden] = 1.0
-    weight = np.where(predicted > 0, 0.2, 1.0)
     sigma = np.broadcast_to(0.04 * np.eye(3), (*prev.shape, 3)).copy()
 
-    def fit(prev_pose, cov=None):
+    def fit(prev_pose, cov=None, pred=predicted):
         tips = truth[:, -1].copy()
-        tips[hidden] = prev_pose[hidden, -1]  # predicted: where the last frame left it
+        tips[pred > 0] = prev_pose[pred > 0, -1]  # predicted: where the last frame left it
         data = make_frame_data(
             prev_pose,
             skeleton_dt=blank,
             tips=tips,
-            tip_weight=weight,
+            tip_weight=np.where(pred > 0, 0.2, 1.0),
             roots=truth[:, 0],
             keypoints_2d=uv,
             prev_cov=cov,
-            tip_predicted=predicted,
+            tip_predicted=pred,
         )
         return fitter.fit(data)
 
@@ -194,3 +193,10 @@ def test_previous_pose_covariance_is_inherited_and_grows_where_the_leg_is_hidden
     seen = [i for i in range(len(LEGS)) if i != hidden]
     share = np.trace(added[seen], axis1=-2, axis2=-1) / np.trace(sigma[seen], axis1=-2, axis2=-1)
     assert share.max() < 0.1, share
+    # a leg the views see but whose tip was not found: its image evidence does not count in
+    # its covariance (it may lie on another part's skeleton), only its priors and last pose
+    also = predicted.copy()
+    also[2] = 1.0
+    doubted = np.trace(np.asarray(fit(prev, sigma, also).joints_cov), axis1=-2, axis2=-1)
+    assert np.all(doubted[2, 1:] > 3 * trace[2, 1:]), (doubted[2], trace[2])
+    np.testing.assert_allclose(doubted[seen[3:]], trace[seen[3:]], rtol=1e-6)

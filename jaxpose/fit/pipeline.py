@@ -100,16 +100,38 @@ def _anchor_covariance(model, loss, joints, ctx, roots) -> Float[Array, "legs n 
     return jax.vmap(one, in_axes=(0, leg_axes(), 0))(joints, ctx, inputs_cov)
 
 
+def _blind(c: LegContext, predicted) -> LegContext:
+    """A leg's context without its image evidence where its tip is predicted: the skeleton,
+    silhouette and keypoint terms (all weighted by the views' weights) then hold nothing."""
+    return eqx.tree_at(lambda x: x.view_weight, c, c.view_weight * (1.0 - predicted))
+
+
+def _evidence_covariance(loss, joints, ctx, predicted) -> Float[Array, "legs n n"]:
+    """Each leg's Gauss–Newton covariance; where its tip is predicted (``predicted`` 1), of
+    its priors alone (the noise factor still that of all its residuals). A leg whose tip is
+    not found may be hidden, and the skeleton its image terms lie on another part's: that is
+    no evidence of where it is."""
+
+    def one(j, c, pred):
+        seen = gauss_newton_covariance(loss, j, c)
+        blind = gauss_newton_covariance(loss, j, _blind(c, pred), sigma2=seen.sigma2)
+        return jnp.where(pred > 0, blind.cov, seen.cov)
+
+    return jax.vmap(one, in_axes=(0, leg_axes(), 0))(joints, ctx, predicted)
+
+
 def _previous_covariance(loss, joints, ctx, prev_cov, predicted) -> Float[Array, "legs n n"]:
     """Each leg's joint covariance inherited from the previous pose's (``prev_cov`` ``(legs,
     J, 3, 3)``, its joints' blocks), through the terms that read the previous pose: the
     smoothness prior, and a predicted tip target (``predicted`` 1), which moves one to one
     with the previous tip. Where the images hold the leg the solution barely depends on the
-    previous pose and little is added; where they do not (a hidden leg) it follows it, and
-    its covariance grows frame by frame like a random walk's."""
+    previous pose and little is added; where its tip is predicted, its image terms count for
+    nothing (:func:`_evidence_covariance`), it follows the previous pose, and its covariance
+    grows frame by frame like a random walk's."""
     n_joints = joints.shape[1]
 
     def one(j, c, blocks, pred):
+        c = _blind(c, pred)
         # block diagonal: the blocks joints_cov keeps
         sigma = jax.scipy.linalg.block_diag(*(blocks[i] for i in range(n_joints)))
 
@@ -191,15 +213,17 @@ def fit_frame(
         sol = jax.vmap(lambda j, c: _solve(config, loss, j, c), in_axes=(0, leg_axes()))(start, ctx)
         poses["joint"] = sol.params
         status, steps, cost = sol.status, sol.steps, sol.cost
-        cov = jax.vmap(
-            lambda j, c: gauss_newton_covariance(loss, j, c).cov, in_axes=(0, leg_axes())
-        )
-        full = cov(sol.params, ctx)
+        if data.prev_cov is None:
+            cov = jax.vmap(
+                lambda j, c: gauss_newton_covariance(loss, j, c).cov, in_axes=(0, leg_axes())
+            )
+            full = cov(sol.params, ctx)
+        else:
+            pred = jnp.zeros(n_legs) if data.tip_predicted is None else data.tip_predicted
+            full = _evidence_covariance(loss, sol.params, ctx, pred)
+            full = full + _previous_covariance(loss, sol.params, ctx, data.prev_cov, pred)
         if model.rest_cov is not None:
             full = full + _anchor_covariance(model, loss, sol.params, ctx, data.roots)
-        if data.prev_cov is not None:
-            pred = jnp.zeros(n_legs) if data.tip_predicted is None else data.tip_predicted
-            full = full + _previous_covariance(loss, sol.params, ctx, data.prev_cov, pred)
         joints_cov = _joint_blocks(full, start.shape[1])
     elif "joint" in methods:
         rest_roots = model.rest_joints[:, 0]
