@@ -368,9 +368,12 @@ def detect_session(
 
     defer = defer_fallback and _deferring(spec, config)
 
+    def deferrable(job) -> bool:  # an image file (not a video frame): the sector detector waits
+        return defer and "#" not in job[2]
+
     def work(job):
         c, inst, label, key, load = job
-        if defer and "#" not in label:  # an image file: the sector detector can wait
+        if deferrable(job):
             if key + "|classic" in cache:
                 corners, size = cache[key + "|classic"]
                 return corners, size, key + "|candidate" in cache
@@ -383,9 +386,7 @@ def detect_session(
         corners = detect_image(gray, spec, config.min_corners, config.detector, config.fallback)
         return corners, np.array([gray.shape[1], gray.shape[0]]), False
 
-    todo = [
-        j for j in jobs if (j[3] + "|classic" if defer and "#" not in j[2] else j[3]) not in cache
-    ]
+    todo = [j for j in jobs if (j[3] + "|classic" if deferrable(j) else j[3]) not in cache]
     results = [None] * len(jobs)
     from rich.progress import Progress
 
@@ -429,7 +430,7 @@ def detect_session(
         entries: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for job, (cn, size, candidate) in zip(jobs, results, strict=True):
             key = job[3]
-            if defer and "#" not in job[2]:
+            if deferrable(job):
                 entries[key + "|classic"] = (cn, size)
                 if candidate:
                     entries[key + "|candidate"] = (np.full_like(cn, np.nan), size)

@@ -96,10 +96,8 @@ def calibrate_intrinsics(
     mis-detected corners).
     """
     config = config or CalibrationConfig()
-    ok = np.all(np.isfinite(corners), axis=-1)
-    views = np.nonzero(ok.sum(1) >= max(config.min_corners, 6))[0]
-    obj = [board_points[ok[v]].astype(np.float32) for v in views]
-    img = [corners[v][ok[v]].astype(np.float32).reshape(-1, 1, 2) for v in views]
+    views = usable_views(corners, config.min_corners)
+    obj, img = view_points(corners, board_points, views)
     flags = calibration_flags(config)
     rms, k, d, rv, tv, per_view = _calibrate(obj, img, image_size, flags)
     used = np.ones(len(views), bool)
@@ -115,17 +113,39 @@ def calibrate_intrinsics(
             )
     # every view's pose and error under the final intrinsics (dropped views stay candidates
     # for the bundle adjustment, which judges them again)
+    rvecs, tvecs, errors = view_poses(obj, img, k, d)
+    return Intrinsics(np.asarray(k, float), d, float(rms), views, rvecs, tvecs, errors, used)
+
+
+def usable_views(corners: np.ndarray, min_corners: int) -> np.ndarray:
+    """Instants of ``corners`` ``(instants, n, 2)`` with at least ``max(min_corners, 6)``
+    detected corners."""
+    ok = np.all(np.isfinite(corners), axis=-1)
+    return np.nonzero(ok.sum(1) >= max(min_corners, 6))[0]
+
+
+def view_points(corners: np.ndarray, board_points: np.ndarray, views) -> tuple[list, list]:
+    """OpenCV's object and image points (float32) of each view's detected corners."""
+    ok = np.all(np.isfinite(corners), axis=-1)
+    obj = [board_points[ok[v]].astype(np.float32) for v in views]
+    img = [corners[v][ok[v]].astype(np.float32).reshape(-1, 1, 2) for v in views]
+    return obj, img
+
+
+def view_poses(obj: list, img: list, k: np.ndarray, d: np.ndarray):
+    """Each view's board pose (``solvePnP``) and RMS error (px) under intrinsics ``k, d``:
+    ``rvecs, tvecs (views, 3), errors (views,)``."""
     import cv2
 
-    rvecs = np.zeros((len(views), 3))
-    tvecs = np.zeros((len(views), 3))
-    errors = np.zeros(len(views))
-    for i in range(len(views)):
+    rvecs = np.zeros((len(obj), 3))
+    tvecs = np.zeros((len(obj), 3))
+    errors = np.zeros(len(obj))
+    for i in range(len(obj)):
         _, r, t = cv2.solvePnP(obj[i], img[i], k, d)
         rvecs[i], tvecs[i] = r.ravel(), t.ravel()
         proj, _ = cv2.projectPoints(obj[i], r, t, k, d)
         errors[i] = np.sqrt(np.mean(np.sum((proj - img[i]) ** 2, axis=-1)))
-    return Intrinsics(np.asarray(k, float), d, float(rms), views, rvecs, tvecs, errors, used)
+    return rvecs, tvecs, errors
 
 
 def with_views(
@@ -134,26 +154,16 @@ def with_views(
     """The same intrinsics with more views (``instants`` of ``corners`` ``(instants, n, 2)``):
     each new view's board pose by ``solvePnP`` and its error under them, not used in the
     calibration itself (the bundle adjustment refines the lens on every view)."""
-    import cv2
-
-    rvecs, tvecs, errors = [], [], []
-    for b in instants:
-        ok = np.all(np.isfinite(corners[b]), axis=-1)
-        obj = board_points[ok].astype(np.float32)
-        img = corners[b][ok].astype(np.float32).reshape(-1, 1, 2)
-        _, r, t = cv2.solvePnP(obj, img, intr.matrix, intr.dist)
-        proj, _ = cv2.projectPoints(obj, r, t, intr.matrix, intr.dist)
-        rvecs.append(r.ravel())
-        tvecs.append(t.ravel())
-        errors.append(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=-1))))
+    obj, img = view_points(corners, board_points, instants)
+    rvecs, tvecs, errors = view_poses(obj, img, intr.matrix, intr.dist)
     order = np.argsort(np.r_[intr.views, instants], kind="stable")
     return Intrinsics(
         intr.matrix,
         intr.dist,
         intr.rms,
         np.r_[intr.views, instants][order],
-        np.concatenate([intr.rvecs, np.reshape(rvecs, (-1, 3))])[order],
-        np.concatenate([intr.tvecs, np.reshape(tvecs, (-1, 3))])[order],
+        np.concatenate([intr.rvecs, rvecs])[order],
+        np.concatenate([intr.tvecs, tvecs])[order],
         np.r_[intr.view_errors, errors][order],
         np.r_[intr.used, np.zeros(len(instants), bool)][order],
     )

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jaxpose.calib.config import CalibrationConfig
-from jaxpose.calib.intrinsics import CRITERIA
+from jaxpose.calib.intrinsics import CRITERIA, usable_views, view_points
 
 DISTORTION_LADDER: tuple[tuple[str, ...], ...] = (
     ("k1",),
@@ -144,10 +144,8 @@ def choose_lens_model(
         pool: threads to fit the models on (OpenCV releases the GIL), else one by one.
     """
     config = config or CalibrationConfig()
-    ok = np.all(np.isfinite(corners), axis=-1)
-    views = np.nonzero(ok.sum(1) >= max(config.min_corners, 6))[0]
-    obj = [board_points[ok[v]].astype(np.float32) for v in views]
-    img = [corners[v][ok[v]].astype(np.float32).reshape(-1, 1, 2) for v in views]
+    views = usable_views(corners, config.min_corners)
+    obj, img = view_points(corners, board_points, views)
     n_folds = int(min(n_folds, len(views)))
     folds = np.arange(len(views)) % n_folds
     n_points = sum(len(o) for o in obj)

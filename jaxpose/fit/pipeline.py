@@ -112,12 +112,19 @@ def _evidence_covariance(loss, joints, ctx, predicted) -> Float[Array, "legs n n
     not found may be hidden, and the skeleton its image terms lie on another part's: that is
     no evidence of where it is."""
 
-    def one(j, c, pred):
-        seen = gauss_newton_covariance(loss, j, c)
-        blind = gauss_newton_covariance(loss, j, _blind(c, pred), sigma2=seen.sigma2)
-        return jnp.where(pred > 0, blind.cov, seen.cov)
+    seen = jax.vmap(lambda j, c: gauss_newton_covariance(loss, j, c), in_axes=(0, leg_axes()))(
+        joints, ctx
+    )
 
-    return jax.vmap(one, in_axes=(0, leg_axes(), 0))(joints, ctx, predicted)
+    def doubted():
+        def one(j, c, pred, sigma2):
+            return gauss_newton_covariance(loss, j, _blind(c, pred), sigma2=sigma2).cov
+
+        blind = jax.vmap(one, in_axes=(0, leg_axes(), 0, 0))(joints, ctx, predicted, seen.sigma2)
+        return jnp.where(predicted[:, None, None] > 0, blind, seen.cov)
+
+    # most frames find every tip: no second covariance then
+    return jax.lax.cond(jnp.any(predicted > 0), doubted, lambda: seen.cov)
 
 
 def _previous_covariance(loss, joints, ctx, prev_cov, predicted) -> Float[Array, "legs n n"]:
