@@ -22,6 +22,7 @@ import numpy as np
 
 import jaxpose  # noqa: F401  (float64)
 from jaxpose.fit import FitConfig, FrameFitter, make_frame_data, model_from_joints
+from jaxpose.fit.model import click_covariance
 from jaxpose.fit.sequence import fit_sequence
 from jaxpose.geometry import project_rig, triangulate
 
@@ -52,7 +53,8 @@ def main() -> None:
     uv = uv + np.random.default_rng(1).normal(0, args.noise, uv.shape)
     first = np.asarray(triangulate(rig, jnp.asarray(uv[:, 0])))
     names = tuple(f"leg{i}" for i in range(truth.shape[1]))
-    model = model_from_joints(first, names)
+    # the prior: the first frame's triangulation covariance, as init.toml's clicks give it
+    model = model_from_joints(first, names, cov=click_covariance(rig, uv[:, 0], first))
     terms = {"skeleton": 0.0, "silhouette": 0.0, "tip": 0.0, "root": 0.0, "keypoints": 1.0}
     config = FitConfig(methods=("joint",), terms=terms)
     fitter = FrameFitter(model, rig, config)

@@ -15,7 +15,7 @@ from jaxpose.experiment.evaluate import evaluate_run
 from jaxpose.experiment.report import markdown_report
 from jaxpose.geometry.camera import make_camera
 from jaxpose.io.atomic import save_npz, write_text
-from jaxpose.io.rigfile import write_rig
+from jaxpose.io.rigfile import read_rig, write_rig
 
 REPO = Path(__file__).resolve().parents[1]
 LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
@@ -191,6 +191,35 @@ def test_evaluate_aligns_by_similarity_and_measures_errors(tmp_path, offset):
     assert report["evaluation"]["methods"]["joint"]["mean"] == pytest.approx(offset, abs=1e-8)
     md = markdown_report(report, "t")
     assert "| joint |" in md and "R3" in md
+
+
+def test_evaluate_reports_the_clicks_floor_in_the_truths_frame(tmp_path):
+    """init.toml's clicks triangulated with the session's rig and mapped by the alignment:
+    clicks of frame 2 made 0.5 mm (rig frame) beside the truth show 0.5 * scale mm."""
+    import jax.numpy as jnp
+
+    from jaxpose.geometry.camera import project_rig
+    from jaxpose.io.init_file import InitClicks, write_init
+    from jaxpose.io.session import load_session
+
+    scale, rot, trans = 1.3, Rotation.from_rotvec([0.2, 0.9, -0.4]).as_matrix(), np.zeros(3)
+    _session_with_truth(tmp_path, scale, rot, trans, 0.0)
+    truth = np.load(tmp_path / "truth" / "joints.npz")["joints"]
+    # the truth of frame 2 in the rig's frame, put in front of the cameras' common centre
+    in_cal = (truth[2] - trans) @ rot / scale
+    session = load_session(tmp_path)
+    rig = read_rig(tmp_path / "calibration.toml")[0]
+    clicked = in_cal + [0.5, 0.0, 0.0]
+    uv = np.asarray(project_rig(rig, jnp.asarray(clicked)))
+    marks = np.asarray(project_rig(rig, jnp.asarray(clicked[:2, 0])))  # two body marks
+    write_init(tmp_path / "init.toml", InitClicks(2, uv, marks), session)
+    ev = evaluate_run(tmp_path, "r", quiet=True)
+    clicks = ev["clicks"]
+    assert clicks["frame"] == 2
+    assert clicks["mean"] == pytest.approx(0.5 * scale, abs=1e-6)
+    assert clicks["per_joint"]["0"]["max"] == pytest.approx(0.5 * scale, abs=1e-6)
+    report = json.loads((tmp_path / "runs" / "r" / "report.json").read_text())
+    assert "clicks (frame 2, triangulated)" in markdown_report(report, "t")
 
 
 def test_evaluate_without_run_or_truth_says_what_to_do(tmp_path):

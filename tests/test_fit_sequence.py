@@ -28,7 +28,10 @@ def sequence():
     delta = np.random.default_rng(0).normal(0, 0.6, (len(LEGS), 3))
     rest = joints[0].copy()
     rest[:, 0] += delta
-    model = model_from_joints(rest, LEGS)
+    # the clicks' covariance: the roots 0.6 mm off per axis (as they are), the others 0.1 mm
+    sd = np.where(np.arange(rest.shape[1]) == 0, 0.6, 0.1)
+    cov = np.einsum("j,ik->jik", sd**2, np.eye(3))
+    model = model_from_joints(rest, LEGS, cov=np.broadcast_to(cov, (*rest.shape[:2], 3, 3)))
     frames = []
     for t in range(1, joints.shape[0]):
         skel, sil = render(rig, joints[t])
@@ -68,13 +71,30 @@ def test_sequence_solve_finds_displaced_roots(sequence):
 
 
 @pytest.mark.slow
+def _residual(model, rig, loss):
+    """A frame residual with a dense prior factor and unequal leg scales."""
+    from jaxpose.fit.sequence import _FrameResidual
+
+    n_g = model.lengths.size + 3 * model.n_legs
+    w = jnp.asarray(np.triu(np.random.default_rng(7).normal(size=(n_g, n_g))) * 0.3)
+    return _FrameResidual(model, rig, loss, w)
+
+
+def _block(batch, t):
+    from jaxpose.fit.sequence import SequenceBlock
+
+    frame = jax.tree.map(lambda x: x[t], batch)
+    return SequenceBlock(frame, jnp.linspace(0.5, 2.0, frame.roots.shape[0]))
+
+
+@pytest.mark.slow
 def test_per_leg_jacobians_equal_autodiff_of_the_frame(sequence):
-    from jaxpose.fit.sequence import Anatomy, _FrameResidual, anatomy_vector
+    from jaxpose.fit.sequence import Anatomy, anatomy_vector
 
     rig, model, loss, batch, start, _, delta = sequence
-    residual = _FrameResidual(model, rig, loss, jnp.asarray(0.3))
+    residual = _residual(model, rig, loss)
     g = anatomy_vector(Anatomy(model.lengths * 1.01, jnp.asarray(-0.5 * delta)))
-    frame = jax.tree.map(lambda x: x[2], batch)
+    frame = _block(batch, 2)
     local = start[2].ravel() + 0.05
 
     rng = np.random.default_rng(4)
@@ -97,12 +117,12 @@ def test_per_leg_jacobians_equal_autodiff_of_the_frame(sequence):
 def test_per_leg_normal_equations_equal_the_dense_products(sequence):
     """The frame's own JᵀJ and Jᵀr pieces (per leg, placed block-diagonally) equal the dense
     products of its Jacobians."""
-    from jaxpose.fit.sequence import Anatomy, _FrameResidual, anatomy_vector
+    from jaxpose.fit.sequence import Anatomy, anatomy_vector
 
     rig, model, loss, batch, start, _, delta = sequence
-    residual = _FrameResidual(model, rig, loss, jnp.asarray(0.3))
+    residual = _residual(model, rig, loss)
     g = anatomy_vector(Anatomy(model.lengths * 0.99, jnp.asarray(0.5 * delta)))
-    frame = jax.tree.map(lambda x: x[1], batch)
+    frame = _block(batch, 1)
     local = start[1].ravel() - 0.03
 
     @jax.jit
@@ -124,14 +144,15 @@ def test_per_leg_normal_equations_equal_the_dense_products(sequence):
 
 
 @pytest.mark.slow
-def test_default_sequence_keeps_the_roots_height_and_the_seen_links(sequence):
-    """By default the roots move in the body's plane only and only the coxa's length changes
-    (the height and the coxa's length trade off; the other links are measured between seen
-    joints)."""
+def test_horizontal_sequence_keeps_the_roots_height_and_the_seen_links(sequence):
+    """``roots="horizontal"`` moves the roots in the body's plane only, and by default only
+    the coxa's length changes (the other links are measured between seen joints)."""
     from jaxpose.fit.sequence import body_basis
 
     rig, model, loss, batch, start, _, delta = sequence
-    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, start, max_steps=5)
+    seq = eqx.filter_jit(fit_sequence)(
+        model, rig, loss, batch, start, max_steps=5, roots="horizontal"
+    )
     off = np.asarray(seq.anatomy.root_offsets)
     up = np.asarray(body_basis(model.rest_joints))[:, 2]
     assert np.abs(off).max() > 0.05
@@ -141,3 +162,68 @@ def test_default_sequence_keeps_the_roots_height_and_the_seen_links(sequence):
     basis = np.asarray(body_basis(model.rest_joints))
     np.testing.assert_allclose(basis.T @ basis, np.eye(3), atol=1e-12)
     assert np.linalg.det(basis) > 0
+    # the height, held, keeps the clicks' variance (0.6² mm²) along the body's up axis
+    cov = np.asarray(seq.anatomy_cov)
+    np.testing.assert_allclose(np.einsum("i,lij,j->l", up, cov[:, :3, :3], up), 0.36, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_anatomy_covariance_is_the_inverse_of_the_dense_normal_matrix(sequence):
+    """Every entry free: each leg's anatomy covariance equals the anatomy block of the inverse
+    of the whole problem's dense JᵀJ (all frames' Jacobians stacked, the prior once),
+    mapped to world axes; the frames then know the roots better than the clicks."""
+    from jaxpose.fit.sequence import (
+        SequenceBlock,
+        _FrameResidual,
+        _leg_blocks,
+        _leg_transform,
+        anatomy_information,
+        anatomy_vector,
+        body_basis,
+        leg_noise,
+    )
+
+    rig, model, loss, batch, start, _, _ = sequence
+    seq = eqx.filter_jit(fit_sequence)(
+        model, rig, loss, batch, start, roots="all", lengths="all", max_steps=8
+    )
+    n_frames = start.shape[0]
+    basis = body_basis(model.rest_joints)
+    info = anatomy_information(model, basis)
+    w = jnp.linalg.cholesky(info).T / np.sqrt(n_frames)
+    residual = _FrameResidual(model, rig, loss, w, basis)
+    off = seq.anatomy.root_offsets @ basis  # back along the body's axes
+    g = anatomy_vector(seq.anatomy.__class__(seq.anatomy.lengths, off))
+    loc = seq.joints.reshape(n_frames, -1)
+    # the leg scales as fit_sequence sets them: at the start, the clicks' anatomy
+    g0 = anatomy_vector(seq.anatomy.__class__(model.lengths, jnp.zeros_like(off)))
+    unit = SequenceBlock(batch, jnp.ones((n_frames, model.n_legs)))
+    sigma2 = jax.vmap(leg_noise, in_axes=(None, None, 0, 0))(
+        residual, g0, start.reshape(n_frames, -1), unit
+    )
+    blocks = SequenceBlock(batch, 1.0 / jnp.sqrt(sigma2))
+    _, jg, jl = jax.jit(jax.vmap(residual.jacobians, in_axes=(None, 0, 0)))(g, loc, blocks)
+    jg, jl = np.asarray(jg), np.asarray(jl)
+    m, q = jl.shape[1], jl.shape[2]
+    dense = np.zeros((n_frames * m, g.shape[0] + n_frames * q))
+    for t in range(n_frames):
+        dense[t * m : (t + 1) * m, : g.shape[0]] = jg[t]
+        dense[t * m : (t + 1) * m, g.shape[0] + t * q : g.shape[0] + (t + 1) * q] = jl[t]
+    cov_g = np.linalg.inv(dense.T @ dense)[: g.shape[0], : g.shape[0]]
+    idx = np.asarray(_leg_blocks(model))
+    t_leg = np.asarray(_leg_transform(basis, model.lengths.shape[1]))
+    want = np.einsum("ij,ljk,mk->lim", t_leg, cov_g[idx[:, :, None], idx[:, None, :]], t_leg)
+    got = np.asarray(seq.anatomy_cov)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-12)
+    # the clicks said 0.6 mm a root axis; the frames say much less
+    root_var = np.diagonal(got[:, :3, :3], axis1=1, axis2=2)
+    assert root_var.max() < 0.5 * 0.36
+
+
+def test_sequence_solve_refuses_a_model_without_covariance():
+    from jaxpose.fit.model import model_from_joints
+
+    joints = np.random.default_rng(0).normal(size=(3, 4, 3))
+    model = model_from_joints(joints, ("a", "b", "c"))
+    with pytest.raises(ValueError, match="covariance"):
+        fit_sequence(model, None, None, None, jnp.asarray(joints[None]))

@@ -101,8 +101,7 @@ def test_anchor_inputs_match_autodiff_propagation():
     """The covariance of the held-fixed inputs (each root carried onto the frame, each link
     length) equals J Σ Jᵀ with J the autodiff Jacobian of (R a_0, |a_1 - a_0|, ...) in the
     clicked joints: the root's cross-covariance with the coxa length included."""
-    from jaxpose.fit.model import AnimalModel
-    from jaxpose.fit.pipeline import _anchor_inputs
+    from jaxpose.fit.model import AnimalModel, anchor_covariance
     from jaxpose.geometry.rotation import kabsch
 
     rng = np.random.default_rng(5)
@@ -123,7 +122,7 @@ def test_anchor_inputs_match_autodiff_propagation():
         [[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1.0]]
     )
     roots = rest[:, 0] @ turn.T + np.array([1.0, 2.0, 0.5])
-    got = np.asarray(_anchor_inputs(model, jnp.asarray(roots)))
+    got = np.asarray(anchor_covariance(model, jnp.asarray(roots)))
     rot = np.asarray(kabsch(jnp.asarray(rest[:, 0]), jnp.asarray(roots)))
     np.testing.assert_allclose(rot, turn, atol=1e-9)
 
@@ -138,3 +137,34 @@ def test_anchor_inputs_match_autodiff_propagation():
         for j in range(n_joints):
             sigma[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = cov[leg, j]
         np.testing.assert_allclose(got[leg], jac @ sigma @ jac.T, rtol=1e-9, atol=1e-12)
+
+
+def test_an_estimated_anatomy_covariance_turns_with_the_body():
+    """A model carrying its anatomy's covariance (the sequence solve's) gives, on turned
+    roots, the same inputs' covariance as the clicks' derivation when that anatomy
+    covariance is the clicks' own at rest: the root block and its cross terms turned."""
+    import equinox as eqx
+
+    from jaxpose.fit.model import AnimalModel, anchor_covariance
+
+    rng = np.random.default_rng(9)
+    rest = rng.normal(0, 5, (4, 4, 3))
+    a = rng.normal(size=(4, 4, 3, 3))
+    cov = np.einsum("ljik,ljmk->ljim", a, a) * 0.01 + np.eye(3) * 1e-3
+    lengths = np.linalg.norm(np.diff(rest, axis=1), axis=-1)
+    model = AnimalModel(
+        jnp.asarray(lengths), jnp.asarray(rest), jnp.zeros((0, 3)), tuple("abcd"), jnp.asarray(cov)
+    )
+    at_rest = anchor_covariance(model, model.rest_joints[:, 0])
+    carried = eqx.tree_at(lambda m: m.anchor_cov, model, at_rest, is_leaf=lambda x: x is None)
+    turn = _turn_about_z(0.7)
+    roots = rest[:, 0] @ turn.T + 3.0
+    want = np.asarray(anchor_covariance(model, jnp.asarray(roots)))
+    got = np.asarray(anchor_covariance(carried, jnp.asarray(roots)))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert np.abs(got[:, :3, 3:]).max() > 1e-4  # the root-coxa cross terms are there
+
+
+def _turn_about_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

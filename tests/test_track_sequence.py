@@ -133,16 +133,19 @@ def test_a_variant_listing_the_sequence_method_is_refused(tmp_path):
     assert err.value.key == "experiment.variants[0].fit.methods"
 
 
-def test_the_sequence_loss_leaves_out_at_least_the_root_and_coxa():
+def test_the_sequence_loss_leaves_out_the_joints_by_the_body():
     from jaxpose.fit.config import FitConfig
     from jaxpose.fit.sequence import sequence_loss
     from jaxpose.fit.terms import SkeletonTerm
 
-    def first(cfg):
-        return {t.first_joint for t in sequence_loss(cfg).terms if isinstance(t, SkeletonTerm)}
+    def first(cfg, **kw):
+        terms = sequence_loss(cfg, **kw).terms
+        return {t.first_joint for t in terms if isinstance(t, SkeletonTerm)}
 
-    assert first(FitConfig()) == {1}
-    assert first(FitConfig(image_first_joint=2)) == {2}
+    # the root, the coxa, its joint with the femur and the femur (see sequence_loss)
+    assert first(FitConfig()) == {2}
+    assert first(FitConfig(image_first_joint=3)) == {3}
+    assert first(FitConfig(), first_joint=1) == {1}
 
 
 def test_anatomy_frames_spread_over_the_run():

@@ -142,12 +142,40 @@ def evaluate_poses(
     return out
 
 
+def clicks_floor(session, rig, truth_joints: np.ndarray, sim: Similarity) -> dict | None:
+    """The error of init.toml's clicks, triangulated with the run's rig, against the truth at
+    their frame: what the clicks allow a root (which every frame inherits unless the
+    sequence method re-estimates it). None without init.toml or outside the truth's frames.
+
+    Returns:
+        ``frame``, the ``mean`` over every clicked joint, and ``per_joint`` (joint index ->
+        mean, median, p95, max over the legs).
+    """
+    from jaxpose.fit.model import load_model
+    from jaxpose.io.init_file import read_init
+
+    if not session.init_toml.is_file():
+        return None
+    frame = int(read_init(session.init_toml, session).frame)
+    if not 0 <= frame < len(truth_joints):
+        return None
+    model = load_model(session, rig)
+    pred = apply_similarity(np.asarray(model.rest_joints)[None], sim)
+    errors = joint_errors(pred, truth_joints[frame][None])
+    return {
+        "frame": frame,
+        "mean": float(np.nanmean(errors)),
+        "per_joint": {str(j): _stats(errors[:, :, j]) for j in range(errors.shape[2])},
+    }
+
+
 def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False) -> dict:
     """Compare ``runs/RUN`` with ``truth/``; writes the errors into the run's report.json.
 
     Returns:
         The evaluation: per method mean/median/p95/max joint error (mm) overall, per leg and
-        per joint, frames lost; the alignment's camera-centre residuals; reprojection RMS.
+        per joint, frames lost; the alignment's camera-centre residuals; reprojection RMS;
+        the covariances' coverage; the triangulated clicks' error (:func:`clicks_floor`).
     """
     session = load_session(session_dir)
     run_dir = session.run_dir(run_name)
@@ -183,10 +211,10 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
             f"the run {poses['joints'].shape[1:]}.",
             file=truth_file,
         )
-    alignment = alignment_to_truth(
-        read_rig(session.calibration_toml)[0], read_rig(true_rig_file)[0]
-    )
+    rig = read_rig(session.calibration_toml)[0]
+    alignment = alignment_to_truth(rig, read_rig(true_rig_file)[0])
     methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
+    clicks = clicks_floor(session, rig, truth_joints, alignment["similarity"])
     cov = poses.get("joints_cov")
     cover = None
     if cov is not None and np.isfinite(cov).any():
@@ -207,6 +235,7 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
         "reprojection_rms_px": report.get("reprojection_rms_px"),
         "ms_per_frame": report.get("ms_per_frame"),
         "coverage": cover,
+        "clicks": clicks,
     }
     report["evaluation"] = evaluation
     write_text(report_file, json.dumps(_finite(report), indent=1))

@@ -52,19 +52,29 @@ def markdown_report(report: dict, title: str) -> str:
         )
         joints = list(next(iter(methods.values()))["per_joint"]) if methods else []
         lines += ["", "## Joint error per joint, root→tip (mean / p95, mm)", ""]
+        rows = [(m, e["per_joint"]) for m, e in methods.items()]
+        clicks = ev.get("clicks")
+        if clicks:
+            # what the clicks allow: every frame's roots inherit this unless re-estimated
+            rows.append((f"clicks (frame {clicks['frame']}, triangulated)", clicks["per_joint"]))
         lines += _table(
             ["method", *(f"joint {j}" for j in joints)],
-            [
-                [
-                    m,
-                    *(
-                        f"{_f(e['per_joint'][j]['mean'])} / {_f(e['per_joint'][j]['p95'])}"
-                        for j in joints
-                    ),
-                ]
-                for m, e in methods.items()
-            ],
+            [[m, *(f"{_f(pj[j]['mean'])} / {_f(pj[j]['p95'])}" for j in joints)] for m, pj in rows],
         )
+        cover = ev.get("coverage")
+        if cover:
+            lines += ["", f"## Coverage of the {cover['level']:.0%} ellipsoids (last method)", ""]
+            per = cover["per_joint"]
+            lines += _table(
+                ["all", *(f"joint {j}" for j in per), "median Mahalanobis²"],
+                [
+                    [
+                        _f(cover["all"]),
+                        *(_f(v) for v in per.values()),
+                        _f(cover["median_mahalanobis2"], 2),
+                    ]
+                ],
+            )
         al = ev.get("alignment") or {}
         if al:
             cams = list(al["center_error_mm"])

@@ -95,16 +95,16 @@ class FitConfig:
         sequence_frames: how many frames, spread evenly over the run, the ``sequence``
             method estimates the anatomy from (their distance maps stay in memory: ~16 MB a
             frame for 6 cameras of 659x494 px).
-        sequence_prior: the weight of the anatomy's prior toward the clicks' over the whole
-            sequence (on root offsets and length changes in fractions of the mean link: 100
-            prices 10% of a link like one px² of the image terms).
+        sequence_prior: the anatomy's prior is the clicks' own Gaussian (their covariance of
+            each root and link length) with its information times this: 1 as measured,
+            higher keeps the anatomy nearer the clicks'.
         sequence_max_steps: the sequence solve's step budget.
         sequence_lengths: which link lengths the sequence solve estimates beside the roots:
             ``coxa`` (the first link, whose root end is hidden; the others are measured
             between joints the clicks saw), ``all`` or ``none``.
-        sequence_roots: which components of the roots' offsets it estimates: ``horizontal``
-            (in the body's plane; the height trades with the coxa's length, see
-            :func:`jaxpose.fit.sequence.fit_sequence`), ``all`` or ``none``.
+        sequence_roots: which components of the roots' offsets it estimates: ``all``,
+            ``horizontal`` (in the body's plane; the height trades with the coxa's length,
+            see :func:`jaxpose.fit.sequence.fit_sequence`) or ``none``.
         keypoint_threshold_px: without init.toml, the animal is measured on the detections
             triangulated frame by frame; a view whose reprojection error exceeds this (px)
             disagrees with the others and is left out of that joint's triangulation.
@@ -133,10 +133,10 @@ class FitConfig:
     keypoint_threshold_px: float = 8.0
     image_first_joint: int = 0
     sequence_frames: int = 20
-    sequence_prior: float = 100.0
+    sequence_prior: float = 1.0
     sequence_max_steps: int = 30
     sequence_lengths: Literal["coxa", "all", "none"] = "coxa"
-    sequence_roots: Literal["horizontal", "all", "none"] = "horizontal"
+    sequence_roots: Literal["all", "horizontal", "none"] = "all"
 
     @property
     def per_frame_methods(self) -> tuple[str, ...]:
@@ -212,9 +212,9 @@ def parse_fit_config(table: dict | None, *, file=None, section: str = "fit") -> 
             file=file,
             key=f"{section}.methods",
         )
-    if config.sequence_frames < 2 or config.sequence_max_steps < 1 or config.sequence_prior < 0:
+    if config.sequence_frames < 2 or config.sequence_max_steps < 1 or config.sequence_prior <= 0:
         raise JaxposeError(
-            "sequence_frames must be >= 2, sequence_max_steps >= 1, sequence_prior >= 0.",
+            "sequence_frames must be >= 2, sequence_max_steps >= 1, sequence_prior > 0.",
             file=file,
             key=section,
         )

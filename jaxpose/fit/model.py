@@ -13,6 +13,7 @@ from jaxtyping import Array, Float
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import umeyama
 from jaxpose.geometry.camera import Camera
+from jaxpose.geometry.rotation import kabsch
 from jaxpose.geometry.triangulate import triangulate, triangulate_robust_many
 
 
@@ -28,6 +29,11 @@ class AnimalModel(eqx.Module):
             measured (the clicks' triangulation, :func:`click_covariance`), or None. The fit
             holds the roots and link lengths from them fixed; each frame's joint covariance
             then inherits their uncertainty (:func:`jaxpose.fit.pipeline.fit_frame`).
+        anchor_cov: ``(legs, 3 + links, 3 + links)`` mm², per leg the covariance of what the
+            fit holds fixed, its root and its link lengths, in the rest pose, where it was
+            estimated directly (the sequence solve's anatomy,
+            :func:`jaxpose.fit.sequence.fit_sequence`), or None: then derived from
+            ``rest_cov`` (:func:`anchor_covariance`).
     """
 
     lengths: Float[Array, "legs links"]
@@ -35,6 +41,7 @@ class AnimalModel(eqx.Module):
     rest_reference: Float[Array, "n_ref 3"]
     legs: tuple[str, ...] = eqx.field(static=True)
     rest_cov: Float[Array, "legs J 3 3"] | None = None
+    anchor_cov: Float[Array, "legs k k"] | None = None
 
     @property
     def n_legs(self) -> int:
@@ -58,6 +65,40 @@ def rest_pose_at(model: AnimalModel, roots) -> np.ndarray:
     if len(roots) < 3:
         return rest + (roots - rest[:, 0])[:, None, :]
     return umeyama(rest[:, 0], roots, with_scale=False).apply(rest)
+
+
+def anchor_covariance(model: AnimalModel, roots: Float[Array, "legs 3"]):
+    """Per leg ``(legs, 3 + links, 3 + links)``: the covariance of the inputs the fit holds
+    fixed, its root (carried onto this frame: the rest covariance turned with the body) and
+    its link lengths.
+
+    From ``model.anchor_cov`` where the anatomy was estimated, else from the clicked joints'
+    covariances ``rest_cov``: each link's length along the link (neighbouring links'
+    correlation through their shared joint is kept, and so is the root's with the coxa's
+    length, which is measured from the clicked root).
+    """
+    rest = model.rest_joints
+    rot = kabsch(rest[:, 0], roots) if model.n_legs >= 3 else jnp.eye(3)
+    if model.anchor_cov is not None:
+        c = model.anchor_cov
+        out = c.at[:, :3, :3].set(jnp.einsum("ij,ljk,mk->lim", rot, c[:, :3, :3], rot))
+        cross = jnp.einsum("ij,ljk->lik", rot, c[:, :3, 3:])
+        return out.at[:, :3, 3:].set(cross).at[:, 3:, :3].set(jnp.swapaxes(cross, 1, 2))
+    cov = model.rest_cov
+    root_cov = jnp.einsum("ij,ljk,mk->lim", rot, cov[:, 0], rot)
+    d = rest[:, 1:] - rest[:, :-1]
+    u = d / jnp.linalg.norm(d, axis=-1, keepdims=True)  # legs, links, 3
+    # a length is |b - a|: its gradient is -u at a and u at b
+    n_links = u.shape[1]
+    g = jnp.zeros((u.shape[0], n_links, n_links + 1, 3))
+    idx = jnp.arange(n_links)
+    g = g.at[:, idx, idx].set(-u).at[:, idx, idx + 1].set(u)
+    len_cov = jnp.einsum("laji,ljik,lbjk->lab", g, cov, g)
+    cross = -jnp.einsum("ij,ljk,lk->li", rot, cov[:, 0], u[:, 0])  # cov(root, coxa length)
+    k = 3 + n_links
+    out = jnp.zeros((u.shape[0], k, k))
+    out = out.at[:, :3, :3].set(root_cov).at[:, 3:, 3:].set(len_cov)
+    return out.at[:, :3, 3].set(cross).at[:, 3, :3].set(cross)
 
 
 def model_from_joints(joints, legs: tuple[str, ...], reference=None, cov=None) -> AnimalModel:

@@ -17,12 +17,11 @@ from jaxtyping import Array, Float, Int
 from jaxpose.fit.config import FitConfig
 from jaxpose.fit.data import FrameData, LegContext, leg_axes, leg_contexts
 from jaxpose.fit.fabrik import JointLimit, fabrik, hinge_normal
-from jaxpose.fit.model import AnimalModel
+from jaxpose.fit.model import AnimalModel, anchor_covariance
 from jaxpose.fit.paper import paper_correct
 from jaxpose.fit.solve import SolveResult, least_squares
 from jaxpose.fit.terms import WeightedSum, build_loss
 from jaxpose.geometry.camera import Camera
-from jaxpose.geometry.rotation import kabsch
 from jaxpose.solvers.covariance import gauss_newton_covariance, inherited_covariance
 
 
@@ -59,34 +58,10 @@ def _joint_blocks(cov: Float[Array, "*b n n"], n_joints: int) -> Float[Array, "*
     return jnp.moveaxis(c[..., idx, :, idx, :], 0, -3)
 
 
-def _anchor_inputs(model: AnimalModel, roots: Float[Array, "legs 3"]):
-    """Per leg: the covariance of the inputs the fit holds fixed, its root (the clicked root
-    carried onto this frame: the rest covariance turned with the body) and its link lengths
-    (from the clicked joints' covariances along each link; neighbouring links' correlation
-    through their shared joint is kept, and so is the root's with the coxa's length, which
-    is measured from the clicked root)."""
-    rest, cov = model.rest_joints, model.rest_cov
-    rot = kabsch(rest[:, 0], roots) if model.n_legs >= 3 else jnp.eye(3)
-    root_cov = jnp.einsum("ij,ljk,mk->lim", rot, cov[:, 0], rot)
-    d = rest[:, 1:] - rest[:, :-1]
-    u = d / jnp.linalg.norm(d, axis=-1, keepdims=True)  # legs, links, 3
-    # a length is |b - a|: its gradient is -u at a and u at b
-    n_links = u.shape[1]
-    g = jnp.zeros((u.shape[0], n_links, n_links + 1, 3))
-    idx = jnp.arange(n_links)
-    g = g.at[:, idx, idx].set(-u).at[:, idx, idx + 1].set(u)
-    len_cov = jnp.einsum("laji,ljik,lbjk->lab", g, cov, g)
-    cross = -jnp.einsum("ij,ljk,lk->li", rot, cov[:, 0], u[:, 0])  # cov(root, coxa length)
-    k = 3 + n_links
-    out = jnp.zeros((u.shape[0], k, k))
-    out = out.at[:, :3, :3].set(root_cov).at[:, 3:, 3:].set(len_cov)
-    return out.at[:, :3, 3].set(cross).at[:, 3, :3].set(cross)
-
-
 def _anchor_covariance(model, loss, joints, ctx, roots) -> Float[Array, "legs n n"]:
     """Each leg's joint covariance inherited from its clicked root and link lengths (NaN
     clicks' covariance = nothing known: nothing added)."""
-    inputs_cov = _anchor_inputs(model, roots)
+    inputs_cov = anchor_covariance(model, roots)
     inputs_cov = jnp.where(jnp.isfinite(inputs_cov), inputs_cov, 0.0)
 
     def one(j, c, sigma):
@@ -229,7 +204,7 @@ def fit_frame(
             pred = jnp.zeros(n_legs) if data.tip_predicted is None else data.tip_predicted
             full = _evidence_covariance(loss, sol.params, ctx, pred)
             full = full + _previous_covariance(loss, sol.params, ctx, data.prev_cov, pred)
-        if model.rest_cov is not None:
+        if model.rest_cov is not None or model.anchor_cov is not None:
             full = full + _anchor_covariance(model, loss, sol.params, ctx, data.roots)
         joints_cov = _joint_blocks(full, start.shape[1])
     elif "joint" in methods:

@@ -4,10 +4,15 @@ One frame cannot place a hidden root (its height and the coxa's length trade off
 sequence can: a root is the point about which its coxa swings. The unknowns are one global
 group, the anatomy (per leg its link lengths and its root's offset in the body frame), and
 one local block per frame, every leg's joints. Each frame's residuals are the per-frame loss
-(:mod:`jaxpose.fit.terms`) with the anatomy's lengths and shifted roots, plus a weak prior
-that keeps the anatomy near the clicks' (spread over the frames). The frame blocks are
-eliminated by the Schur complement of :class:`jaxpose.solvers.StructuredLM`, so a step costs
-one small dense anatomy system plus one ``legs·J·3`` system per frame.
+(:mod:`jaxpose.fit.terms`) with the anatomy's lengths and shifted roots, each leg's in units
+of its own noise (the per-frame fit's ``σ``, estimated from its residuals at the start, as
+the per-frame covariance does), plus the clicks as a prior on the anatomy: the Gaussian of
+their own covariance (:func:`jaxpose.fit.model.anchor_covariance`). Where the frames say
+little (a coxa that swings through a few degrees places its root poorly along the coxa) the
+clicks win; where they say more, the frames. The frame blocks are eliminated by the Schur
+complement of :class:`jaxpose.solvers.StructuredLM`, so a step costs one small dense anatomy
+system plus one ``legs·J·3`` system per frame; at the solution the same elimination gives
+the anatomy's covariance, which the frames tracked with it inherit.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from jaxpose.fit.data import FrameData, body_up_axis, leg_axes, leg_contexts
 from jaxpose.fit.model import AnimalModel
@@ -43,8 +48,16 @@ def anatomy_from_vector(g: Float[Array, " P"], n_legs: int) -> Anatomy:
     return Anatomy(g[:n_len].reshape(n_legs, -1), g[n_len:].reshape(n_legs, 3))
 
 
+class SequenceBlock(eqx.Module):
+    """One frame of the sequence solve: its observations, and each leg's residual scale
+    ``1/σ`` (its residuals in units of their noise)."""
+
+    frame: FrameData
+    leg_scale: Float[Array, " legs"]
+
+
 class _FrameResidual(AbstractNormalBlockResidual):
-    """One frame's residuals for an anatomy and the frame's joints.
+    """One frame's residuals for an anatomy and the frame's joints, then the prior's share.
 
     A leg's residuals depend on its own joints and its own anatomy only, so the Jacobians are
     taken per leg (``legs·J·3 + 7`` tangents become ``J·3 + 7`` per leg) and the normal
@@ -56,18 +69,20 @@ class _FrameResidual(AbstractNormalBlockResidual):
     model: AnimalModel
     rig: Camera
     loss: WeightedSum
-    prior_sqrt_weight: Float[Array, ""]
+    prior_sqrt_info: Float[Array, "P P"]
+    """``W`` with ``|W (g - g0)|²`` this frame's share of the prior's cost (``WᵀW``: the
+    prior's information over the frames)."""
     basis: Float[Array, "3 3"] | None = None
     """Columns: the axes the root offsets are given in (default: the world's)."""
 
-    def _leg_inputs(self, block: FrameData):
+    def _leg_inputs(self, frame: FrameData):
         """The anatomy-free per-leg contexts, the frame's body rotation and the rest up axis."""
-        ctx = leg_contexts(block, self.rig, self.model)
+        ctx = leg_contexts(frame, self.rig, self.model)
         # the body frame of this frame: rest roots -> tracked roots (data only, no parameter)
-        rot = kabsch(self.model.rest_joints[:, 0], block.roots)
+        rot = kabsch(self.model.rest_joints[:, 0], frame.roots)
         return ctx, rot, body_up_axis(self.model.rest_joints)
 
-    def _leg(self, lengths, offset, joints, ctx, rest, root, rot, up0):
+    def _leg(self, lengths, offset, joints, ctx, rest, root, scale, rot, up0):
         if self.basis is not None:
             offset = self.basis @ offset
         coxa = rest[1] - (rest[0] + offset)
@@ -77,44 +92,46 @@ class _FrameResidual(AbstractNormalBlockResidual):
             ctx,
             (root + rot @ offset, lengths, rest_up),
         )
-        return self.loss(joints.reshape(rest.shape), ctx)
+        return scale * self.loss(joints.reshape(rest.shape), ctx)
 
     def _prior(self, g):
-        model = self.model
-        g0 = anatomy_vector(Anatomy(model.lengths, jnp.zeros_like(model.rest_joints[:, 0])))
-        return self.prior_sqrt_weight * (g - g0) / jnp.mean(model.lengths)
+        return self.prior_sqrt_info @ (g - _start(self.model))
 
-    def _per_leg(self, g, local, block):
+    def _per_leg(self, g, local, block: SequenceBlock):
         n_legs = self.model.n_legs
         anatomy = anatomy_from_vector(g, n_legs)
-        ctx, rot, up0 = self._leg_inputs(block)
+        ctx, rot, up0 = self._leg_inputs(block.frame)
         args = (anatomy.lengths, anatomy.root_offsets, local.reshape(n_legs, -1), ctx)
-        rest = (self.model.rest_joints, block.roots)
+        rest = (self.model.rest_joints, block.frame.roots, block.leg_scale)
         return args, rest, rot, up0
 
-    def __call__(self, g, local, block: FrameData):
+    def leg_residuals(self, g, local, block: SequenceBlock) -> Float[Array, "legs m"]:
+        """Each leg's residuals (without the prior)."""
         args, rest, rot, up0 = self._per_leg(g, local, block)
-        leg = jax.vmap(self._leg, in_axes=(0, 0, 0, leg_axes(), 0, 0, None, None))
-        r = leg(*args, *rest, rot, up0).ravel()
+        leg = jax.vmap(self._leg, in_axes=(0, 0, 0, leg_axes(), 0, 0, 0, None, None))
+        return leg(*args, *rest, rot, up0)
+
+    def __call__(self, g, local, block: SequenceBlock):
+        r = self.leg_residuals(g, local, block).ravel()
         return jnp.concatenate([r, self._prior(g)])
 
-    def _leg_jacobians(self, g, local, block: FrameData):
+    def _leg_jacobians(self, g, local, block: SequenceBlock):
         """Per leg: residuals ``(legs, m)``, Jacobians in the leg's anatomy ``(legs, m,
         links + 3)`` and joints ``(legs, m, J·3)``, and each leg's anatomy entries in the
         anatomy vector ``(legs, links + 3)``."""
         n_legs = self.model.n_legs
         args, rest, rot, up0 = self._per_leg(g, local, block)
 
-        def leg_jac(lengths, offset, joints, ctx, rest_j, root):
+        def leg_jac(lengths, offset, joints, ctx, rest_j, root, scale):
             def f(a, j):
-                return self._leg(a[:-3], a[-3:], j, ctx, rest_j, root, rot, up0)
+                return self._leg(a[:-3], a[-3:], j, ctx, rest_j, root, scale, rot, up0)
 
             a = jnp.concatenate([lengths, offset])
             r = f(a, joints)
             ja, jj = jax.jacfwd(f, argnums=(0, 1))(a, joints)
             return r, ja, jj
 
-        leg = jax.vmap(leg_jac, in_axes=(0, 0, 0, leg_axes(), 0, 0))
+        leg = jax.vmap(leg_jac, in_axes=(0, 0, 0, leg_axes(), 0, 0, 0))
         r, ja, jj = leg(*args, *rest)
         # each leg's anatomy entries in the anatomy vector: its lengths, then its offset
         n_links = ja.shape[2] - 3
@@ -125,7 +142,7 @@ class _FrameResidual(AbstractNormalBlockResidual):
         )
         return r, ja, jj, cols
 
-    def normal_blocks(self, g, local, block: FrameData) -> BlockNormal:
+    def normal_blocks(self, g, local, block: SequenceBlock) -> BlockNormal:
         r, ja, jj, cols = self._leg_jacobians(g, local, block)
         n_legs, n_g, q = ja.shape[0], g.shape[0], jj.shape[2]
         rows = jnp.arange(n_legs)[:, None] * q + jnp.arange(q)  # each leg's joints in the frame
@@ -137,24 +154,69 @@ class _FrameResidual(AbstractNormalBlockResidual):
         gl = gl.at[cols[:, :, None], rows[:, None, :]].add(jnp.einsum("lma,lmj->laj", ja, jj))
         rg = jnp.zeros(n_g, r.dtype).at[cols].add(jnp.einsum("lma,lm->la", ja, r))
         rl = jnp.einsum("lmj,lm->lj", jj, r).ravel()
-        # the prior is (g - g0) times one scale: its Jacobian is that scale times the identity
-        scale = self.prior_sqrt_weight / jnp.mean(self.model.lengths)
-        gg = gg + scale**2 * jnp.eye(n_g, dtype=r.dtype)
-        rg = rg + scale * self._prior(g)
-        return BlockNormal(gg, ll, gl, rg, rl)
+        # the prior is W (g - g0): its Jacobian is W
+        w = self.prior_sqrt_info
+        return BlockNormal(gg + w.T @ w, ll, gl, rg + w.T @ self._prior(g), rl)
 
-    def jacobians(self, g, local, block: FrameData):
+    def jacobians(self, g, local, block: SequenceBlock):
         n_legs, n_g = self.model.n_legs, g.shape[0]
         r, ja, jj, cols = self._leg_jacobians(g, local, block)
         m = r.shape[1]
         jg = jnp.einsum("lmk,lkp->lmp", ja, jax.nn.one_hot(cols, n_g, dtype=ja.dtype))
         jl = jnp.einsum("lmq,lk->lmkq", jj, jnp.eye(n_legs, dtype=jj.dtype))
         prior = self._prior(g)
-        jg = jnp.concatenate([jg.reshape(n_legs * m, n_g), jax.jacfwd(self._prior)(g)])
+        jg = jnp.concatenate([jg.reshape(n_legs * m, n_g), self.prior_sqrt_info])
         jl = jnp.concatenate(
             [jl.reshape(n_legs * m, -1), jnp.zeros((n_g, jl.shape[2] * jl.shape[3]), jl.dtype)]
         )
         return jnp.concatenate([r.ravel(), prior]), jg, jl
+
+
+def _start(model: AnimalModel) -> Float[Array, " P"]:
+    """The clicks' anatomy: their lengths, no offsets."""
+    return anatomy_vector(Anatomy(model.lengths, jnp.zeros_like(model.rest_joints[:, 0])))
+
+
+def _leg_blocks(model: AnimalModel) -> Int[Array, "legs k"]:
+    """Per leg its entries in the anatomy vector in the order ``(root offset, lengths)`` of
+    :func:`jaxpose.fit.model.anchor_covariance`."""
+    n_legs, n_links = model.lengths.shape
+    legs = jnp.arange(n_legs)[:, None]
+    return jnp.concatenate(
+        [n_legs * n_links + 3 * legs + jnp.arange(3), legs * n_links + jnp.arange(n_links)],
+        axis=1,
+    )
+
+
+def _leg_transform(basis: Float[Array, "3 3"], n_links: int) -> Float[Array, "k k"]:
+    """``(world root, lengths) = T (body-axes offset, lengths)``."""
+    return jax.scipy.linalg.block_diag(basis, jnp.eye(n_links, dtype=basis.dtype))
+
+
+def anatomy_information(model: AnimalModel, basis: Float[Array, "3 3"]) -> Float[Array, "P P"]:
+    """The clicks' information on the anatomy vector (offsets along ``basis``): per leg the
+    inverse of their covariance of the root and the link lengths
+    (:func:`jaxpose.fit.model.anchor_covariance`, root–coxa correlation included)."""
+    from jaxpose.fit.model import anchor_covariance
+
+    cov = anchor_covariance(model, model.rest_joints[:, 0])
+    t = _leg_transform(basis, model.lengths.shape[1])
+    cov = jnp.einsum("ji,ljk,km->lim", t, cov, t)  # the offsets along the basis
+    info = jnp.linalg.inv(cov)
+    idx = _leg_blocks(model)
+    n_g = model.lengths.size + 3 * model.n_legs
+    out = jnp.zeros((n_g, n_g), info.dtype)
+    return out.at[idx[:, :, None], idx[:, None, :]].add(info)
+
+
+def leg_noise(residual: _FrameResidual, g, local, block: SequenceBlock) -> Float[Array, " legs"]:
+    """Each leg's noise factor ``σ² = |r|² / (m − n)`` at ``(g, local)`` (``m``: its nonzero
+    residuals, ``n``: its joints' coordinates), as the per-frame covariance estimates it."""
+    block = eqx.tree_at(lambda b: b.leg_scale, block, jnp.ones_like(block.leg_scale))
+    r = residual.leg_residuals(g, local, block)
+    n = local.shape[0] // residual.model.n_legs
+    dof = jnp.maximum(jnp.sum(r != 0, axis=1) - n, 1)
+    return jnp.sum(r * r, axis=1) / dof
 
 
 def sequence_loss(config, first_joint: int | None = None) -> WeightedSum:
@@ -162,18 +224,22 @@ def sequence_loss(config, first_joint: int | None = None) -> WeightedSum:
 
     Two changes: no smoothness term (the solve's frames may lie far apart: no previous frame
     of theirs is in the problem), and the image terms from joint ``first_joint`` on (default:
-    ``config.image_first_joint``, at least 1), so without the root and the coxa. A root
-    sits under the body, where each view's skeleton is the body's: per frame the root term
-    holds it on its anchor, but in the sequence solve the anchor itself moves, and those
-    distances would pull every root toward the body's axis. The coxa's swing about its root
-    (the next joint seen, the link lengths, the coxa and plane priors) places it instead.
+    ``config.image_first_joint``, at least 2), so without the root, the coxa, the joint
+    between coxa and femur, and the femur. They all sit by the body, where each view's
+    skeleton bends into the body's: per frame the root term holds the leg's first joints on
+    their anchor, but in the sequence solve the anchor moves, and those distances pull the
+    root inward along the coxa while the coxa grows. Measured on the default synthetic
+    session, started from the true roots with an almost flat prior: from joint 1 on the roots
+    went 0.5–5.9 mm (mean 1.9) from the truth and every coxa grew; from joint 2 on they
+    stayed within 0.35 mm (mean 0.18). The coxa's swing about its root (the leg's plane, the
+    link lengths, the coxa and plane priors) places it instead.
     """
     import dataclasses
 
     from jaxpose.fit.terms import SilhouetteTerm, SkeletonTerm, build_loss
 
     if first_joint is None:
-        first_joint = max(1, config.image_first_joint)
+        first_joint = max(2, config.image_first_joint)
     loss = build_loss(dataclasses.replace(config, terms={**config.terms, "smooth": 0.0}))
     terms = tuple(
         dataclasses.replace(t, first_joint=first_joint)
@@ -185,9 +251,18 @@ def sequence_loss(config, first_joint: int | None = None) -> WeightedSum:
 
 
 class SequenceResult(eqx.Module):
-    """The anatomy, every frame's joints ``(frames, legs, J, 3)`` and the solve's result."""
+    """The anatomy, its covariance, every frame's joints ``(frames, legs, J, 3)`` and the
+    solve's result.
+
+    ``anatomy_cov``: per leg ``(legs, 3 + links, 3 + links)`` mm², the covariance of its root
+    (the clicked root moved by its offset, world axes) and its link lengths, in the layout of
+    :attr:`jaxpose.fit.model.AnimalModel.anchor_cov`: the inverse of the anatomy's normal
+    matrix with the frames eliminated (Gauss–Newton, the prior included). An entry held
+    fixed keeps the clicks' uncertainty of it, uncorrelated with the entries estimated.
+    """
 
     anatomy: Anatomy
+    anatomy_cov: Float[Array, "legs k k"]
     joints: Float[Array, "frames legs J 3"]
     solve: SolveResult
 
@@ -198,45 +273,59 @@ def fit_sequence(
     loss: WeightedSum,
     frames: FrameData,
     joints0: Float[Array, "frames legs J 3"],
-    prior_weight: float = 100.0,
+    prior_weight: float = 1.0,
     max_steps: int = 30,
     lengths: str = "coxa",
-    roots: str = "horizontal",
+    roots: str = "all",
 ) -> SequenceResult:
     """Anatomy and poses of a sequence, jointly (pure; jit it with ``eqx.filter_jit``).
 
     Args:
-        model: the clicks' animal (its lengths and rest roots are the anatomy's start and
-            prior).
+        model: the clicks' animal: its lengths and rest roots are the anatomy's start, and
+            with its ``rest_cov`` (the clicks' covariance) its prior.
         rig: the cameras.
         loss: the per-frame loss (:func:`jaxpose.fit.terms.build_loss`).
         frames: every frame's FrameData, a leading frame axis (``prev_joints``: the pose the
             smoothness term compares with, e.g. the per-frame fit's previous frame).
-        joints0: the start, e.g. the per-frame fit's poses.
-        prior_weight: the anatomy prior's weight over the whole sequence, on offsets and
-            length changes in fractions of the mean link (100: 10% of a link costs as much as
-            one px² of the image terms).
+        joints0: the start, e.g. the per-frame fit's poses; each leg's noise factor is
+            estimated there.
+        prior_weight: the prior's information is the clicks' times this (1: as their
+            covariance says; higher trusts the clicks more, e.g. where the frames' errors
+            are correlated from frame to frame and say less than they seem to).
         max_steps: the solver's budget.
         lengths: which link lengths are estimated: ``"coxa"`` (the first link's, whose end
             at the root is hidden; the others stay the clicks', measured between joints
             seen: freed, the joint between two nearly collinear links slides along them, the
             split of their lengths unseen), ``"all"`` or ``"none"`` (the roots alone).
-        roots: which components of the roots' offsets are estimated: ``"horizontal"`` (in
-            the body's plane, the height kept: a coxa that swings about an axis near the
-            body's up axis traces a circle whose centre places its root in that plane, but
-            every point on the axis is as far from the circle, so the root's height trades
-            with the coxa's length and its rest elevation, and a solve set free along it
-            drifts by as much as the coxa's length error magnified), ``"all"``, or
+        roots: which components of the roots' offsets are estimated: ``"all"``,
+            ``"horizontal"`` (in the body's plane, the height kept: a coxa that swings about
+            an axis near the body's up axis traces a circle whose centre places its root in
+            that plane, but every point on the axis is as far from the circle, so the
+            root's height trades with the coxa's length and its rest elevation; with the
+            clicks' prior the frames then leave it where the clicks put it anyway), or
             ``"none"``.
+
+    Raises:
+        ValueError: a bad ``lengths`` or ``roots``, or a model without ``rest_cov``.
     """
     if lengths not in ("coxa", "all", "none"):
         raise ValueError(f"lengths must be 'coxa', 'all' or 'none', got {lengths!r}")
     if roots not in ("horizontal", "all", "none"):
         raise ValueError(f"roots must be 'horizontal', 'all' or 'none', got {roots!r}")
+    if model.rest_cov is None and model.anchor_cov is None:
+        raise ValueError(
+            "the sequence solve's prior is the clicks' covariance: give the model one "
+            "(model_from_clicks measures it; model_from_joints(..., cov=...))"
+        )
     n_frames = joints0.shape[0]
-    g0 = anatomy_vector(Anatomy(model.lengths, jnp.zeros_like(model.rest_joints[:, 0])))
+    g0 = _start(model)
     basis = body_basis(model.rest_joints)
-    residual = _FrameResidual(model, rig, loss, jnp.sqrt(prior_weight / n_frames), basis)
+    info = prior_weight * anatomy_information(model, basis)
+    # a tiny ridge keeps the factor defined where a length's variance is exactly known
+    ridge = 1e-12 * jnp.max(jnp.diag(info)) * jnp.eye(info.shape[0], dtype=info.dtype)
+    # each frame carries 1/n of the prior: W with Wᵀ W = info / n
+    w = jnp.linalg.cholesky(info + ridge).T / jnp.sqrt(n_frames)
+    residual = _FrameResidual(model, rig, loss, w, basis)
     free_root = {"horizontal": (1.0, 1.0, 0.0), "all": (1.0, 1.0, 1.0), "none": (0.0,) * 3}
     free_off = jnp.broadcast_to(jnp.asarray(free_root[roots]), model.rest_joints[:, 0].shape)
     free_len = jnp.zeros_like(model.lengths)
@@ -244,22 +333,50 @@ def fit_sequence(
         free_len = jnp.ones_like(model.lengths)
     elif lengths == "coxa":
         free_len = free_len.at[:, 0].set(1.0)
+    free = anatomy_vector(Anatomy(free_len, free_off))
+    loc0 = joints0.reshape(n_frames, -1)
+    unit = SequenceBlock(frames, jnp.ones((n_frames, model.n_legs), joints0.dtype))
+    sigma2 = jax.vmap(leg_noise, in_axes=(None, None, 0, 0))(residual, g0, loc0, unit)
+    tiny = 1e-12 * jnp.maximum(jnp.max(sigma2), 1e-300)
+    blocks = SequenceBlock(frames, 1.0 / jnp.sqrt(jnp.maximum(sigma2, tiny)))
     problem = StructuredProblem(
         residual,
-        frames,
+        blocks,
         jnp.zeros(n_frames, jnp.int32),
         jnp.arange(n_frames),
-        anatomy_vector(Anatomy(free_len, free_off))[None],
+        free[None],
         n_groups=1,
         n_locals=n_frames,
     )
     solver = StructuredLM(max_steps=max_steps, ftol=1e-8, xtol=1e-8, gtol=1e-8)
-    result = solver.solve(problem, (g0[None], joints0.reshape(n_frames, -1)))
+    result = solver.solve(problem, (g0[None], loc0))
     g, loc = result.params
+    cov = _anatomy_covariance(problem, g, loc, info, free, model, basis)
     anatomy = anatomy_from_vector(g[0], model.n_legs)
     # the offsets as the world's vectors (the solve's are along the body's axes)
     anatomy = Anatomy(anatomy.lengths, anatomy.root_offsets @ basis.T)
-    return SequenceResult(anatomy, loc.reshape(joints0.shape), result)
+    return SequenceResult(anatomy, cov, loc.reshape(joints0.shape), result)
+
+
+def _anatomy_covariance(problem, g, loc, info, free, model, basis):
+    """Per leg the anatomy's covariance at the solution (see :class:`SequenceResult`)."""
+    from jaxpose.solvers.schur import normal_equations
+
+    every = eqx.tree_at(lambda p: p.free, problem, jnp.ones_like(problem.free))
+    ne = normal_equations(every, g, loc)
+    y = jnp.einsum("bik,bkj->bij", ne.w[0], jnp.linalg.inv(ne.v))
+    schur = ne.u[0] - jnp.einsum("bik,bjk->ij", y, ne.w[0])
+    # the estimated entries: given the held ones (as the solve took them); an entry held
+    # keeps the clicks' uncertainty of it, uncorrelated with the estimated ones
+    fixed = 1.0 - free
+    mask = free[:, None] * free[None, :]
+    cov = mask * jnp.linalg.inv(mask * schur + jnp.diag(fixed))
+    cov = cov + fixed[:, None] * fixed[None, :] * jnp.linalg.inv(info)
+    idx = _leg_blocks(model)
+    legs = cov[idx[:, :, None], idx[:, None, :]]
+    t = _leg_transform(basis, model.lengths.shape[1])
+    legs = jnp.einsum("ij,ljk,mk->lim", t, legs, t)
+    return 0.5 * (legs + jnp.swapaxes(legs, 1, 2))
 
 
 def body_basis(rest_joints: Float[Array, "legs J 3"]) -> Float[Array, "3 3"]:

@@ -362,7 +362,9 @@ def _sequence(
     )
     if done == len(bounds):
         return anatomy
-    model2 = seq.model_with_anatomy(model, anatomy["lengths"], anatomy["root_offsets"])
+    model2 = seq.model_with_anatomy(
+        model, anatomy["lengths"], anatomy["root_offsets"], anatomy.get("anatomy_cov")
+    )
     fit_cfg = dataclasses.replace(cfg.fit, methods=seq.TRACKING_METHODS)
     start = bounds[0][0]
     first = adapters.first_pose(model2, None, start)

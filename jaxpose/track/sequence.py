@@ -58,14 +58,20 @@ def shift_roots(rest_roots: np.ndarray, roots: np.ndarray, offsets: np.ndarray) 
     return roots + np.asarray(offsets, float) @ rot.T
 
 
-def model_with_anatomy(model, lengths, offsets):
-    """The model with the estimated link lengths and its rest roots moved by the offsets."""
+def model_with_anatomy(model, lengths, offsets, cov=None):
+    """The model with the estimated link lengths, its rest roots moved by the offsets, and
+    (``cov``: the solve's ``anatomy_cov``) the anatomy's covariance, which the fit's joint
+    covariances then inherit instead of the clicks'."""
     import equinox as eqx
     import jax.numpy as jnp
 
     rest = jnp.asarray(model.rest_joints).at[:, 0].add(jnp.asarray(offsets, float))
+    cov = None if cov is None else jnp.asarray(cov, float)
     return eqx.tree_at(
-        lambda m: (m.lengths, m.rest_joints), model, (jnp.asarray(lengths, float), rest)
+        lambda m: (m.lengths, m.rest_joints, m.anchor_cov),
+        model,
+        (jnp.asarray(lengths, float), rest, cov),
+        is_leaf=lambda x: x is None,
     )
 
 
@@ -144,13 +150,14 @@ def estimate_anatomy(model, rig, fit_config, batch, joints0) -> dict[str, np.nda
     out = {
         "lengths": np.asarray(seq.anatomy.lengths, float),
         "root_offsets": np.asarray(seq.anatomy.root_offsets, float),
+        "anatomy_cov": np.asarray(seq.anatomy_cov, float),
         "clicked_lengths": np.asarray(model.lengths, float),
         "status": np.asarray(seq.solve.status, np.int64),
         "steps": np.asarray(seq.solve.steps, np.int64),
         "cost": np.asarray(seq.solve.cost, float),
         "initial_cost": np.asarray(seq.solve.initial_cost, float),
     }
-    if not (np.all(np.isfinite(out["lengths"])) and np.all(np.isfinite(out["root_offsets"]))):
+    if not all(np.all(np.isfinite(out[k])) for k in ("lengths", "root_offsets", "anatomy_cov")):
         raise JaxposeError(
             "the sequence solve gave a non-finite anatomy "
             f"(status {int(out['status'])}, {int(out['steps'])} steps).",
@@ -193,6 +200,14 @@ def ensure_anatomy(run_dir, session, rig, clicks, cfg, model, bounds, joints, ke
     return out
 
 
+def _root_sd(anatomy: dict[str, np.ndarray], leg: int) -> dict:
+    """The root's standard deviation per world axis (mm) after the solve, where saved."""
+    cov = anatomy.get("anatomy_cov")
+    if cov is None:
+        return {}
+    return {"root_sd_mm": [float(x) for x in np.sqrt(np.diag(cov[leg, :3, :3]))]}
+
+
 def anatomy_report(anatomy: dict[str, np.ndarray], legs) -> dict:
     """report.json's ``sequence`` entry: the solve, and per leg the root offset and the
     length changes (mm)."""
@@ -212,6 +227,7 @@ def anatomy_report(anatomy: dict[str, np.ndarray], legs) -> dict:
             leg: {
                 "root_offset_mm": [float(x) for x in off[i]],
                 "root_offset_norm_mm": float(np.linalg.norm(off[i])),
+                **_root_sd(anatomy, i),
                 "length_change_mm": [float(x) for x in dl[i]],
             }
             for i, leg in enumerate(legs)
