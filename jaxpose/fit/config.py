@@ -134,7 +134,7 @@ class FitConfig:
     image_first_joint: int = 0
     sequence_frames: int = 20
     sequence_prior: float = 1.0
-    sequence_max_steps: int = 30
+    sequence_max_steps: int = 60
     sequence_lengths: Literal["coxa", "all", "none"] = "coxa"
     sequence_roots: Literal["all", "horizontal", "none"] = "all"
 

@@ -274,7 +274,7 @@ def fit_sequence(
     frames: FrameData,
     joints0: Float[Array, "frames legs J 3"],
     prior_weight: float = 1.0,
-    max_steps: int = 30,
+    max_steps: int = 60,
     lengths: str = "coxa",
     roots: str = "all",
 ) -> SequenceResult:
