@@ -282,7 +282,7 @@ def fit_sequence(
 
     Args:
         model: the clicks' animal: its lengths and rest roots are the anatomy's start, and
-            with its ``rest_cov`` (the clicks' covariance) its prior.
+            with their covariance (``anchor_cov``, else derived from ``rest_cov``) its prior.
         rig: the cameras.
         loss: the per-frame loss (:func:`jaxpose.fit.terms.build_loss`).
         frames: every frame's FrameData, a leading frame axis (``prev_joints``: the pose the
@@ -301,12 +301,11 @@ def fit_sequence(
             ``"horizontal"`` (in the body's plane, the height kept: a coxa that swings about
             an axis near the body's up axis traces a circle whose centre places its root in
             that plane, but every point on the axis is as far from the circle, so the
-            root's height trades with the coxa's length and its rest elevation; with the
-            clicks' prior the frames then leave it where the clicks put it anyway), or
-            ``"none"``.
+            root's height trades with the coxa's length and its rest elevation, and the
+            clicks' prior is nearly all that places it), or ``"none"``.
 
     Raises:
-        ValueError: a bad ``lengths`` or ``roots``, or a model without ``rest_cov``.
+        ValueError: a bad ``lengths`` or ``roots``, or a model without a covariance.
     """
     if lengths not in ("coxa", "all", "none"):
         raise ValueError(f"lengths must be 'coxa', 'all' or 'none', got {lengths!r}")
@@ -321,7 +320,7 @@ def fit_sequence(
     g0 = _start(model)
     basis = body_basis(model.rest_joints)
     info = prior_weight * anatomy_information(model, basis)
-    # a tiny ridge keeps the factor defined where a length's variance is exactly known
+    # a tiny ridge keeps the Cholesky factor defined should the clicks' information be singular
     ridge = 1e-12 * jnp.max(jnp.diag(info)) * jnp.eye(info.shape[0], dtype=info.dtype)
     # each frame carries 1/n of the prior: W with Wᵀ W = info / n
     w = jnp.linalg.cholesky(info + ridge).T / jnp.sqrt(n_frames)
