@@ -97,6 +97,47 @@ def test_click_covariance_matches_monte_carlo():
     assert np.all(np.isnan(cov[0, 0])) and np.all(np.isfinite(cov[1:, :]))
 
 
+@pytest.mark.slow
+def test_click_noise_per_camera_covers_the_truth():
+    """Two cameras click at 0.7 px, the others guess at 2.5 px (a joint seen from below and
+    hidden from above): each joint index's 90% ellipsoids hold the truth 0.86-0.94 of the
+    time over many annotators (one noise per joint index: 0.83-0.85), and the cameras'
+    noise is told apart."""
+    from jaxpose.fit.model import _click_noise, click_covariance
+    from jaxpose.geometry import project_rig, triangulate
+    from jaxpose.synth.config import load_config
+    from jaxpose.synth.rig import make_rig
+
+    rig = make_rig(load_config(), 0)
+    rng = np.random.default_rng(3)
+    points = rng.normal(0, 8, (8, 5, 3)) + np.array([0.0, 0.0, 10.0])
+    uv = np.asarray(project_rig(rig, jnp.asarray(points)))
+    sd = np.where(np.arange(uv.shape[0]) < 2, 0.7, 2.5)
+    tri = jax.jit(triangulate)
+    inside, first = [], None
+    for _ in range(200):
+        clicks = uv + rng.normal(size=uv.shape) * sd[:, None, None, None]
+        x = np.asarray(tri(rig, jnp.asarray(clicks)))
+        e = x - points
+        cov = click_covariance(rig, clicks, x)
+        inside.append(np.einsum("lji,ljik,ljk->lj", e, np.linalg.inv(cov), e) < 6.2514)
+        first = (clicks, x) if first is None else first
+    per_joint = np.mean(inside, axis=(0, 1))
+    assert np.all((per_joint > 0.86) & (per_joint < 0.94)), per_joint
+    # one annotator's estimate of the cameras' noise, per joint index
+    clicks, x = first
+    seen = np.ones(uv.shape[:-1], bool)
+    jac = np.moveaxis(
+        np.asarray(jax.vmap(jax.vmap(jax.jacfwd(lambda p: project_rig(rig, p))))(x)), 2, 0
+    )
+    info = np.einsum("cljai,cljak->ljik", jac, jac)
+    r2 = np.sum((clicks - np.asarray(project_rig(rig, jnp.asarray(x)))) ** 2, -1)
+    from scipy.optimize import nnls
+
+    noise = np.sqrt(_click_noise(jac, np.linalg.inv(info), r2, seen, seen[0], nnls))
+    assert np.median(noise[:2]) < 1.2 and np.median(noise[2:]) > 1.8, noise
+
+
 def test_anchor_inputs_match_autodiff_propagation():
     """The covariance of the held-fixed inputs (each root carried onto the frame, each link
     length) equals J Σ Jᵀ with J the autodiff Jacobian of (R a_0, |a_1 - a_0|, ...) in the

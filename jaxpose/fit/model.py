@@ -116,17 +116,25 @@ def model_from_joints(joints, legs: tuple[str, ...], reference=None, cov=None) -
 def click_covariance(rig: Camera, points_2d, points) -> np.ndarray:
     """The covariance ``(..., 3, 3)`` mm² of points triangulated from 2D clicks.
 
-    ``σ² (Σ_v J_vᵀ J_v)⁻¹`` over the views ``v`` that clicked a point (``J_v`` its projection's
-    Jacobian), with the clicks' noise ``σ²`` estimated per joint index from the triangulation's
-    own reprojection errors, pooled over the legs (``|r|²`` over ``2k − 3`` degrees of freedom
-    for ``k`` views): a joint guessed under the body scatters more than one seen, and says
-    so. A point of one view only gets NaN.
+    Per point ``A⁻¹ (Σ_v σ_v² J_vᵀ J_v) A⁻¹`` with ``A = Σ_v J_vᵀ J_v`` over the views ``v``
+    that clicked it (``J_v`` its projection's Jacobian; the triangulation weighs every view
+    alike). The clicks' noise ``σ_v²`` is estimated per camera and joint index from the
+    triangulation's own reprojection errors, pooled over the legs: a person guesses a joint in
+    the views where it is hidden and clicks it where it is seen, and which views those are
+    depends mostly on the camera. The expected squared error of camera ``c``'s clicks,
+    ``Σ_u σ_u² Σ_legs |δ_cu I − H_cu|²`` (``H`` the triangulation's hat matrix), is matched
+    to the observed one by non-negative least squares. Where that cannot separate the cameras
+    (fewer than three clicked this joint index, or the system is ill-conditioned) one noise
+    per joint index is used: ``|r|²`` over ``2k − 3`` degrees of freedom for ``k`` views. A
+    point of one view only gets NaN.
 
     Args:
         rig: the cameras.
         points_2d: ``(cams, legs, J, 2)`` px clicks, NaN where not clicked.
         points: ``(legs, J, 3)`` their triangulation.
     """
+    from scipy.optimize import nnls
+
     from jaxpose.geometry.camera import project_rig
 
     uv = np.asarray(points_2d, float)
@@ -134,17 +142,42 @@ def click_covariance(rig: Camera, points_2d, points) -> np.ndarray:
     seen = np.all(np.isfinite(uv), axis=-1)  # cams, legs, J
     proj = np.asarray(project_rig(rig, x))
     jac = np.asarray(jax.vmap(jax.vmap(jax.jacfwd(lambda p: project_rig(rig, p))))(x))
-    jac = np.moveaxis(jac, 2, 0)  # cams, legs, J, 2, 3
+    jac = np.where(seen[..., None, None], np.moveaxis(jac, 2, 0), 0.0)  # cams, legs, J, 2, 3
     r2 = np.where(seen, np.sum((np.where(seen[..., None], uv, 0.0) - proj) ** 2, -1), 0.0)
     k = seen.sum(0)  # legs, J
-    dof = np.maximum(2 * k - 3, 0).sum(0)  # per joint index
-    sigma2 = r2.sum((0, 1)) / np.maximum(dof, 1)
-    sigma2 = np.where(dof > 0, sigma2, np.nan)
-    info = np.einsum("clj,cljai,cljak->ljik", seen.astype(float), jac, jac)
-    cov = np.full(info.shape, np.nan)
     ok = k >= 2
-    cov[ok] = np.linalg.inv(info[ok])
-    return cov * sigma2[None, :, None, None]
+    info = np.einsum("cljai,cljak->ljik", jac, jac)
+    inv = np.full(info.shape, np.nan)
+    inv[ok] = np.linalg.inv(info[ok])
+    sigma2 = _click_noise(jac, inv, r2, seen, ok, nnls)  # cams, J
+    meat = np.einsum("cj,cljai,cljak->ljik", np.nan_to_num(sigma2), jac, jac)
+    return np.where(ok[..., None, None], inv @ meat @ inv, np.nan)
+
+
+def _click_noise(jac, inv, r2, seen, ok, nnls) -> np.ndarray:
+    """``(cams, J)`` the clicks' noise variance per camera and joint index (see
+    :func:`click_covariance`); NaN where no point of that index triangulates."""
+    n_cams, _, n_j = seen.shape
+    safe = np.where(ok[..., None, None], inv, 0.0)
+    # hat-matrix blocks H_cu = J_c A⁻¹ J_uᵀ per leg and joint: (legs, J, cams, cams, 2, 2)
+    hat = np.einsum("cljai,ljik,uljbk->ljcuab", jac, safe, jac)
+    eye = np.eye(n_cams)[:, :, None, None] * np.eye(2)
+    spread = np.sum((eye - hat) ** 2, axis=(-1, -2))  # legs, J, cams, cams
+    used = (seen & ok[None]).transpose(1, 2, 0)  # legs, J, cams
+    spread = spread * used[..., :, None] * used[..., None, :]
+    out = np.full((n_cams, n_j), np.nan)
+    for j in range(n_j):
+        rows = used[:, j].any(0)
+        if not rows.any():
+            continue
+        m = spread[:, j].sum(0)[np.ix_(rows, rows)]
+        rhs = np.where(used[:, j].T, r2[:, :, j], 0.0).sum(1)[rows]
+        dof = max(int(np.sum(2 * seen[:, ok[:, j], j].sum(0) - 3)), 1)
+        pooled = rhs.sum() / dof
+        out[rows, j] = pooled
+        if rows.sum() >= 3 and np.linalg.cond(m) < 1e8:
+            out[rows, j] = nnls(m, rhs)[0]
+    return out
 
 
 def model_from_clicks(clicks, rig: Camera, legs: tuple[str, ...], file=None) -> AnimalModel:
