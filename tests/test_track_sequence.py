@@ -75,9 +75,15 @@ def test_sequence_method_row_and_resume(session, tmp_path, frontend_calls):
     assert set(entry["per_leg"]) == set(report_legs(session))
     with np.load(anatomy_path(whole)) as z:
         off, lengths, clicked = z["root_offsets"], z["lengths"], z["clicked_lengths"]
-    # the default estimates the roots in the body's plane and the coxa's length only
+        cov = z["anatomy_cov"]
+    # the default estimates the roots and the coxa's length only
     np.testing.assert_array_equal(lengths[:, 1:], clicked[:, 1:])
     assert np.abs(off).max() > 0
+    # the anatomy's covariance (root, lengths) per leg, which the second pass inherits
+    assert cov.shape == (len(off), 3 + lengths.shape[1], 3 + lengths.shape[1])
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    sd = [entry["per_leg"][leg]["root_sd_mm"] for leg in report_legs(session)]
+    np.testing.assert_allclose(sd, np.sqrt(np.diagonal(cov[:, :3, :3], axis1=1, axis2=2)))
     assert "sequence" in report["convergence"]
 
     frontend_calls.clear()
