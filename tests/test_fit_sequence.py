@@ -197,9 +197,8 @@ def test_anatomy_covariance_is_the_inverse_of_the_dense_normal_matrix(sequence):
     loc = seq.joints.reshape(n_frames, -1)
     # the leg scales as fit_sequence sets them: at the start, the clicks' anatomy
     g0 = anatomy_vector(seq.anatomy.__class__(model.lengths, jnp.zeros_like(off)))
-    unit = SequenceBlock(batch, jnp.ones((n_frames, model.n_legs)))
     sigma2 = jax.vmap(leg_noise, in_axes=(None, None, 0, 0))(
-        residual, g0, start.reshape(n_frames, -1), unit
+        residual, g0, start.reshape(n_frames, -1), batch
     )
     blocks = SequenceBlock(batch, 1.0 / jnp.sqrt(sigma2))
     _, jg, jl = jax.jit(jax.vmap(residual.jacobians, in_axes=(None, 0, 0)))(g, loc, blocks)

@@ -132,9 +132,7 @@ def test_click_noise_per_camera_covers_the_truth():
     )
     info = np.einsum("cljai,cljak->ljik", jac, jac)
     r2 = np.sum((clicks - np.asarray(project_rig(rig, jnp.asarray(x)))) ** 2, -1)
-    from scipy.optimize import nnls
-
-    noise = np.sqrt(_click_noise(jac, np.linalg.inv(info), r2, seen, seen[0], nnls))
+    noise = np.sqrt(_click_noise(jac, np.linalg.inv(info), r2, seen, seen[0]))
     assert np.median(noise[:2]) < 1.2 and np.median(noise[2:]) > 1.8, noise
 
 
@@ -158,10 +156,7 @@ def test_anchor_inputs_match_autodiff_propagation():
         ("a", "b", "c", "d"),
         jnp.asarray(cov),
     )
-    angle = 0.4
-    turn = np.array(
-        [[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1.0]]
-    )
+    turn = _turn_about_z(0.4)
     roots = rest[:, 0] @ turn.T + np.array([1.0, 2.0, 0.5])
     got = np.asarray(anchor_covariance(model, jnp.asarray(roots)))
     rot = np.asarray(kabsch(jnp.asarray(rest[:, 0]), jnp.asarray(roots)))

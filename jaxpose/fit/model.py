@@ -133,8 +133,6 @@ def click_covariance(rig: Camera, points_2d, points) -> np.ndarray:
         points_2d: ``(cams, legs, J, 2)`` px clicks, NaN where not clicked.
         points: ``(legs, J, 3)`` their triangulation.
     """
-    from scipy.optimize import nnls
-
     from jaxpose.geometry.camera import project_rig
 
     uv = np.asarray(points_2d, float)
@@ -149,14 +147,16 @@ def click_covariance(rig: Camera, points_2d, points) -> np.ndarray:
     info = np.einsum("cljai,cljak->ljik", jac, jac)
     inv = np.full(info.shape, np.nan)
     inv[ok] = np.linalg.inv(info[ok])
-    sigma2 = _click_noise(jac, inv, r2, seen, ok, nnls)  # cams, J
+    sigma2 = _click_noise(jac, inv, r2, seen, ok)  # cams, J
     meat = np.einsum("cj,cljai,cljak->ljik", np.nan_to_num(sigma2), jac, jac)
     return np.where(ok[..., None, None], inv @ meat @ inv, np.nan)
 
 
-def _click_noise(jac, inv, r2, seen, ok, nnls) -> np.ndarray:
+def _click_noise(jac, inv, r2, seen, ok) -> np.ndarray:
     """``(cams, J)`` the clicks' noise variance per camera and joint index (see
     :func:`click_covariance`); NaN where no point of that index triangulates."""
+    from scipy.optimize import nnls
+
     n_cams, _, n_j = seen.shape
     safe = np.where(ok[..., None, None], inv, 0.0)
     # hat-matrix blocks H_cu = J_c A⁻¹ J_uᵀ per leg and joint: (legs, J, cams, cams, 2, 2)

@@ -23,12 +23,12 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from jaxpose.fit.data import FrameData, body_up_axis, leg_axes, leg_contexts
-from jaxpose.fit.model import AnimalModel
+from jaxpose.fit.model import AnimalModel, anchor_covariance
 from jaxpose.fit.terms import WeightedSum
 from jaxpose.geometry.camera import Camera
 from jaxpose.geometry.rotation import kabsch
 from jaxpose.solvers import SolveResult, StructuredLM, StructuredProblem
-from jaxpose.solvers.schur import AbstractNormalBlockResidual, BlockNormal
+from jaxpose.solvers.schur import AbstractNormalBlockResidual, BlockNormal, normal_equations
 
 
 class Anatomy(eqx.Module):
@@ -197,8 +197,6 @@ def anatomy_information(model: AnimalModel, basis: Float[Array, "3 3"]) -> Float
     """The clicks' information on the anatomy vector (offsets along ``basis``): per leg the
     inverse of their covariance of the root and the link lengths
     (:func:`jaxpose.fit.model.anchor_covariance`, root–coxa correlation included)."""
-    from jaxpose.fit.model import anchor_covariance
-
     cov = anchor_covariance(model, model.rest_joints[:, 0])
     t = _leg_transform(basis, model.lengths.shape[1])
     cov = jnp.einsum("ji,ljk,km->lim", t, cov, t)  # the offsets along the basis
@@ -209,10 +207,10 @@ def anatomy_information(model: AnimalModel, basis: Float[Array, "3 3"]) -> Float
     return out.at[idx[:, :, None], idx[:, None, :]].add(info)
 
 
-def leg_noise(residual: _FrameResidual, g, local, block: SequenceBlock) -> Float[Array, " legs"]:
+def leg_noise(residual: _FrameResidual, g, local, frame: FrameData) -> Float[Array, " legs"]:
     """Each leg's noise factor ``σ² = |r|² / (m − n)`` at ``(g, local)`` (``m``: its nonzero
     residuals, ``n``: its joints' coordinates), as the per-frame covariance estimates it."""
-    block = eqx.tree_at(lambda b: b.leg_scale, block, jnp.ones_like(block.leg_scale))
+    block = SequenceBlock(frame, jnp.ones(residual.model.n_legs, local.dtype))
     r = residual.leg_residuals(g, local, block)
     n = local.shape[0] // residual.model.n_legs
     dof = jnp.maximum(jnp.sum(r != 0, axis=1) - n, 1)
@@ -334,8 +332,7 @@ def fit_sequence(
         free_len = free_len.at[:, 0].set(1.0)
     free = anatomy_vector(Anatomy(free_len, free_off))
     loc0 = joints0.reshape(n_frames, -1)
-    unit = SequenceBlock(frames, jnp.ones((n_frames, model.n_legs), joints0.dtype))
-    sigma2 = jax.vmap(leg_noise, in_axes=(None, None, 0, 0))(residual, g0, loc0, unit)
+    sigma2 = jax.vmap(leg_noise, in_axes=(None, None, 0, 0))(residual, g0, loc0, frames)
     tiny = 1e-12 * jnp.maximum(jnp.max(sigma2), 1e-300)
     blocks = SequenceBlock(frames, 1.0 / jnp.sqrt(jnp.maximum(sigma2, tiny)))
     problem = StructuredProblem(
@@ -359,8 +356,6 @@ def fit_sequence(
 
 def _anatomy_covariance(problem, g, loc, info, free, model, basis):
     """Per leg the anatomy's covariance at the solution (see :class:`SequenceResult`)."""
-    from jaxpose.solvers.schur import normal_equations
-
     every = eqx.tree_at(lambda p: p.free, problem, jnp.ones_like(problem.free))
     ne = normal_equations(every, g, loc)
     y = jnp.einsum("bik,bkj->bij", ne.w[0], jnp.linalg.inv(ne.v))
