@@ -142,3 +142,37 @@ def test_a_config_forces_the_model(tmp_path):
     forced = dataclasses.replace(CalibrationConfig(), lens_model="config", distortion=("k1",))
     free = pipeline.free_mask(2, 0, forced)
     np.testing.assert_array_equal(free[:, 10:], [[1, 0, 0, 0, 0]] * 2)
+
+
+@pytest.mark.slow
+def test_rendered_five_term_session_gets_its_lenses_and_centres(tmp_path):
+    """Board images rendered through six lenses with all five terms (the generator's k3):
+    `calibrate` on the images alone picks k1 k2 p1 p2 k3 for every camera and keeps every
+    centre within 0.03 mm of the truth (measured: 0.020 mm max at seed 0, 0.023 at seed 1;
+    experiments/lens_sessions.py runs all three lenses)."""
+    from jaxpose.calib.lens import model_of_distortion
+    from jaxpose.calib.pipeline import calibrate_session
+    from jaxpose.io.rigfile import read_rig
+    from jaxpose.synth.writer import write_synthetic_session
+
+    lenses = {"k1": [-0.25, -0.1], "k2": [0.05, 0.15], "tangential": 1e-3, "k3": [0.8, 1.2]}
+    over = {"rig": lenses, "output": {"videos": False, "init": False}}
+    folder = write_synthetic_session(tmp_path / "s", frames=1, seed=0, overrides=over)
+    result = calibrate_session(folder, CalibrationConfig(progress=False, report_png=False))
+    truth = read_rig(folder / "truth" / "calibration.toml")[0]
+    dist = np.asarray(truth.dist)
+    assert np.all(dist[:, 4] >= 0.8)  # the generator drew k3
+    want = {n: model_of_distortion(dist[c]).name for c, n in enumerate(truth.names)}
+    assert set(want.values()) == {"k1 k2 p1 p2 k3"}
+    assert result.metadata["lens_model"] == want
+    a = align_rig(result.rig, truth, with_scale=True, use_orientations=False)
+    assert a.centre_errors_mm.max() <= 0.03, a.centre_errors_mm
+
+
+def test_model_of_distortion_is_the_smallest_ladder_model_holding_the_terms():
+    from jaxpose.calib.lens import model_of_distortion
+
+    assert model_of_distortion([-0.2, 0, 0, 0, 0]).name == "k1"
+    assert model_of_distortion([-0.2, 0.1, 0, 0, 0]).name == "k1 k2"
+    assert model_of_distortion([-0.2, 0, 1e-4, 0, 0]).name == "k1 k2 p1 p2"
+    assert model_of_distortion([0, 0, 0, 0, 0.5]).name == "k1 k2 p1 p2 k3"

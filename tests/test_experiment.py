@@ -243,3 +243,33 @@ def test_calibration_source_truth_copies_and_existing_requires_a_file(tmp_path):
     _write(session / "truth" / "calibration.toml", "# the true rig\n")
     assert ensure_calibration(cfg) == "truth"
     assert (session / "calibration.toml").read_text() == "# the true rig\n"
+
+
+def test_a_generator_setting_added_since_keeps_the_session_at_its_default(tmp_path, monkeypatch):
+    """A synthetic session written before a generator setting existed is reused where that
+    setting is at its default (its stamp is brought up to date), and written again where the
+    experiment sets it otherwise."""
+    from jaxpose.experiment import run as run_mod
+    from jaxpose.experiment.config import experiment_from_dict
+
+    written = []
+    monkeypatch.setattr(
+        "jaxpose.synth.writer.write_synthetic_session",
+        lambda session, **kw: written.append(kw) or _write(session / "session.toml", "\n"),
+    )
+    session = tmp_path / "s"
+    spec = {"session": str(session), "synth": True, "frames": 3}
+    cfg = experiment_from_dict({"experiment": spec})
+    assert run_mod.ensure_synthetic(cfg) and len(written) == 1
+    assert not run_mod.ensure_synthetic(cfg) and len(written) == 1
+    # the stamp as a generator without [rig] k3 wrote it
+    stamp = run_mod._stamp_path(session, "synth")
+    old = json.loads(stamp.read_text())
+    del old["resolved"]["rig"]["k3"]
+    stamp.write_text(json.dumps(old))
+    assert not run_mod.ensure_synthetic(cfg) and len(written) == 1
+    assert "k3" in json.loads(stamp.read_text())["resolved"]["rig"]
+    stamp.write_text(json.dumps(old))
+    spec = {**spec, "synth_overrides": {"rig": {"k3": [0.5, 0.6]}}}
+    assert run_mod.ensure_synthetic(experiment_from_dict({"experiment": spec}))
+    assert len(written) == 2

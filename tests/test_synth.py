@@ -667,3 +667,20 @@ def test_init_without_videos_or_reference_marks(tmp_path):
     assert "visible" not in truth and truth["in_image"].shape == (4, 2, 8, 5)
     d = np.linalg.norm(clicks.joints_2d - truth["joints_2d"][:, 0], axis=-1)
     assert np.all(np.isfinite(d).sum(axis=0) >= 2) and np.nanmax(d) < 10.0
+
+
+def test_sixth_order_distortion_is_drawn_only_where_asked():
+    """``[rig] k3``: a range per camera; left at [0, 0] nothing is drawn, so every other rig
+    keeps its random stream (the default session's cameras do not change); a reversed range
+    is refused naming the key."""
+    from jaxpose.synth.rig import make_rig
+
+    base = np.asarray(make_rig(load_config(), 0).dist)
+    assert np.all(base[:, 4] == 0.0)
+    d = np.asarray(make_rig(load_config(overrides={"rig": {"k3": [0.8, 1.2]}}), 0).dist)
+    assert np.all((d[:, 4] >= 0.8) & (d[:, 4] <= 1.2))
+    assert not np.allclose(d[:, :4], base[:, :4])  # the draws after it moved on
+    with pytest.raises(JaxposeError, match=r"rig\.k3"):
+        load_config(overrides={"rig": {"k3": [1.0, 0.5]}})
+    with pytest.raises(JaxposeError, match=r"rig\.tangential"):
+        load_config(overrides={"rig": {"tangential": -1e-3}})

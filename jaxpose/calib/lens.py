@@ -66,6 +66,17 @@ class LensChoice:
         return {"model": self.model.name, "heldout_rms_px": self.heldout_rms_px}
 
 
+def model_of_distortion(dist) -> LensModel:
+    """The ladder's smallest model (free principal point) holding every nonzero term of
+    ``dist`` (OpenCV's order k1 k2 p1 p2 k3): the true model of a known lens."""
+    terms = ("k1", "k2", "p1", "p2", "k3")
+    used = {t for t, v in zip(terms, np.asarray(dist, float)[:5], strict=True) if v != 0.0}
+    for ladder in DISTORTION_LADDER:
+        if used <= set(ladder):
+            return LensModel(ladder)
+    raise ValueError(f"no model of the ladder holds {sorted(used)}")
+
+
 def candidates() -> list[LensModel]:
     """The models compared: the distortion ladder with a free principal point, and each
     with the principal point at the image centre."""

@@ -36,9 +36,15 @@ def _read_stamp(path: Path) -> dict | None:
 
 
 def ensure_synthetic(cfg: ExperimentConfig) -> bool:
-    """Write the synthetic session unless an identical one is already there. True if written."""
-    from jaxpose.synth.config import load_config
+    """Write the synthetic session unless an identical one is already there. True if written.
+
+    A generator setting added since the session was written counts as no change where its
+    value is its default (a new setting's default reproduces what the generator did before
+    it existed); the stamp is then brought up to date.
+    """
+    from jaxpose.synth.config import SynthConfig, load_config
     from jaxpose.synth.writer import write_synthetic_session
+    from jaxpose.track.store import manifest_differences
 
     spec = cfg.experiment
     session = spec.session
@@ -52,9 +58,15 @@ def ensure_synthetic(cfg: ExperimentConfig) -> bool:
             "resolved": to_dict(load_config(spec.synth_config, spec.synth_overrides or None)),
         }
     )
+    want = json.loads(json.dumps(want))  # as a stamp reads back
     stamp_file = _stamp_path(session, "synth")
-    if _read_stamp(stamp_file) == want and (session / "session.toml").is_file():
-        return False
+    old = _read_stamp(stamp_file)
+    if isinstance(old, dict) and (session / "session.toml").is_file():
+        defaults = json.loads(json.dumps({"resolved": json_ready(to_dict(SynthConfig()))}))
+        if not manifest_differences(old, want, defaults):
+            if old != want:
+                write_text(stamp_file, json.dumps(want))
+            return False
     stamp_file.unlink(missing_ok=True)
     # a board calibration of the old session must not be reused for the new one
     _stamp_path(session, "calibration").unlink(missing_ok=True)

@@ -38,6 +38,7 @@ class RigConfig:
     k1: tuple[float, float] = (-0.25, -0.1)
     k2: tuple[float, float] = (0.05, 0.15)
     tangential: float = 0.0005
+    k3: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -256,6 +257,12 @@ def _validate(cfg: SynthConfig, file: Path | None) -> None:
         raise bad("rig.lateral_azimuth_deg", "needs one azimuth per lateral camera.")
     if min(cfg.rig.image_size) < 16:
         raise bad("rig.image_size", "is too small.")
+    for key in ("k1", "k2", "k3"):
+        lo, hi = getattr(cfg.rig, key)
+        if not lo <= hi:
+            raise bad(f"rig.{key}", f"is a range [low, high]; got [{lo}, {hi}].")
+    if cfg.rig.tangential < 0:
+        raise bad("rig.tangential", "is a bound |p1|, |p2| <= tangential: needs >= 0.")
     if not 0.0 < cfg.gait.duty_factor < 1.0:
         raise bad("gait.duty_factor", "must lie strictly between 0 and 1.")
     if cfg.gait.fps <= 0 or cfg.gait.stride_period_s <= 0:

@@ -69,7 +69,9 @@ def make_rig(cfg: SynthConfig, seed: int) -> Camera:
         off = np.sign(off) * np.maximum(np.abs(off), 0.5 * rc.center_offset_px)
         pps.append([(width - 1) / 2.0 + off[0], (height - 1) / 2.0 + off[1]])
         p = rng.uniform(-rc.tangential, rc.tangential, 2)
-        dists.append([rng.uniform(*rc.k1), rng.uniform(*rc.k2), p[0], p[1], 0.0])
+        # k3 drawn only where asked: the default rigs keep their random stream
+        k3 = rng.uniform(*rc.k3) if rc.k3 != (0.0, 0.0) else 0.0
+        dists.append([rng.uniform(*rc.k1), rng.uniform(*rc.k2), p[0], p[1], k3])
     names = camera_names(cfg)
     return make_camera(
         np.array(rvecs),
