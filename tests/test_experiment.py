@@ -269,7 +269,10 @@ def test_a_generator_setting_added_since_keeps_the_session_at_its_default(tmp_pa
     stamp.write_text(json.dumps(old))
     assert not run_mod.ensure_synthetic(cfg) and len(written) == 1
     assert "k3" in json.loads(stamp.read_text())["resolved"]["rig"]
+    # a stamp from before the resolved settings were kept: written again
+    stamp.write_text(json.dumps({k: v for k, v in old.items() if k != "resolved"}))
+    assert run_mod.ensure_synthetic(cfg) and len(written) == 2
     stamp.write_text(json.dumps(old))
     spec = {**spec, "synth_overrides": {"rig": {"k3": [0.5, 0.6]}}}
     assert run_mod.ensure_synthetic(experiment_from_dict({"experiment": spec}))
-    assert len(written) == 2
+    assert len(written) == 3

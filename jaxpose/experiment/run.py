@@ -61,7 +61,9 @@ def ensure_synthetic(cfg: ExperimentConfig) -> bool:
     want = json.loads(json.dumps(want))  # as a stamp reads back
     stamp_file = _stamp_path(session, "synth")
     old = _read_stamp(stamp_file)
-    if isinstance(old, dict) and (session / "session.toml").is_file():
+    # a stamp without the resolved settings predates them: its defaults are unknown
+    known = isinstance(old, dict) and isinstance(old.get("resolved"), dict)
+    if known and (session / "session.toml").is_file():
         defaults = json.loads(json.dumps({"resolved": json_ready(to_dict(SynthConfig()))}))
         if not manifest_differences(old, want, defaults):
             if old != want:
