@@ -670,9 +670,9 @@ def test_init_without_videos_or_reference_marks(tmp_path):
 
 
 def test_sixth_order_distortion_is_drawn_only_where_asked():
-    """``[rig] k3``: a range per camera; left at [0, 0] nothing is drawn, so every other rig
-    keeps its random stream (the default session's cameras do not change); a reversed range
-    is refused naming the key."""
+    """``[rig] k3``: a range per camera, drawn inside it; left at [0, 0] nothing is drawn
+    (k3 = 0; drawing it moves every later draw, so a rig without k3 keeps the stream it had
+    before the setting existed); a reversed range is refused naming the key."""
     from jaxpose.synth.rig import make_rig
 
     base = np.asarray(make_rig(load_config(), 0).dist)
