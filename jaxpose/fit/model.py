@@ -78,27 +78,27 @@ def anchor_covariance(model: AnimalModel, roots: Float[Array, "legs 3"]):
     length, which is measured from the clicked root).
     """
     rest = model.rest_joints
-    rot = kabsch(rest[:, 0], roots) if model.n_legs >= 3 else jnp.eye(3)
     if model.anchor_cov is not None:
         c = model.anchor_cov
-        out = c.at[:, :3, :3].set(jnp.einsum("ij,ljk,mk->lim", rot, c[:, :3, :3], rot))
-        cross = jnp.einsum("ij,ljk->lik", rot, c[:, :3, 3:])
-        return out.at[:, :3, 3:].set(cross).at[:, 3:, :3].set(jnp.swapaxes(cross, 1, 2))
-    cov = model.rest_cov
-    root_cov = jnp.einsum("ij,ljk,mk->lim", rot, cov[:, 0], rot)
-    d = rest[:, 1:] - rest[:, :-1]
-    u = d / jnp.linalg.norm(d, axis=-1, keepdims=True)  # legs, links, 3
-    # a length is |b - a|: its gradient is -u at a and u at b
-    n_links = u.shape[1]
-    g = jnp.zeros((u.shape[0], n_links, n_links + 1, 3))
-    idx = jnp.arange(n_links)
-    g = g.at[:, idx, idx].set(-u).at[:, idx, idx + 1].set(u)
-    len_cov = jnp.einsum("laji,ljik,lbjk->lab", g, cov, g)
-    cross = -jnp.einsum("ij,ljk,lk->li", rot, cov[:, 0], u[:, 0])  # cov(root, coxa length)
-    k = 3 + n_links
-    out = jnp.zeros((u.shape[0], k, k))
-    out = out.at[:, :3, :3].set(root_cov).at[:, 3:, 3:].set(len_cov)
-    return out.at[:, :3, 3].set(cross).at[:, 3, :3].set(cross)
+    else:
+        cov = model.rest_cov
+        d = rest[:, 1:] - rest[:, :-1]
+        u = d / jnp.linalg.norm(d, axis=-1, keepdims=True)  # legs, links, 3
+        # a length is |b - a|: its gradient is -u at a and u at b
+        n_links = u.shape[1]
+        g = jnp.zeros((u.shape[0], n_links, n_links + 1, 3))
+        idx = jnp.arange(n_links)
+        g = g.at[:, idx, idx].set(-u).at[:, idx, idx + 1].set(u)
+        len_cov = jnp.einsum("laji,ljik,lbjk->lab", g, cov, g)
+        cross = -jnp.einsum("ljk,lk->lj", cov[:, 0], u[:, 0])  # cov(root, coxa length)
+        k = 3 + n_links
+        c = jnp.zeros((u.shape[0], k, k))
+        c = c.at[:, :3, :3].set(cov[:, 0]).at[:, 3:, 3:].set(len_cov)
+        c = c.at[:, :3, 3].set(cross).at[:, 3, :3].set(cross)
+    # the root turned with the body onto this frame; the lengths do not turn
+    rot = kabsch(rest[:, 0], roots) if model.n_legs >= 3 else jnp.eye(3)
+    t = jax.scipy.linalg.block_diag(rot, jnp.eye(c.shape[-1] - 3, dtype=rot.dtype))
+    return jnp.einsum("ij,ljk,mk->lim", t, c, t)
 
 
 def model_from_joints(joints, legs: tuple[str, ...], reference=None, cov=None) -> AnimalModel:
