@@ -2,7 +2,8 @@
 six cameras see the board through known lenses (k1 only; all five terms; a strong fisheye-like
 k1 k2), each calibrated by `jaxpose calibrate` from its rendered images alone, then compared
 with the generator's rig: the model chosen per camera against the true one, and the camera
-centres' error after a similarity alignment (mm).
+centres' error after a similarity alignment (mm); and each centre's error from the reference
+camera against the standard error the calibration predicts for it (``centre_sd_mm``).
 
     python experiments/lens_sessions.py [--out DIR] [--seed N] [--instants N]
 
@@ -43,12 +44,12 @@ def main() -> int:
     from jaxpose.calib.config import CalibrationConfig
     from jaxpose.calib.lens import model_of_distortion
     from jaxpose.calib.pipeline import calibrate_session
-    from jaxpose.geometry.align import align_rig
+    from jaxpose.geometry.align import align_rig, centre_errors_from_camera
     from jaxpose.io.rigfile import read_rig
     from jaxpose.synth.writer import write_synthetic_session
 
     failed = False
-    rows = []
+    rows, ratios = [], []
     for lens, rig_over in LENSES.items():
         folder = args.out / f"{lens}-seed{args.seed}-{args.instants}"
         t0 = time.perf_counter()
@@ -65,12 +66,18 @@ def main() -> int:
         truth = read_rig(folder / "truth" / "calibration.toml")[0]
         al = align_rig(result.rig, truth, with_scale=True, use_orientations=False)
         centres = al.centre_errors_mm
+        # in the calibration's own frame (the reference camera's, at the board's scale), where
+        # its predicted standard errors live
+        ref = truth.names.index(result.metadata["reference_camera"])
+        in_ref = centre_errors_from_camera(result.rig, truth, ref)
+        sd = np.asarray(result.precision.centre_sd_mm)
         chosen = result.metadata["lens_model"]
         for c, name in enumerate(truth.names):
             want = model_of_distortion(np.asarray(truth.dist)[c]).name
             ok = chosen[name] == want and centres[c] <= TARGET_MM
             failed |= not ok
-            rows.append((lens, name, want, chosen[name], centres[c], ok))
+            rows.append((lens, name, want, chosen[name], centres[c], in_ref[c], sd[c], ok))
+        ratios.extend(in_ref[sd > 0] / sd[sd > 0])
         print(
             f"{lens}: rendered in {t1 - t0:.1f} s, calibrated in {t2 - t1:.1f} s, "
             f"RMS {result.rms_px:.4f} px, board score {result.board_score.rms_mm:.4f} mm RMS, "
@@ -78,10 +85,22 @@ def main() -> int:
             flush=True,
         )
     print()
-    print(f"| lens | camera | true model | chosen | centre error (mm) | ok (<= {TARGET_MM} mm) |")
-    print("|---|---|---|---|---|---|")
-    for lens, cam, want, got, err, ok in rows:
-        print(f"| {lens} | {cam} | {want} | {got} | {err:.4f} | {'yes' if ok else 'NO'} |")
+    print(
+        f"| lens | camera | true model | chosen | centre error (mm) | ok (<= {TARGET_MM} mm) "
+        "| error from the reference camera (mm) | its predicted sd (mm) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for lens, cam, want, got, err, in_ref, sd, ok in rows:
+        print(
+            f"| {lens} | {cam} | {want} | {got} | {err:.4f} | {'yes' if ok else 'NO'} "
+            f"| {in_ref:.4f} | {sd:.4f} |"
+        )
+    r = np.array(ratios)
+    print(
+        f"\nerror from the reference camera / predicted sd, {len(r)} cameras: RMS "
+        f"{np.sqrt(np.mean(r**2)):.2f}, median {np.median(r):.2f}, max {r.max():.2f} "
+        "(1 where the corners' noise is independent and the only error)"
+    )
     return 1 if failed else 0
 
 

@@ -1,9 +1,11 @@
 """Bundle adjustment: residual vs OpenCV, Schur step vs dense normal equations, LM recovers the
-truth, structured LM == optimistix, robust losses, outlier rejection."""
+truth, structured LM == optimistix, robust losses, outlier rejection, the cameras' standard
+errors (against the dense covariance and against repeated noise)."""
 
 from __future__ import annotations
 
 import cv2
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -210,3 +212,63 @@ def test_outlier_views_rejected(problem):
     assert dropped == [(2, 4)]
     err = align_rig(B.rig_from_params(out.cams, rig), rig)
     assert err.centre_errors_mm.max() < 2.0
+
+
+def _free_vector(params, free):
+    """The free unknowns flattened (free camera entries, then every board pose), and back."""
+    idx = np.nonzero(np.asarray(free).ravel())[0]
+
+    def unpack(x):
+        cams = params.cams.ravel().at[idx].set(x[: len(idx)]).reshape(params.cams.shape)
+        return B.BundleParams(cams, x[len(idx) :].reshape(params.boards.shape))
+
+    return jnp.concatenate([params.cams.ravel()[idx], params.boards.ravel()]), unpack
+
+
+def test_camera_precision_equals_the_dense_covariance(problem, structured):
+    """Centre, focal and principal-point standard errors from the eliminated normal equations
+    = those of the full Jacobian's σ²(JᵀJ)⁻¹ (numpy), σ² from the same residuals."""
+    from jaxpose.calib.precision import _centre, camera_precision
+
+    _, _, data, _, _, free = problem
+    sol, _ = structured
+    pr = camera_precision(sol, data, free)
+    x0, unpack = _free_vector(sol, free)
+    jac = np.asarray(jax.jacfwd(lambda x: B.residuals(unpack(x), data).ravel())(x0))
+    r = np.asarray(B.residuals(sol, data)).ravel()
+    s2 = r @ r / (np.count_nonzero(r) - x0.size)
+    cov = s2 * np.linalg.inv(jac.T @ jac)
+    g = np.asarray(jax.jacfwd(lambda x: jax.vmap(_centre)(unpack(x).cams).ravel())(x0))
+    centre = g @ cov @ g.T
+    want = np.sqrt([np.trace(centre[3 * c : 3 * c + 3, 3 * c : 3 * c + 3]) for c in range(3)])
+    assert want[0] == 0 and want[1] > 0
+    np.testing.assert_allclose(np.asarray(pr.centre_sd_mm), want, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(float(pr.sigma_px) ** 2, s2, rtol=1e-9)
+    # focal of camera 1: its position among the free unknowns
+    k = int(np.sum(np.asarray(free).ravel()[: 15 + 6]))
+    np.testing.assert_allclose(float(pr.focal_sd_px[1, 0]), np.sqrt(cov[k, k]), rtol=1e-6)
+
+
+def test_camera_precision_matches_repeated_noise(problem, structured):
+    """The predicted centre standard errors = the spread of the solutions over 30 fresh draws
+    of the corners' noise (same boards, same 0.2 px), within the draws' own uncertainty."""
+    from jaxpose.calib.precision import _centre, camera_precision
+
+    rig, _, data, truth, _, free = problem
+    exact = np.asarray(data.corners) + np.asarray(B.residuals(truth, data))
+    mask = np.asarray(data.mask)[..., None]
+    rng = np.random.default_rng(11)
+    centres = []
+    for _ in range(30):
+        noisy = (exact + rng.normal(0.0, 0.2, exact.shape)) * mask
+        d = eqx.tree_at(lambda d: d.corners, data, jnp.asarray(noisy))
+        sol, info = B.solve_structured(truth, d, free)
+        assert int(info.status) == 0
+        centres.append(np.asarray(jax.vmap(_centre)(sol.cams)))
+    true_c = np.asarray(jax.vmap(_centre)(truth.cams))
+    spread = np.sqrt(np.mean(np.sum((np.array(centres) - true_c) ** 2, -1), 0))
+    predicted = np.asarray(camera_precision(structured[0], data, free).centre_sd_mm)
+    print(f"centre sd mm: predicted {predicted[1:].round(4)}, over the draws {spread[1:].round(4)}")
+    assert predicted[0] == 0 and spread[0] == 0  # the reference camera defines the frame
+    # 30 draws x 3 axes: the spread's own relative error is about 1/sqrt(180) = 7.5%
+    np.testing.assert_allclose(spread[1:], predicted[1:], rtol=0.25)

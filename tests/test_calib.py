@@ -152,6 +152,12 @@ def test_real_board_score_no_worse_than_stereo_calibrate(stereo_result):
     assert report["board_rms_mm"] == pytest.approx(ours.rms_mm)
     assert len(report["board_per_instant"]) == 13
     assert report["board_worst_instants"][0].startswith(ours.per_instant[0].instant)
+    # the cameras' standard errors: the reference camera defines the frame; the right camera's
+    # centre is placed to a fraction of a mm by 13 boards at 0.2 px, its focal to < 1 px
+    assert report["centre_sd_mm"]["left"] == 0.0
+    assert 0.01 < report["centre_sd_mm"]["right"] < 1.0
+    assert all(0.01 < report["focal_sd_px"][c] < 1.0 for c in ("left", "right"))
+    assert report["corner_sigma_px"] == pytest.approx(r.rms_px / np.sqrt(2), rel=0.2)
 
 
 def test_real_detection_agrees_with_sector_detector(stereo_result):

@@ -14,7 +14,7 @@ from jaxpose.calib.config import CalibrationConfig, load_calibration_config
 from jaxpose.calib.detect import Detections
 from jaxpose.calib.lens import LensModel, choose_lens_model
 from jaxpose.calib.simulate import ring_rig, synthetic_boards
-from jaxpose.geometry.align import align_rig
+from jaxpose.geometry.align import align_rig, centre_errors_from_camera
 from jaxpose.geometry.camera import make_camera
 from jaxpose.io.session import load_session
 
@@ -167,6 +167,15 @@ def test_rendered_five_term_session_gets_its_lenses_and_centres(tmp_path):
     assert result.metadata["lens_model"] == want
     a = align_rig(result.rig, truth, with_scale=True, use_orientations=False)
     assert a.centre_errors_mm.max() <= 0.03, a.centre_errors_mm
+    # the predicted standard errors (relative to the reference camera) against the errors
+    # there: 0.45-1.28 at seed 0 in that experiment (RMS 1.02 over the 45 cameras of
+    # experiments/lens_sessions.py's nine sessions); an error in the noise estimate or the
+    # elimination of the board poses would move every ratio alike
+    sd = np.asarray(result.precision.centre_sd_mm)
+    err = centre_errors_from_camera(result.rig, truth, 0)
+    assert sd[0] == 0 and np.all(sd[1:] > 0)
+    ratio = err[1:] / sd[1:]
+    assert ratio.max() < 3.0 and 0.5 < np.sqrt(np.mean(ratio**2)) < 2.0, ratio
 
 
 def test_model_of_distortion_is_the_smallest_ladder_model_holding_the_terms():

@@ -34,6 +34,7 @@ from jaxpose.calib.intrinsics import (
 )
 from jaxpose.calib.lens import LensChoice, LensModel, choose_lens_model
 from jaxpose.calib.observations import pack_views, with_mask
+from jaxpose.calib.precision import CameraPrecision, camera_precision
 from jaxpose.calib.referee import BoardScore, board_score
 from jaxpose.calib.symmetry import board_symmetries
 from jaxpose.errors import JaxposeError
@@ -77,6 +78,9 @@ class CalibrationResult:
         board_score: the board as referee: every instant triangulated with the rig and the
             board fitted rigidly (:mod:`.referee`).
         report_json: ``calibration_report.json`` (None when not written).
+        precision: the cameras' standard errors from the bundle adjustment
+            (:mod:`.precision`; also in the metadata: ``centre_sd_mm``, ``focal_sd_px`` of fx,
+            ``corner_sigma_px``).
     """
 
     rig: Camera
@@ -95,6 +99,7 @@ class CalibrationResult:
     report_png: Path | None = None
     detections: Detections | None = None
     board_score: BoardScore | None = None
+    precision: CameraPrecision | None = None
     report_json: Path | None = None
 
 
@@ -506,6 +511,8 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
     clock.lap("chaining")
     params, mask, figures = bundle_adjust_views(params0, data, free, cfg)
     clock.lap("bundle adjustment")
+    precision = camera_precision(params, with_mask(data, mask), free, cfg.loss, cfg.loss_scale_px)
+    clock.lap("precision")
 
     # figures under the final rig
     errs = np.asarray(bundle.corner_errors(params, data))
@@ -567,6 +574,11 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         "board": board_metadata(session.board),
         "rms_px": rms,
         "rms_per_camera_px": cam_rms,
+        "corner_sigma_px": float(precision.sigma_px),
+        "centre_sd_mm": dict(zip(names, np.asarray(precision.centre_sd_mm).tolist(), strict=True)),
+        "focal_sd_px": dict(
+            zip(names, np.asarray(precision.focal_sd_px)[:, 0].tolist(), strict=True)
+        ),
         **score.summary(),
         "views_per_camera": views_per_cam,
         "intrinsics_rms_px": {cam: it.rms for cam, it in zip(names, intr, strict=False)},
@@ -603,4 +615,5 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         metadata=metadata,
         detections=det,
         board_score=score,
+        precision=precision,
     )

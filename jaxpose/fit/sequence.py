@@ -28,7 +28,12 @@ from jaxpose.fit.terms import WeightedSum
 from jaxpose.geometry.camera import Camera
 from jaxpose.geometry.rotation import kabsch
 from jaxpose.solvers import SolveResult, StructuredLM, StructuredProblem
-from jaxpose.solvers.schur import AbstractNormalBlockResidual, BlockNormal, normal_equations
+from jaxpose.solvers.schur import (
+    AbstractNormalBlockResidual,
+    BlockNormal,
+    eliminate_locals,
+    normal_equations,
+)
 
 
 class Anatomy(eqx.Module):
@@ -358,8 +363,7 @@ def _anatomy_covariance(problem, g, loc, info, free, model, basis):
     """Per leg the anatomy's covariance at the solution (see :class:`SequenceResult`)."""
     every = eqx.tree_at(lambda p: p.free, problem, jnp.ones_like(problem.free))
     ne = normal_equations(every, g, loc)
-    y = jnp.einsum("bik,bkj->bij", ne.w[0], jnp.linalg.inv(ne.v))
-    schur = ne.u[0] - jnp.einsum("bik,bjk->ij", y, ne.w[0])
+    schur = eliminate_locals(ne.u, ne.v, ne.w)[0][0, :, 0, :]
     # the estimated entries: given the held ones (as the solve took them); an entry held
     # keeps the clicks' uncertainty of it, uncorrelated with the estimated ones
     fixed = 1.0 - free

@@ -73,6 +73,17 @@ def rig_centres(rig: Camera) -> np.ndarray:
     return -np.einsum("cji,cj->ci", rot, np.asarray(rig.tvec, dtype=float))
 
 
+def centre_errors_from_camera(rig: Camera, reference_rig: Camera, camera: int) -> np.ndarray:
+    """``(cams,)`` distances of ``rig``'s centres to ``reference_rig``'s, both taken in the
+    frame of their camera ``camera`` (no scale, no fit): the errors a calibration whose world
+    is that camera's frame makes relative to it (that camera's own is 0)."""
+
+    def local(r: Camera) -> np.ndarray:
+        return rig_centres(r) @ _rotations(r)[camera].T + np.asarray(r.tvec, float)[camera]
+
+    return np.linalg.norm(local(rig) - local(reference_rig), axis=1)
+
+
 @dataclass(frozen=True)
 class RigAlignment:
     """Errors of a rig against a reference rig after a similarity alignment.

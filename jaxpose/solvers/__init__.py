@@ -8,10 +8,16 @@
   (the reference path), for small problems under ``vmap``.
 - :mod:`~jaxpose.solvers.schur`: Levenberg–Marquardt on block-structured problems whose local
   blocks (board poses, frame poses) are eliminated by a Schur complement.
-- :mod:`~jaxpose.solvers.covariance`: the Gauss–Newton covariance at a solution.
+- :mod:`~jaxpose.solvers.covariance`: the Gauss–Newton covariance at a solution, dense or with
+  the local blocks eliminated.
 """
 
-from jaxpose.solvers.covariance import Covariance, gauss_newton_covariance, inherited_covariance
+from jaxpose.solvers.covariance import (
+    Covariance,
+    gauss_newton_covariance,
+    inherited_covariance,
+    structured_covariance,
+)
 from jaxpose.solvers.dense import AbstractDenseSolver, GaussNewton, OptimistixLM
 from jaxpose.solvers.robust import (
     AbstractRobustLoss,
@@ -56,4 +62,5 @@ __all__ = [
     "robust_loss",
     "safe_norm",
     "status_code",
+    "structured_covariance",
 ]

@@ -18,6 +18,8 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PyTree
 
+from jaxpose.solvers.schur import StructuredProblem, eliminate_locals, normal_equations
+
 
 class Covariance(eqx.Module):
     """The covariance of the flattened parameters and the noise estimate behind it.
@@ -66,6 +68,50 @@ def gauss_newton_covariance(
         sigma2 = jnp.sum(r * r) / dof
     cov = jnp.asarray(sigma2, x.dtype) * jnp.linalg.inv(h)
     return Covariance(0.5 * (cov + cov.T), jnp.asarray(sigma2, x.dtype), dof)
+
+
+def structured_covariance(
+    problem: StructuredProblem,
+    g: Float[Array, "groups P"],
+    loc: Float[Array, "locals Q"],
+    sigma2: Float[Array, ""] | float | None = None,
+) -> Covariance:
+    """``σ² S⁻¹`` of the global parameters of a block-structured problem at a solution.
+
+    ``S = U − W V⁻¹ Wᵀ`` is the normal matrix with the local blocks eliminated, so this is the
+    globals' marginal covariance: the locals' own uncertainty is part of it. Robust losses enter
+    as IRLS weights. ``σ²`` is the weighted ``|r|²`` over ``m − (free globals) − Q·(locals
+    with residuals)``, where ``m`` counts the nonzero residuals (a masked residual is exactly 0).
+
+    Args:
+        problem: the problem as given to :class:`~jaxpose.solvers.schur.StructuredLM`.
+        g, loc: the solution.
+        sigma2: the noise factor; None estimates it (above).
+
+    Returns:
+        :class:`Covariance` with ``cov`` ``(groups·P, groups·P)`` in ``(group, parameter)``
+        order; the rows and columns of fixed parameters are 0.
+    """
+    ne = normal_equations(problem, g, loc)
+    r = problem.block_residuals(g, loc)
+    n_blocks, k = r.shape[0], problem.group_size
+    z = jnp.sum(r.reshape(n_blocks, -1, k) ** 2, axis=-1)
+    weighted = jnp.sum(problem.loss.weight(z) * z)
+    has = jnp.any(r != 0, axis=1).astype(r.dtype)
+    seen = (jax.ops.segment_sum(has, problem.local, problem.n_locals) > 0).astype(r.dtype)
+    q = loc.shape[1]
+    # a local block with no residual has V = 0: held at 1 (it couples to nothing)
+    v = ne.v + jnp.eye(q) * (1.0 - seen)[:, None, None]
+    s, _, _ = eliminate_locals(ne.u, v, ne.w)
+    free = problem.free.reshape(-1).astype(r.dtype)
+    n = free.shape[0]
+    dof = jnp.sum(r != 0) - jnp.sum(free) - q * jnp.sum(seen)
+    dof = jnp.maximum(dof, 1).astype(r.dtype)
+    if sigma2 is None:
+        sigma2 = weighted / dof
+    inv = jnp.linalg.inv(s.reshape(n, n) + jnp.diag(1.0 - free))
+    cov = jnp.asarray(sigma2, r.dtype) * free[:, None] * free[None, :] * inv
+    return Covariance(0.5 * (cov + cov.T), jnp.asarray(sigma2, r.dtype), dof)
 
 
 def inherited_covariance(

@@ -182,6 +182,22 @@ def _diag(m: Float[Array, "... k k"]) -> Float[Array, "... k"]:
     return jnp.diagonal(m, axis1=-2, axis2=-1)
 
 
+def eliminate_locals(
+    u: Float[Array, "groups P P"],
+    v: Float[Array, "locals Q Q"],
+    w: Float[Array, "groups locals P Q"],
+) -> tuple[
+    Float[Array, "groups P groups P"], Float[Array, "groups locals P Q"], Float[Array, "locals Q Q"]
+]:
+    """The Schur complement ``S = U - W V⁻¹ Wᵀ`` (``U`` block-diagonal over the groups), with
+    ``Y = W V⁻¹`` and ``V⁻¹`` for the back-substitution."""
+    v_inv = jnp.linalg.inv(v)
+    y = jnp.einsum("cbik,bkj->cbij", w, v_inv)
+    s = -jnp.einsum("cbik,dbjk->cidj", y, w)
+    idx = jnp.arange(u.shape[0])
+    return s.at[idx, :, idx, :].add(u), y, v_inv
+
+
 def damped_step(
     ne: NormalEquations, lam: Float[Array, ""], free: Float[Array, "groups P"]
 ) -> tuple[Globals, Locals]:
@@ -197,11 +213,7 @@ def damped_step(
     dl = jnp.clip(_diag(ne.v), 1e-6, 1e32)
     u = ne.u + jnp.eye(p) * (lam * dg + (1.0 - free))[:, :, None]
     v = ne.v + jnp.eye(q) * (lam * dl)[:, :, None]
-    v_inv = jnp.linalg.inv(v)
-    y = jnp.einsum("cbik,bkj->cbij", ne.w, v_inv)
-    s = -jnp.einsum("cbik,dbjk->cidj", y, ne.w)
-    idx = jnp.arange(n_g)
-    s = s.at[idx, :, idx, :].add(u)
+    s, y, v_inv = eliminate_locals(u, v, ne.w)
     rhs = -ne.gg + jnp.einsum("cbik,bk->ci", y, ne.gl)
     n = n_g * p
     delta_g = jnp.linalg.solve(s.reshape(n, n), rhs.reshape(n)).reshape(n_g, p)
