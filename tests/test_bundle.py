@@ -234,11 +234,11 @@ def test_camera_precision_equals_the_dense_covariance(problem, structured):
     sol, _ = structured
     pr = camera_precision(sol, data, free)
     x0, unpack = _free_vector(sol, free)
-    jac = np.asarray(jax.jacfwd(lambda x: B.residuals(unpack(x), data).ravel())(x0))
+    jac = np.asarray(jax.jit(jax.jacfwd(lambda x: B.residuals(unpack(x), data).ravel()))(x0))
     r = np.asarray(B.residuals(sol, data)).ravel()
     s2 = r @ r / (np.count_nonzero(r) - x0.size)
     cov = s2 * np.linalg.inv(jac.T @ jac)
-    g = np.asarray(jax.jacfwd(lambda x: jax.vmap(_centre)(unpack(x).cams).ravel())(x0))
+    g = np.asarray(jax.jit(jax.jacfwd(lambda x: jax.vmap(_centre)(unpack(x).cams).ravel()))(x0))
     centre = g @ cov @ g.T
     want = np.sqrt([np.trace(centre[3 * c : 3 * c + 3, 3 * c : 3 * c + 3]) for c in range(3)])
     assert want[0] == 0 and want[1] > 0

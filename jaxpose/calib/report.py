@@ -129,10 +129,13 @@ def report_figure(result):
     centres = rig_centres(result.rig)
     rots = _axes_world(result.rig)
     span = max(np.ptp(centres, axis=0).max(), 1.0)
+    precision = getattr(result, "precision", None)
     for c, name in enumerate(names):
         z = rots[c][2]
         ax3.quiver(*centres[c], *(0.15 * span * z), color="tab:orange")
-        ax3.text(*centres[c], name, fontsize=8)
+        sd = float(precision.centre_sd_mm[c]) if precision is not None else 0.0
+        # each camera's centre standard error (the reference camera's is 0 by definition)
+        ax3.text(*centres[c], f"{name} ±{sd:.3g} mm" if sd > 0 else name, fontsize=8)
     ax3.scatter(*centres.T, color="tab:orange", s=20)
     poses = result.board_poses
     ok = np.all(np.isfinite(poses), axis=1)
