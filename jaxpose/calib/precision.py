@@ -8,9 +8,9 @@ camera centre's standard error is relative to the reference camera (whose own is
 board's printed scale.
 
 What it does not see: corner errors shared between views (shading, blur, a lens the model
-cannot follow) and an error in the printed square size. On rendered sessions through known
-lenses the actual centre errors were about 1.3 times these on average (up to 2.4 times on one
-camera; ``experiments/lens_sessions.py`` prints both).
+cannot follow) and an error in the printed square size. On nine rendered sessions through
+known lenses (``experiments/lens_sessions.py``, which prints both) each centre's error from the
+reference camera was 1.02 times its standard error (RMS over 45 cameras; at most 2.39).
 """
 
 from __future__ import annotations
