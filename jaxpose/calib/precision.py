@@ -20,8 +20,14 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from jaxpose.calib.bundle import BundleData, BundleParams, Loss, structured_problem
-from jaxpose.geometry.rotation import rodrigues
+from jaxpose.calib.bundle import (
+    BundleData,
+    BundleParams,
+    Loss,
+    camera_from_params,
+    structured_problem,
+)
+from jaxpose.geometry.camera import camera_center
 from jaxpose.solvers import structured_covariance
 
 
@@ -45,7 +51,8 @@ class CameraPrecision(eqx.Module):
 
 
 def _centre(cam: Float[Array, "15"]) -> Float[Array, "3"]:
-    return -rodrigues(cam[:3]).T @ cam[3:6]
+    """A bundle-adjustment camera vector's centre (for its Jacobian)."""
+    return camera_center(camera_from_params(cam))
 
 
 @eqx.filter_jit
