@@ -13,7 +13,7 @@ from test_fit_scene import LEGS, render, world
 from jaxpose.fit.config import FitConfig
 from jaxpose.fit.data import make_frame_data
 from jaxpose.fit.model import model_from_joints
-from jaxpose.fit.sequence import fit_sequence
+from jaxpose.fit.sequence import fit_sequence, frames_share
 from jaxpose.fit.terms import build_loss
 from jaxpose.geometry.rotation import kabsch
 from jaxpose.solvers import MAX_STEPS, SUCCESSFUL
@@ -165,6 +165,13 @@ def test_horizontal_sequence_keeps_the_roots_height_and_the_seen_links(sequence)
     # the height, held, keeps the clicks' variance (0.6² mm²) along the body's up axis
     cov = np.asarray(seq.anatomy_cov)
     np.testing.assert_allclose(np.einsum("i,lij,j->l", up, cov[:, :3, :3], up), 0.36, rtol=1e-6)
+    # so the frames' share of it is nil, as it is of the links held; not of the coxa's
+    share = np.asarray(frames_share(seq.prior_cov, seq.anatomy_cov, seq.body_axes))
+    np.testing.assert_allclose(share[:, 2], 0.0, atol=1e-6)
+    np.testing.assert_allclose(share[:, 4:], 0.0, atol=1e-6)
+    # the coxa, estimated with the height held, is known otherwise than the clicks knew it
+    assert np.abs(share[:, 3]).min() > 0.01 and share[:, :2].max() > 0.1
+    assert share.max() <= 1.0
 
 
 @pytest.mark.slow
@@ -217,6 +224,59 @@ def test_anatomy_covariance_is_the_inverse_of_the_dense_normal_matrix(sequence):
     # the clicks said 0.6 mm a root axis; the frames say much less
     root_var = np.diagonal(got[:, :3, :3], axis1=1, axis2=2)
     assert root_var.max() < 0.5 * 0.36
+    # the prior is the clicks' as given; the frames' share of the roots is over half
+    prior_root = np.asarray(seq.prior_cov)[:, :3, :3]
+    np.testing.assert_allclose(
+        prior_root, np.broadcast_to(0.36 * np.eye(3), prior_root.shape), atol=1e-12
+    )
+    share = np.asarray(frames_share(seq.prior_cov, seq.anatomy_cov, seq.body_axes))
+    axes = np.asarray(seq.body_axes)
+    var_body = np.einsum("ia,lij,ja->la", axes, got[:, :3, :3], axes)
+    np.testing.assert_allclose(share[:, :3], 1.0 - var_body / 0.36, rtol=1e-9)
+    assert share[:, :3].min() > 0.5
+
+
+def test_consider_covariance_is_the_spread_of_estimates_with_entries_held():
+    """A linear Gaussian problem: frames' information ``H``, a prior with correlated entries;
+    the estimate with the held entries at the prior's values, over 20000 draws of the prior's
+    error and the frames' noise, spreads as :func:`consider_covariance` says (and its
+    correlation with the held entries' error too); every entry free, it is ``S⁻¹``."""
+    from jaxpose.fit.sequence import consider_covariance
+
+    rng = np.random.default_rng(5)
+    n = 5
+    j = rng.normal(size=(8, n))
+    frames = j.T @ j  # the frames' information
+    c = rng.normal(size=(n, n))
+    prior_cov = c @ c.T / n + 0.2 * np.eye(n)
+    prior = np.linalg.inv(prior_cov)
+    free = np.array([1.0, 1.0, 0.0, 1.0, 0.0])
+    f, h = free > 0, free == 0
+    truth = rng.normal(size=n)
+    draws = 20000
+    eps = rng.multivariate_normal(np.zeros(n), prior_cov, draws)  # prior mean = truth + eps
+    noise = rng.multivariate_normal(np.zeros(8), np.eye(8), draws)
+    y = truth @ j.T + noise  # the frames' data: y = J x + noise
+    g0 = truth + eps
+    # minimise |y - J x|² + (x - g0)ᵀ Λ (x - g0) over x_f with x_h = g0_h
+    s_ff = frames[np.ix_(f, f)] + prior[np.ix_(f, f)]
+    rhs = (y - g0[:, h] @ j[:, h].T) @ j[:, f] + g0[:, f] @ prior[np.ix_(f, f)]
+    est = np.array(g0)
+    est[:, f] = np.linalg.solve(s_ff, rhs.T).T
+    err = est - truth
+    want = np.cov(err.T)
+    got = np.asarray(
+        consider_covariance(jnp.asarray(frames + prior), jnp.asarray(prior), jnp.asarray(free))
+    )
+    np.testing.assert_allclose(got, want, atol=0.03 * np.abs(want).max())
+    np.testing.assert_allclose(got[np.ix_(h, h)], prior_cov[np.ix_(h, h)], rtol=1e-9)
+    # the naive covariance (held entries independent of the estimated ones) is another
+    naive = np.linalg.inv(s_ff)
+    assert np.abs(naive - want[np.ix_(f, f)]).max() > 0.1 * np.abs(want).max()
+    every = np.asarray(
+        consider_covariance(jnp.asarray(frames + prior), jnp.asarray(prior), jnp.ones(n))
+    )
+    np.testing.assert_allclose(every, np.linalg.inv(frames + prior), rtol=1e-9, atol=1e-12)
 
 
 def test_sequence_solve_refuses_a_model_without_covariance():

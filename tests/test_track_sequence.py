@@ -84,6 +84,23 @@ def test_sequence_method_row_and_resume(session, tmp_path, frontend_calls):
     assert np.all(np.linalg.eigvalsh(cov) > 0)
     sd = [entry["per_leg"][leg]["root_sd_mm"] for leg in report_legs(session)]
     np.testing.assert_allclose(sd, np.sqrt(np.diagonal(cov[:, :3, :3], axis1=1, axis2=2)))
+    # what the frames said of each root, against the clicks' prior saved beside it
+    with np.load(anatomy_path(whole)) as z:
+        prior, axes = z["prior_cov"], z["body_axes"]
+    for i, leg in enumerate(report_legs(session)):
+        v = entry["per_leg"][leg]
+        before = np.diag(axes.T @ prior[i, :3, :3] @ axes)
+        after = np.diag(axes.T @ cov[i, :3, :3] @ axes)
+        np.testing.assert_allclose(v["root_sd_clicks_body_mm"], np.sqrt(before))
+        share = [*v["frames_share"]["root_horizontal"], v["frames_share"]["root_height"]]
+        np.testing.assert_allclose(share, np.maximum(1 - after / before, 0), atol=1e-12)
+        assert all(0 <= x <= 1 for x in share)
+        np.testing.assert_allclose(v["frames_share"]["lengths"][1:], 0.0, atol=1e-9)  # held
+    from jaxpose.experiment.report import markdown_report
+
+    md = markdown_report(report, "t")
+    assert "## Anatomy from the sequence" in md
+    assert all(f"| {leg} |" in md for leg in report_legs(session))
     assert "sequence" in report["convergence"]
 
     frontend_calls.clear()
@@ -152,6 +169,23 @@ def test_the_sequence_loss_leaves_out_the_joints_by_the_body():
     assert first(FitConfig()) == {2}
     assert first(FitConfig(image_first_joint=3)) == {3}
     assert first(FitConfig(), first_joint=1) == {1}
+
+
+def test_the_report_says_when_the_frames_placed_no_root_height():
+    """A coxa swinging about the up axis leaves the heights to the clicks: the report says so;
+    where the frames told half of it, it says nothing."""
+    from jaxpose.track.sequence import height_note
+
+    prior = np.broadcast_to(np.diag([0.06, 0.05, 0.09, 0.1, 0.01]), (2, 5, 5)).copy()
+    after = prior.copy()
+    after[:, 0, 0], after[:, 3, 3] = 0.03, 0.05  # one horizontal axis and the coxa learnt
+    after[0, 2, 2] = 0.089
+    anatomy = {"prior_cov": prior, "anatomy_cov": after, "body_axes": np.eye(3)}
+    note = height_note(anatomy)
+    assert note is not None and "0%-1%" in note and "sd 0.30 mm" in note
+    after[1, 2, 2] = 0.045
+    assert height_note(anatomy) is None
+    assert height_note({"anatomy_cov": after}) is None  # an anatomy saved without its prior
 
 
 def test_anatomy_frames_spread_over_the_run():

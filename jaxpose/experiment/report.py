@@ -15,6 +15,52 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines
 
 
+def _anatomy_lines(seq: dict) -> list[str]:
+    """The sequence solve's anatomy per leg: what moved, how well it is known before (the
+    clicks) and after, and the frames' share of that knowledge."""
+    per = seq.get("per_leg") or {}
+    if not per or not all("frames_share" in v for v in per.values()):
+        return []
+    lines = ["", "## Anatomy from the sequence (per leg)", ""]
+    lines += [
+        f"{len(seq['frames'])} frames, {seq['steps']} steps ({seq['status']}). Root sd along "
+        "the body's two horizontal axes and its up axis, mm; the frames' share of what is "
+        "known (1 − variance after / variance from the clicks).",
+        "",
+    ]
+    rows = []
+    for leg, v in per.items():
+        before, after, share = v["root_sd_clicks_body_mm"], v["root_sd_body_mm"], v["frames_share"]
+        rows.append(
+            [
+                leg,
+                _f(v["root_offset_norm_mm"]),
+                " / ".join(_f(x, 2) for x in before),
+                " / ".join(_f(x, 2) for x in after),
+                " / ".join(f"{x:.0%}" for x in share["root_horizontal"]),
+                f"{share['root_height']:.0%}",
+                _f(v["length_change_mm"][0]),
+                f"{share['lengths'][0]:.0%}",
+            ]
+        )
+    lines += _table(
+        [
+            "leg",
+            "root moved",
+            "root sd, clicks",
+            "root sd, after",
+            "share, horizontal",
+            "share, height",
+            "coxa change",
+            "share, coxa",
+        ],
+        rows,
+    )
+    if seq.get("note"):
+        lines += ["", f"Note: {seq['note']}"]
+    return lines
+
+
 def markdown_report(report: dict, title: str) -> str:
     """Markdown of a run's report: methods against truth, per leg, per joint, reprojection."""
     lines = [f"# {title}", ""]
@@ -87,6 +133,7 @@ def markdown_report(report: dict, title: str) -> str:
                     ["rotation error (deg)", *(_f(al["rotation_error_deg"][c], 4) for c in cams)],
                 ],
             )
+    lines += _anatomy_lines(report.get("sequence") or {})
     rms = report.get("reprojection_rms_px") or {}
     if rms:
         lines += ["", "## Reprojection RMS per camera (px)", ""]

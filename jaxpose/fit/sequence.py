@@ -259,15 +259,44 @@ class SequenceResult(eqx.Module):
 
     ``anatomy_cov``: per leg ``(legs, 3 + links, 3 + links)`` mm², the covariance of its root
     (the clicked root moved by its offset, world axes) and its link lengths, in the layout of
-    :attr:`jaxpose.fit.model.AnimalModel.anchor_cov`: the inverse of the anatomy's normal
-    matrix with the frames eliminated (Gauss–Newton, the prior included). An entry held
-    fixed keeps the clicks' uncertainty of it, uncorrelated with the entries estimated.
+    :attr:`jaxpose.fit.model.AnimalModel.anchor_cov`: from the anatomy's normal matrix with
+    the frames eliminated (Gauss–Newton, the prior included); with entries held at the
+    clicks' values, those keep the clicks' uncertainty and carry it into the entries
+    estimated with them (:func:`consider_covariance`).
+    ``prior_cov``: the same for the prior alone (the clicks' covariance over
+    ``prior_weight``); ``body_axes``: columns, the body's two horizontal axes and its up
+    axis (:func:`body_basis`). :func:`frames_share` compares the two.
     """
 
     anatomy: Anatomy
     anatomy_cov: Float[Array, "legs k k"]
     joints: Float[Array, "frames legs J 3"]
     solve: SolveResult
+    prior_cov: Float[Array, "legs k k"]
+    body_axes: Float[Array, "3 3"]
+
+
+def frames_share(
+    prior_cov: Float[Array, "legs k k"],
+    anatomy_cov: Float[Array, "legs k k"],
+    body_axes: Float[Array, "3 3"],
+) -> Float[Array, "legs k"]:
+    """Per leg, how much of what is known of each anatomy entry the frames said: the root
+    along each of ``body_axes``' columns (two horizontal, then up), then each link length,
+    as ``1 − var_after / var_prior``: 0 where the clicks alone place it (an entry held fixed
+    included), near 1 where the frames do; below 0 where entries held at the clicks' values
+    pulled it further than the frames informed it (:func:`consider_covariance`).
+
+    A coxa that swings about an axis near the body's up axis says little of its root's
+    height (every point on the axis is as far from the circle its end traces): that share
+    stays near 0, and so the roots' heights are as good as the clicks'.
+    """
+
+    def variances(cov):
+        root = jnp.einsum("ia,lij,ja->la", body_axes, cov[:, :3, :3], body_axes)
+        return jnp.concatenate([root, jnp.diagonal(cov[:, 3:, 3:], axis1=1, axis2=2)], axis=1)
+
+    return 1.0 - variances(anatomy_cov) / variances(prior_cov)
 
 
 def fit_sequence(
@@ -356,20 +385,48 @@ def fit_sequence(
     anatomy = anatomy_from_vector(g[0], model.n_legs)
     # the offsets as the world's vectors (the solve's are along the body's axes)
     anatomy = Anatomy(anatomy.lengths, anatomy.root_offsets @ basis.T)
-    return SequenceResult(anatomy, cov, loc.reshape(joints0.shape), result)
+    prior_cov = anchor_covariance(model, model.rest_joints[:, 0]) / prior_weight
+    return SequenceResult(anatomy, cov, loc.reshape(joints0.shape), result, prior_cov, basis)
+
+
+def consider_covariance(
+    information: Float[Array, "P P"],
+    prior_information: Float[Array, "P P"],
+    free: Float[Array, " P"],
+) -> Float[Array, "P P"]:
+    """The covariance of an estimate whose entries where ``free`` is 0 were held at the
+    prior's values (Gauss–Newton at the solution).
+
+    A held entry carries its error into the entries estimated with it (a coxa fitted between a
+    hidden root and a femur of the clicks' length is off by what that length is off), so the
+    held entries are *considered* parameters. With ``S = information`` of every entry
+    (frames ``H`` plus prior ``Λ = prior_information``, the frames' poses eliminated), the
+    estimated entries' error is ``S_ff⁻¹ (n_f + Λ_ff ε_f − H_fh ε_h)`` for the frames' noise
+    ``n`` (covariance ``H``) and the prior's error ``ε`` (covariance ``Λ⁻¹``); its covariance
+    and its correlation with the held entries' error ``ε_h`` follow, and the held entries
+    keep the prior's. Every entry free: ``S⁻¹``; none: ``Λ⁻¹``. An estimated entry's variance
+    may exceed the prior's: the frames then pulled it by a held entry's error further than
+    they informed it.
+    """
+    held = 1.0 - free
+    mask = free[:, None] * free[None, :]
+    k = mask * jnp.linalg.inv(mask * information + jnp.diag(held))  # S_ff⁻¹, zero elsewhere
+    sigma = jnp.linalg.inv(prior_information)
+    frames = information - prior_information
+    # the estimated entries' error is K (n + A ε)
+    a = free[:, None] * (prior_information * free[None, :] - frames * held[None, :])
+    cov_f = k @ (mask * frames + a @ sigma @ a.T) @ k
+    cross = (k @ a @ sigma) * held[None, :]
+    return cov_f + cross + cross.T + held[:, None] * held[None, :] * sigma
 
 
 def _anatomy_covariance(problem, g, loc, info, free, model, basis):
-    """Per leg the anatomy's covariance at the solution (see :class:`SequenceResult`)."""
+    """Per leg the anatomy's covariance at the solution (see :class:`SequenceResult`): the
+    entries held at the clicks' values considered (:func:`consider_covariance`)."""
     every = eqx.tree_at(lambda p: p.free, problem, jnp.ones_like(problem.free))
     ne = normal_equations(every, g, loc)
     schur = eliminate_locals(ne.u, ne.v, ne.w)[0][0, :, 0, :]
-    # the estimated entries: given the held ones (as the solve took them); an entry held
-    # keeps the clicks' uncertainty of it, uncorrelated with the estimated ones
-    fixed = 1.0 - free
-    mask = free[:, None] * free[None, :]
-    cov = mask * jnp.linalg.inv(mask * schur + jnp.diag(fixed))
-    cov = cov + fixed[:, None] * fixed[None, :] * jnp.linalg.inv(info)
+    cov = consider_covariance(schur, info, free)
     idx = _leg_blocks(model)
     legs = cov[idx[:, :, None], idx[:, None, :]]
     t = _leg_transform(basis, model.lengths.shape[1])

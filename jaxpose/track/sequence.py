@@ -151,6 +151,8 @@ def estimate_anatomy(model, rig, fit_config, batch, joints0) -> dict[str, np.nda
         "lengths": np.asarray(seq.anatomy.lengths, float),
         "root_offsets": np.asarray(seq.anatomy.root_offsets, float),
         "anatomy_cov": np.asarray(seq.anatomy_cov, float),
+        "prior_cov": np.asarray(seq.prior_cov, float),
+        "body_axes": np.asarray(seq.body_axes, float),
         "clicked_lengths": np.asarray(model.lengths, float),
         "status": np.asarray(seq.solve.status, np.int64),
         "steps": np.asarray(seq.solve.steps, np.int64),
@@ -200,22 +202,76 @@ def ensure_anatomy(run_dir, session, rig, clicks, cfg, model, bounds, joints, ke
     return out
 
 
+HEIGHT_SHARE_NOTE = 0.1
+"""Below this share of the roots' height information from the frames (on every leg), the
+report says that the roots' heights are the clicks'."""
+
+
 def _root_sd(anatomy: dict[str, np.ndarray], leg: int) -> dict:
-    """The root's standard deviation per world axis (mm) after the solve, where saved."""
+    """The root's standard deviation per world axis (mm) after the solve, where saved; with
+    the prior's saved too (anatomy.npz since the frames' share was written), its standard
+    deviation along the body's axes before and after, and the frames' share of each entry's
+    information (:func:`jaxpose.fit.sequence.frames_share`)."""
     cov = anatomy.get("anatomy_cov")
     if cov is None:
         return {}
-    return {"root_sd_mm": [float(x) for x in np.sqrt(np.diag(cov[leg, :3, :3]))]}
+    out = {"root_sd_mm": [float(x) for x in np.sqrt(np.diag(cov[leg, :3, :3]))]}
+    if "prior_cov" in anatomy:
+        axes, prior = anatomy["body_axes"], anatomy["prior_cov"]
+
+        def body_sd(c):
+            return [float(x) for x in np.sqrt(np.diag(axes.T @ c[leg, :3, :3] @ axes))]
+
+        share = _shares(anatomy)[leg]
+        out["root_sd_body_mm"] = body_sd(cov)
+        out["root_sd_clicks_body_mm"] = body_sd(prior)
+        out["frames_share"] = {
+            "root_horizontal": [float(x) for x in share[:2]],
+            "root_height": float(share[2]),
+            "lengths": [float(x) for x in share[3:]],
+        }
+    return out
+
+
+def _shares(anatomy: dict[str, np.ndarray]) -> np.ndarray:
+    from jaxpose.fit.sequence import frames_share
+
+    share = frames_share(anatomy["prior_cov"], anatomy["anatomy_cov"], anatomy["body_axes"])
+    return np.asarray(share, float)
+
+
+def height_note(anatomy: dict[str, np.ndarray]) -> str | None:
+    """What a report says where the frames placed no root's height (every leg's share below
+    :data:`HEIGHT_SHARE_NOTE`), else None."""
+    if "prior_cov" not in anatomy:
+        return None
+    share = _shares(anatomy)[:, 2]
+    if share.max() >= HEIGHT_SHARE_NOTE:
+        return None
+    up = anatomy["body_axes"][:, 2]
+    sd = np.sqrt(np.einsum("i,lij,j->l", up, anatomy["anatomy_cov"][:, :3, :3], up))
+    return (
+        f"the frames gave {_span(share, '.0%')} of what is known of the roots' heights: each "
+        "coxa swings about an axis near the body's up axis, which says nothing of where along "
+        f"it the root sits, so the heights are the clicks' (sd {_span(sd, '.2f')} mm); only "
+        "better clicks of the roots improve them."
+    )
+
+
+def _span(values: np.ndarray, fmt: str) -> str:
+    lo, hi = format(values.min(), fmt), format(values.max(), fmt)
+    return lo if lo == hi else f"{lo}-{hi}"
 
 
 def anatomy_report(anatomy: dict[str, np.ndarray], legs) -> dict:
-    """report.json's ``sequence`` entry: the solve, and per leg the root offset and the
-    length changes (mm)."""
+    """report.json's ``sequence`` entry: the solve, per leg the root offset, its standard
+    deviations and the frames' share of its information (:func:`_root_sd`) and the length
+    changes (mm), and ``note`` where the frames placed no root's height (:func:`height_note`)."""
     from jaxpose.track.summary import _status_name
 
     off = anatomy["root_offsets"]
     dl = anatomy["lengths"] - anatomy["clicked_lengths"]
-    return {
+    out = {
         "frames": [int(t) for t in anatomy["frames"]],
         "status": _status_name(int(anatomy["status"])),
         "steps": int(anatomy["steps"]),
@@ -233,3 +289,7 @@ def anatomy_report(anatomy: dict[str, np.ndarray], legs) -> dict:
             for i, leg in enumerate(legs)
         },
     }
+    note = height_note(anatomy)
+    if note:
+        out["note"] = note
+    return out
