@@ -498,19 +498,18 @@ def _track_summary(run_dir: Path) -> None:
     seq = report.get("sequence") or {}
     shares = [v["frames_share"] for v in (seq.get("per_leg") or {}).values() if "frames_share" in v]
     if shares:
+        import numpy as np
+
+        from jaxpose.track.sequence import span
+
         # how much of the anatomy the frames placed (the rest is the clicks')
-        height = [s["root_height"] for s in shares]
-        across = [sum(s["root_horizontal"]) / 2 for s in shares]
-        rows.append(["roots' place from the frames, horizontal", _share_span(across)])
-        rows.append(["roots' height from the frames", _share_span(height)])
+        height = np.array([s["root_height"] for s in shares])
+        across = np.array([sum(s["root_horizontal"]) / 2 for s in shares])
+        rows.append(["roots' place from the frames, horizontal", span(across, ".0%")])
+        rows.append(["roots' height from the frames", span(height, ".0%")])
     _table(f"run written: {run_dir}", ["", "value"], rows)
     if seq.get("note"):
         _console().print(f"note (sequence): {_escape(seq['note'])}")
-
-
-def _share_span(values: list[float]) -> str:
-    lo, hi = f"{min(values):.0%}", f"{max(values):.0%}"
-    return lo if lo == hi else f"{lo}-{hi}"
 
 
 @app.command()

@@ -105,13 +105,12 @@ def test_sequence_method_row_and_resume(session, tmp_path, frontend_calls):
 
     frontend_calls.clear()
     n_chunks = -(-END // CHUNK)
-    exact = track_session(session, config, run_name="exact", max_chunks=n_chunks)
+    cut = track_session(session, config, run_name="cut", max_chunks=n_chunks)
     # the call's chunks went to the tracking: the anatomy waits for the next call
     assert frontend_calls == list(range(END))
-    assert not anatomy_path(exact).exists() and not (exact / "poses.npz").exists()
-
-    frontend_calls.clear()
-    cut = track_session(session, config, run_name="cut", max_chunks=n_chunks + 1)
+    assert not anatomy_path(cut).exists() and not (cut / "poses.npz").exists()
+    # the next call's one chunk: the anatomy, then the second pass's first chunk
+    track_session(session, config, run_name="cut", max_chunks=1)
     assert not (cut / "poses.npz").exists()
     assert anatomy_path(cut).is_file()
     frontend_calls.clear()

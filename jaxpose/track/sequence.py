@@ -251,14 +251,15 @@ def height_note(anatomy: dict[str, np.ndarray]) -> str | None:
     up = anatomy["body_axes"][:, 2]
     sd = np.sqrt(np.einsum("i,lij,j->l", up, anatomy["anatomy_cov"][:, :3, :3], up))
     return (
-        f"the frames gave {_span(share, '.0%')} of what is known of the roots' heights: each "
+        f"the frames gave {span(share, '.0%')} of what is known of the roots' heights: each "
         "coxa swings about an axis near the body's up axis, which says nothing of where along "
-        f"it the root sits, so the heights are the clicks' (sd {_span(sd, '.2f')} mm); only "
+        f"it the root sits, so the heights are the clicks' (sd {span(sd, '.2f')} mm); only "
         "better clicks of the roots improve them."
     )
 
 
-def _span(values: np.ndarray, fmt: str) -> str:
+def span(values: np.ndarray, fmt: str) -> str:
+    """``"lo-hi"`` of the values as ``fmt`` writes them (one value where they agree)."""
     lo, hi = format(values.min(), fmt), format(values.max(), fmt)
     return lo if lo == hi else f"{lo}-{hi}"
 
