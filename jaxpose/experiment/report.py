@@ -25,7 +25,8 @@ def _anatomy_lines(seq: dict) -> list[str]:
     lines += [
         f"{len(seq['frames'])} frames, {seq['steps']} steps ({seq['status']}). Root sd along "
         "the body's two horizontal axes and its up axis, mm; the frames' share of what is "
-        "known (1 − variance after / variance from the clicks).",
+        "known (1 − variance after / variance from the clicks; below 0: less certain than "
+        "clicked, through the link lengths held at the clicks' values).",
         "",
     ]
     rows = []

@@ -251,10 +251,10 @@ def height_note(anatomy: dict[str, np.ndarray]) -> str | None:
     up = anatomy["body_axes"][:, 2]
     sd = np.sqrt(np.einsum("i,lij,j->l", up, anatomy["anatomy_cov"][:, :3, :3], up))
     return (
-        f"the frames gave {span(share, '.0%')} of what is known of the roots' heights: each "
-        "coxa swings about an axis near the body's up axis, which says nothing of where along "
-        f"it the root sits, so the heights are the clicks' (sd {span(sd, '.2f')} mm); only "
-        "better clicks of the roots improve them."
+        f"the frames gave {span(share, '.0%')} of what is known of the roots' heights, so "
+        f"the heights are the clicks' (sd {span(sd, '.2f')} mm), as where each coxa swings "
+        "about an axis near the body's up axis, which says nothing of where along it the root "
+        "sits; only better clicks of the roots improve them."
     )
 
 
