@@ -241,7 +241,7 @@ def test_consider_covariance_is_the_spread_of_estimates_with_entries_held():
     the estimate with the held entries at the prior's values, over 20000 draws of the prior's
     error and the frames' noise, spreads as :func:`consider_covariance` says (and its
     correlation with the held entries' error too); every entry free, it is ``S⁻¹``."""
-    from jaxpose.fit.sequence import consider_covariance
+    from jaxpose.solvers import consider_covariance
 
     rng = np.random.default_rng(5)
     n = 5

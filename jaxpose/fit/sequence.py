@@ -27,7 +27,7 @@ from jaxpose.fit.model import AnimalModel, anchor_covariance
 from jaxpose.fit.terms import WeightedSum
 from jaxpose.geometry.camera import Camera
 from jaxpose.geometry.rotation import kabsch
-from jaxpose.solvers import SolveResult, StructuredLM, StructuredProblem
+from jaxpose.solvers import SolveResult, StructuredLM, StructuredProblem, consider_covariance
 from jaxpose.solvers.schur import (
     AbstractNormalBlockResidual,
     BlockNormal,
@@ -262,7 +262,7 @@ class SequenceResult(eqx.Module):
     :attr:`jaxpose.fit.model.AnimalModel.anchor_cov`: from the anatomy's normal matrix with
     the frames eliminated (Gauss–Newton, the prior included); with entries held at the
     clicks' values, those keep the clicks' uncertainty and carry it into the entries
-    estimated with them (:func:`consider_covariance`).
+    estimated with them (:func:`jaxpose.solvers.consider_covariance`).
     ``prior_cov``: the same for the prior alone (the clicks' covariance over
     ``prior_weight``); ``body_axes``: columns, the body's two horizontal axes and its up
     axis (:func:`body_basis`). :func:`frames_share` compares the two.
@@ -285,7 +285,7 @@ def frames_share(
     along each of ``body_axes``' columns (two horizontal, then up), then each link length,
     as ``1 − var_after / var_prior``: 0 where the clicks alone place it (an entry held fixed
     included), near 1 where the frames do; below 0 where entries held at the clicks' values
-    pulled it further than the frames informed it (:func:`consider_covariance`).
+    pulled it further than the frames informed it (:func:`jaxpose.solvers.consider_covariance`).
 
     A coxa that swings about an axis near the body's up axis says little of its root's
     height (every point on the axis is as far from the circle its end traces): that share
@@ -389,40 +389,9 @@ def fit_sequence(
     return SequenceResult(anatomy, cov, loc.reshape(joints0.shape), result, prior_cov, basis)
 
 
-def consider_covariance(
-    information: Float[Array, "P P"],
-    prior_information: Float[Array, "P P"],
-    free: Float[Array, " P"],
-) -> Float[Array, "P P"]:
-    """The covariance of an estimate whose entries where ``free`` is 0 were held at the
-    prior's values (Gauss–Newton at the solution).
-
-    A held entry carries its error into the entries estimated with it (a coxa fitted between a
-    hidden root and a femur of the clicks' length is off by what that length is off), so the
-    held entries are *considered* parameters. With ``S = information`` of every entry
-    (frames ``H`` plus prior ``Λ = prior_information``, the frames' poses eliminated), the
-    estimated entries' error is ``S_ff⁻¹ (n_f + Λ_ff ε_f − H_fh ε_h)`` for the frames' noise
-    ``n`` (covariance ``H``) and the prior's error ``ε`` (covariance ``Λ⁻¹``); its covariance
-    and its correlation with the held entries' error ``ε_h`` follow, and the held entries
-    keep the prior's. Every entry free: ``S⁻¹``; none: ``Λ⁻¹``. An estimated entry's variance
-    may exceed the prior's: the frames then pulled it by a held entry's error further than
-    they informed it.
-    """
-    held = 1.0 - free
-    mask = free[:, None] * free[None, :]
-    k = mask * jnp.linalg.inv(mask * information + jnp.diag(held))  # S_ff⁻¹, zero elsewhere
-    sigma = jnp.linalg.inv(prior_information)
-    frames = information - prior_information
-    # the estimated entries' error is K (n + A ε)
-    a = free[:, None] * (prior_information * free[None, :] - frames * held[None, :])
-    cov_f = k @ (mask * frames + a @ sigma @ a.T) @ k
-    cross = (k @ a @ sigma) * held[None, :]
-    return cov_f + cross + cross.T + held[:, None] * held[None, :] * sigma
-
-
 def _anatomy_covariance(problem, g, loc, info, free, model, basis):
     """Per leg the anatomy's covariance at the solution (see :class:`SequenceResult`): the
-    entries held at the clicks' values considered (:func:`consider_covariance`)."""
+    entries held at the clicks' values considered (:func:`jaxpose.solvers.consider_covariance`)."""
     every = eqx.tree_at(lambda p: p.free, problem, jnp.ones_like(problem.free))
     ne = normal_equations(every, g, loc)
     schur = eliminate_locals(ne.u, ne.v, ne.w)[0][0, :, 0, :]

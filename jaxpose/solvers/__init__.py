@@ -14,6 +14,7 @@
 
 from jaxpose.solvers.covariance import (
     Covariance,
+    consider_covariance,
     gauss_newton_covariance,
     inherited_covariance,
     structured_covariance,
@@ -49,6 +50,7 @@ __all__ = [
     "AbstractRobustLoss",
     "Cauchy",
     "Covariance",
+    "consider_covariance",
     "GaussNewton",
     "Huber",
     "Linear",

@@ -109,9 +109,47 @@ def structured_covariance(
     dof = jnp.maximum(dof, 1).astype(r.dtype)
     if sigma2 is None:
         sigma2 = weighted / dof
-    inv = jnp.linalg.inv(s.reshape(n, n) + jnp.diag(1.0 - free))
-    cov = jnp.asarray(sigma2, r.dtype) * free[:, None] * free[None, :] * inv
+    cov = jnp.asarray(sigma2, r.dtype) * _inverse_over_free(s.reshape(n, n), free)
     return Covariance(0.5 * (cov + cov.T), jnp.asarray(sigma2, r.dtype), dof)
+
+
+def _inverse_over_free(m: Float[Array, "n n"], free: Float[Array, " n"]) -> Float[Array, "n n"]:
+    """The inverse of ``m``'s block of the free entries (``free`` 1), 0 in the rows and
+    columns of the others."""
+    mask = free[:, None] * free[None, :]
+    return mask * jnp.linalg.inv(mask * m + jnp.diag(1.0 - free))
+
+
+def consider_covariance(
+    information: Float[Array, "P P"],
+    prior_information: Float[Array, "P P"],
+    free: Float[Array, " P"],
+) -> Float[Array, "P P"]:
+    """The covariance of an estimate whose entries where ``free`` is 0 were held at the
+    prior's values (Gauss–Newton at the solution).
+
+    A held entry carries its error into the entries estimated with it (in the sequence solve, a
+    coxa fitted between a hidden root and a femur of the clicks' length is off by what that
+    length is off), so the
+    held entries are *considered* parameters. With ``S = information`` of every entry
+    (frames ``H`` plus prior ``Λ = prior_information``, the frames' poses eliminated), the
+    estimated entries' error is ``S_ff⁻¹ (n_f + Λ_ff ε_f − H_fh ε_h)`` for the frames' noise
+    ``n`` (covariance ``H``) and the prior's error ``ε`` (covariance ``Λ⁻¹``); its covariance
+    and its correlation with the held entries' error ``ε_h`` follow, and the held entries
+    keep the prior's. Every entry free: ``S⁻¹``; none: ``Λ⁻¹``. An estimated entry's variance
+    may exceed the prior's: the frames then pulled it by a held entry's error further than
+    they informed it.
+    """
+    held = 1.0 - free
+    mask = free[:, None] * free[None, :]
+    k = _inverse_over_free(information, free)  # S_ff⁻¹
+    sigma = jnp.linalg.inv(prior_information)
+    frames = information - prior_information
+    # the estimated entries' error is K (n + A ε)
+    a = free[:, None] * (prior_information * free[None, :] - frames * held[None, :])
+    cov_f = k @ (mask * frames + a @ sigma @ a.T) @ k
+    cross = (k @ a @ sigma) * held[None, :]
+    return cov_f + cross + cross.T + held[:, None] * held[None, :] * sigma
 
 
 def inherited_covariance(

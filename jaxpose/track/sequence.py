@@ -207,22 +207,22 @@ HEIGHT_SHARE_NOTE = 0.1
 report says that the roots' heights are the clicks'."""
 
 
-def _root_sd(anatomy: dict[str, np.ndarray], leg: int) -> dict:
+def _root_sd(anatomy: dict[str, np.ndarray], leg: int, shares: np.ndarray | None) -> dict:
     """The root's standard deviation per world axis (mm) after the solve, where saved; with
     the prior's saved too (anatomy.npz since the frames' share was written), its standard
     deviation along the body's axes before and after, and the frames' share of each entry's
-    information (:func:`jaxpose.fit.sequence.frames_share`)."""
+    information (``shares``: :func:`jaxpose.fit.sequence.frames_share`'s, every leg's)."""
     cov = anatomy.get("anatomy_cov")
     if cov is None:
         return {}
     out = {"root_sd_mm": [float(x) for x in np.sqrt(np.diag(cov[leg, :3, :3]))]}
-    if "prior_cov" in anatomy:
+    if shares is not None:
         axes, prior = anatomy["body_axes"], anatomy["prior_cov"]
 
         def body_sd(c):
             return [float(x) for x in np.sqrt(np.diag(axes.T @ c[leg, :3, :3] @ axes))]
 
-        share = _shares(anatomy)[leg]
+        share = shares[leg]
         out["root_sd_body_mm"] = body_sd(cov)
         out["root_sd_clicks_body_mm"] = body_sd(prior)
         out["frames_share"] = {
@@ -272,6 +272,7 @@ def anatomy_report(anatomy: dict[str, np.ndarray], legs) -> dict:
 
     off = anatomy["root_offsets"]
     dl = anatomy["lengths"] - anatomy["clicked_lengths"]
+    shares = _shares(anatomy) if "prior_cov" in anatomy else None
     out = {
         "frames": [int(t) for t in anatomy["frames"]],
         "status": _status_name(int(anatomy["status"])),
@@ -284,7 +285,7 @@ def anatomy_report(anatomy: dict[str, np.ndarray], legs) -> dict:
             leg: {
                 "root_offset_mm": [float(x) for x in off[i]],
                 "root_offset_norm_mm": float(np.linalg.norm(off[i])),
-                **_root_sd(anatomy, i),
+                **_root_sd(anatomy, i, shares),
                 "length_change_mm": [float(x) for x in dl[i]],
             }
             for i, leg in enumerate(legs)
