@@ -13,13 +13,14 @@ from __future__ import annotations
 import csv
 import difflib
 import itertools
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from jaxpose.errors import JaxposeError
+from jaxpose.io.pose_formats import likelihood_in_range, load_pose_arrays, place_rows
+from jaxpose.io.pose_formats import where_row as _where
 from jaxpose.io.session import KeypointsSpec, Session
 
 SUFFIXES = (".csv", ".h5", ".analysis.h5", ".slp")
@@ -62,12 +63,24 @@ class Keypoints:
 
 @dataclass(frozen=True)
 class PartTable:
-    """One camera's detections per body part: ``(frames, parts, 3)`` of x, y, likelihood."""
+    """One camera's detections per body part: ``(frames, parts, 3)`` of x, y, likelihood.
+
+    Row ``k`` is frame ``k`` (placed by the file's frame numbers). ``rows``: each frame's data
+    row in the file (-1 = the file has none: NaN), None where rows are frames.
+    """
 
     parts: tuple[str, ...]
     values: np.ndarray
     header_lines: int = 0
     notes: tuple[str, ...] = field(default=())
+    rows: np.ndarray | None = None
+
+    def where(self, frame: int) -> str:
+        """Where frame ``frame`` is: its file line for CSVs, else the frame."""
+        row = frame if self.rows is None else int(self.rows[frame])
+        if self.header_lines and row >= 0:
+            return f"line {row + self.header_lines + 1} (frame {frame})"
+        return f"frame {frame}"
 
 
 def _software(path: Path) -> str:
@@ -101,13 +114,19 @@ def _csv_header(path: Path) -> tuple[int, list[str] | None]:
     return coords_at + 1, [c.strip() for c in rows[coords_at][1:]]
 
 
-def read_part_table(path: str | Path) -> PartTable:
-    """Any supported keypoint file, by its suffix, through ``movement``'s loaders.
+def read_part_table(path: str | Path, individual: str | None = None) -> PartTable:
+    """Any supported keypoint file, by its suffix, through ``movement``'s loaders; frames
+    placed by their numbers (see :mod:`jaxpose.io.pose_formats`).
+
+    Args:
+        individual: the animal to read from a file that names several
+            (``[keypoints] individual``).
 
     Raises:
         JaxposeError: unreadable, not a pose file, a cell that is not a number (its file line
             and body part named), a coordinate that is infinite, a CSV without a likelihood
-            column.
+            column, a likelihood outside [0, 1], a row index that is no frame number or a
+            frame on two rows, several individuals and none (or an absent one) chosen.
     """
     path = Path(path)
     software = _software(path)
@@ -124,47 +143,30 @@ def read_part_table(path: str | Path) -> PartTable:
                 fix="Export the network's predictions (they carry likelihoods), or add a "
                 "likelihood column of 1.0 per body part if every detection is to be trusted.",
             )
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            from movement.io import load_dataset
-
-            ds = load_dataset(path, source_software=software)
-    except JaxposeError:
-        raise
-    except Exception as e:  # the loaders raise ValueError, KeyError, OSError, ...
-        raise JaxposeError(
-            f"cannot be read as a {software} pose file ({type(e).__name__}: {e}).",
-            file=path,
-            fix=f"Re-export it from {software}.",
-        ) from e
-    parts = tuple(str(p) for p in ds["keypoints"].values)
-    position = ds["position"].values[..., 0]  # (time, space, keypoints); first individual
-    confidence = ds["confidence"].values[..., 0]  # (time, keypoints)
-    position = _as_numbers(position, path, parts, header_lines, ("x", "y"), axis_coord=1)
-    confidence = _as_numbers(confidence[:, None], path, parts, header_lines, ("likelihood",), 1)
+    arrays = load_pose_arrays(path, software, header_lines, individual)
+    parts = arrays.parts
+    where = (header_lines, arrays.frames)
+    position = _as_numbers(arrays.position, path, parts, where, ("x", "y"), axis_coord=1)
+    confidence = _as_numbers(arrays.confidence[:, None], path, parts, where, ("likelihood",), 1)
     values = np.concatenate([np.moveaxis(position, 1, 2), np.moveaxis(confidence, 1, 2)], -1)
     bad = np.isinf(values)
     if bad.any():
         t, p, k = np.argwhere(bad)[0]
         raise JaxposeError(
-            f"{_where(t, header_lines)}, body part '{parts[p]}' {_COORDS[k]}: "
+            f"{_where(t, *where)}, body part '{parts[p]}' {_COORDS[k]}: "
             f"{values[t, p, k]} is not a finite number ({int(bad.sum())} such cells).",
             file=path,
             key=f"{parts[p]}.{_COORDS[k]}",
             fix="Remove or blank those cells (an empty cell = not detected).",
         )
-    return PartTable(parts, values, header_lines)
+    values, notes = likelihood_in_range(values, parts, path, software, where)
+    if arrays.frames is None:
+        return PartTable(parts, values, header_lines, tuple(notes))
+    placed, rows, frame_notes = place_rows(values, arrays.frames, path)
+    return PartTable(parts, placed, header_lines, tuple(notes + frame_notes), rows)
 
 
-def _where(t: int, header_lines: int) -> str:
-    """Where data row ``t`` is: a file line for CSVs, else the frame."""
-    if header_lines:
-        return f"line {t + header_lines + 1} (frame {t})"
-    return f"frame {t}"
-
-
-def _as_numbers(arr, path, parts, header_lines, coords, axis_coord) -> np.ndarray:
+def _as_numbers(arr, path, parts, where, coords, axis_coord) -> np.ndarray:
     try:
         return np.asarray(arr, dtype=float)
     except (TypeError, ValueError):
@@ -176,7 +178,7 @@ def _as_numbers(arr, path, parts, header_lines, coords, axis_coord) -> np.ndarra
         except (TypeError, ValueError):
             t, k, p = index[0], index[axis_coord], index[2]
             raise JaxposeError(
-                f"{_where(t, header_lines)}, body part '{parts[p]}' {coords[k]}: "
+                f"{_where(t, *where)}, body part '{parts[p]}' {coords[k]}: "
                 f"{flat[index]!r} is not a number.",
                 file=path,
                 key=f"{parts[p]}.{coords[k]}",
@@ -269,7 +271,7 @@ def _map_parts(table, parts, labels, owner, key, spec, file, image_size):
                 f"{like.max():.2f}); that view never sees it."
             )
         if image_size is not None:
-            _check_inside(v, ok, image_size, file, part, table.header_lines)
+            _check_inside(v, ok, image_size, file, part, table)
         points[ok, k] = v[ok, :2]
         conf[ok, k] = np.clip(like[ok], 0.0, 1.0)
     return points, conf, notes
@@ -288,7 +290,7 @@ def _closest(name: str, options: tuple[str, ...]) -> str | None:
     return close[0] if close else None
 
 
-def _check_inside(v, ok, image_size, file, part, header_lines) -> None:
+def _check_inside(v, ok, image_size, file, part, table: PartTable) -> None:
     """A used detection must lie near the image: a margin of one image size either side."""
     w, h = image_size
     x, y = v[:, 0], v[:, 1]
@@ -296,7 +298,7 @@ def _check_inside(v, ok, image_size, file, part, header_lines) -> None:
     if far.any():
         t = int(np.argmax(far))
         raise JaxposeError(
-            f"{_where(t, header_lines)}, body part '{part}': ({x[t]:.6g}, {y[t]:.6g}) px lies "
+            f"{table.where(t)}, body part '{part}': ({x[t]:.6g}, {y[t]:.6g}) px lies "
             f"far outside the {w}x{h} image ({int(far.sum())} such detections).",
             file=file,
             key=part,
@@ -337,7 +339,8 @@ def read_keypoints(
         if path is None:
             per_cam.append(None)
             continue
-        table = read_part_table(path)
+        table = read_part_table(path, spec.individual)
+        notes += list(table.notes)
         size = None if image_sizes is None else tuple(image_sizes[c])
         points, conf, cam_notes = to_joints(table, spec, legs, n_joints, path, size)
         body, body_conf, body_notes = to_body(table, spec, path, size)
@@ -346,17 +349,10 @@ def read_keypoints(
         counts[path] = points.shape[0]
     if not counts:
         return None
-    n = frames if frames is not None else next(iter(counts.values()))
+    n = frames if frames is not None else _agreed_count(list(counts.values()))
     wrong = {p: k for p, k in counts.items() if k != n}
     if wrong:
-        listing = ", ".join(f"{p.name}: {k}" for p, k in counts.items())
-        what = "the videos' frame count" if frames is not None else "one another"
-        raise JaxposeError(
-            f"keypoint files disagree with {what} ({n} frames expected; {listing}).",
-            file=next(iter(wrong)),
-            fix="Export the detections of every camera for every frame of the recording "
-            "(one row a frame, no frame skipped).",
-        )
+        raise _count_error(counts, wrong, n, frames is not None)
     for cam, p in zip(session.cameras, per_cam, strict=True):
         if p is None:
             notes.append(f"camera '{cam}' has no keypoints file: that view adds no keypoints.")
@@ -368,3 +364,31 @@ def read_keypoints(
         if p is not None:
             points[:, c], conf[:, c], body[:, c], body_conf[:, c] = p
     return Keypoints(points, conf, tuple(notes), tuple(spec.body), body, body_conf)
+
+
+def _agreed_count(counts: list[int]) -> int:
+    """The frame count most files have (ties: the longest), so an odd file blames itself."""
+    return max(set(counts), key=lambda k: (counts.count(k), k))
+
+
+def _count_error(counts: dict[Path, int], wrong: dict[Path, int], n: int, videos: bool):
+    """Files whose frame counts differ, the first odd one named as the culprit."""
+    path, k = next(iter(wrong.items()))
+    listing = ", ".join(f"{p.name}: {c}" for p, c in counts.items())
+    what = "the videos' frame count" if videos else "the other files"
+    why = ""
+    if _software(path) == "SLEAP" and k < n:
+        why = (
+            " A SLEAP file ends at its last frame with an instance, so the last "
+            f"{n - k} frames of this camera have none, or the file is cut short."
+        )
+    elif k > n:
+        why = f" It has {k - n} frames more than expected (a frame index past the end?)."
+    else:
+        why = f" It lacks {n - k} frames (a row per frame, from frame 0, is expected)."
+    return JaxposeError(
+        f"has {k} frames where {what} {'is' if videos else 'have'} {n} ({listing}).{why}",
+        file=path,
+        fix="Export the detections of this camera for every frame of the recording "
+        "(the same video range in every camera).",
+    )

@@ -65,11 +65,14 @@ class AnimalSpec:
 class KeypointsSpec:
     """``[keypoints]``: which DeepLabCut/SLEAP body part is which joint (root→tip per leg),
     and ``body``: detected parts that are on no leg (head, abdomen marks, antenna bases),
-    which move rigidly with the body."""
+    which move rigidly with the body. ``individual``: the animal to read from files that hold
+    several (a DeepLabCut multi-animal ``individuals`` row, SLEAP tracks); None = the file's
+    only one."""
 
     parts: dict[str, tuple[str, ...]] = field(default_factory=dict)
     min_likelihood: float = 0.5
     body: tuple[str, ...] = ()
+    individual: str | None = None
 
 
 @dataclass(frozen=True)
@@ -207,6 +210,15 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
     if board.kind == "charuco" and board.marker_mm is None:
         raise JaxposeError("a charuco board needs marker_mm.", file=file, key="board.marker_mm")
     animal = parse_section(AnimalSpec, data.get("animal"), file=file, section="animal")
+    twice = sorted({leg for leg in animal.legs if animal.legs.count(leg) > 1})
+    if twice:
+        raise JaxposeError(
+            f"lists leg {', '.join(repr(leg) for leg in twice)} twice: each leg is one chain "
+            "with its own name.",
+            file=file,
+            key="animal.legs",
+            fix="Remove the repeated name, or rename it (e.g. L1, L2, R1, R2).",
+        )
     if animal.joints_per_leg < 2:
         raise JaxposeError(
             "needs at least 2 joints per leg.", file=file, key="animal.joints_per_leg"
@@ -221,18 +233,29 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
         table = dict(data["keypoints"])
         min_likelihood = table.pop("min_likelihood", 0.5)
         body = table.pop("body", [])
+        individual = {"individual": table.pop("individual")} if "individual" in table else {}
         for leg in table:
             if leg not in animal.legs:
                 raise unknown_key_error(
-                    leg, list(animal.legs) + ["min_likelihood", "body"], file, "keypoints"
+                    leg,
+                    list(animal.legs) + ["min_likelihood", "body", "individual"],
+                    file,
+                    "keypoints",
                 )
         parsed = parse_section(
             KeypointsSpec,
-            {"parts": table, "min_likelihood": min_likelihood, "body": body},
+            {"parts": table, "min_likelihood": min_likelihood, "body": body, **individual},
             file=file,
             section="keypoints",
         )
-        on_legs = {p: leg for leg, parts in parsed.parts.items() for p in parts}
+        if parsed.individual is not None and not parsed.individual.strip():
+            raise JaxposeError(
+                "is empty; it names the animal to read from files that hold several.",
+                file=file,
+                key="keypoints.individual",
+                fix='Write the individual\'s name, e.g. individual = "mouse1", or remove the key.',
+            )
+        on_legs = _legs_of_parts(parsed.parts, file)
         for part in parsed.body:
             if part in on_legs or parsed.body.count(part) > 1:
                 where = f"leg {on_legs[part]}" if part in on_legs else "body twice"
@@ -251,6 +274,39 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
                 )
         keypoints = parsed
     return Session(root, recording, board, animal, dict(silhouette), keypoints, "animal" in data)
+
+
+def _legs_of_parts(parts: dict[str, tuple[str, ...]], file: Path) -> dict[str, str]:
+    """Body part → its leg; a part on two legs (or twice on one) is refused.
+
+    One detection cannot be two joints: read twice, it would pose one leg exactly on the
+    other. (Shared nodes would need a skeleton that says so; there is none yet.)
+    """
+    on_legs: dict[str, str] = {}
+    for leg, names in parts.items():
+        for part in names:
+            if names.count(part) > 1:
+                raise JaxposeError(
+                    f"lists body part '{part}' twice on leg {leg}: each joint is its own "
+                    "body part.",
+                    file=file,
+                    key=f"keypoints.{leg}",
+                    fix="List each joint's body part once, root to tip.",
+                )
+            first = on_legs.get(part)
+            if first is not None:
+                same = tuple(parts[first]) == tuple(names)
+                raise JaxposeError(
+                    f"lists body part '{part}' on leg {first} and on leg {leg}"
+                    + (f" (leg {leg} repeats leg {first}'s list)" if same else "")
+                    + ": one detection cannot be two joints, the one leg would be posed "
+                    "exactly on the other.",
+                    file=file,
+                    key=f"keypoints.{leg}",
+                    fix=f"Give leg {leg} its own body parts (or remove it from [animal] legs).",
+                )
+            on_legs[part] = leg
+    return on_legs
 
 
 def load_session(root: str | Path) -> Session:
@@ -286,6 +342,8 @@ def session_to_dict(session: Session) -> dict[str, Any]:
         }
         if session.keypoints.body:
             out["keypoints"]["body"] = list(session.keypoints.body)
+        if session.keypoints.individual is not None:
+            out["keypoints"]["individual"] = session.keypoints.individual
     return out
 
 
