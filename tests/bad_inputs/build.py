@@ -302,6 +302,29 @@ def _keypoints(parts: tuple[str, ...], frames: int) -> Callable[[Path], None]:
     return mutate
 
 
+def _keypoint_line(cam: str, line: int, text: str) -> Callable[[Path], None]:
+    """Line ``line`` (1-based) of keypoints/<cam>.csv replaced by ``text``."""
+
+    def mutate(root: Path) -> None:
+        path = root / "keypoints" / f"{cam}.csv"
+        lines = path.read_text().splitlines()
+        lines[line - 1] = text
+        path.write_text("\n".join(lines) + "\n")
+
+    return mutate
+
+
+def _two_individuals(root: Path) -> None:
+    """keypoints/cam0.csv as a DeepLabCut multi-animal file of mice m1 and m2."""
+    names = ("L1_a", "L1_b", "L1_c")
+    cols = [(a, n) for a in ("m1", "m2") for n in names]
+    header = "scorer" + ",dlc" * 18 + "\nindividuals," + ",".join(a for a, _ in cols for _ in "xyl")
+    header += "\nbodyparts," + ",".join(n for _, n in cols for _ in "xyl")
+    header += "\ncoords" + ",x,y,likelihood" * 6 + "\n"
+    rows = "".join(f"{i}" + ",1,1,0.9" * 6 + "\n" for i in range(FRAMES))
+    (root / "keypoints" / "cam0.csv").write_text(header + rows)
+
+
 def _outside_click(root: Path) -> None:
     _edit_toml("init.toml", _set(("cam0", "L1"), [[500.0, 10.0], [10.0, 10.0], [11.0, 12.0]]))(root)
 
@@ -535,6 +558,57 @@ CASES: tuple[Case, ...] = (
             _write_bytes("keypoints/cam1.csv", b"x,y\n1,2\n"),
         ),
         ("cam1.csv", "DeepLabCut"),
+    ),
+    Case(
+        "keypoints_frame_twice",
+        _both(
+            _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES),
+            _keypoint_line("cam1", 6, "1" + ",1,1,0.9" * 3),
+        ),
+        ("cam1.csv", "frame 1", "line 5", "line 6"),
+    ),
+    Case(
+        "keypoints_index_not_a_frame",
+        _both(
+            _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES),
+            _keypoint_line("cam2", 5, "frame one" + ",1,1,0.9" * 3),
+        ),
+        ("cam2.csv", "line 5", "frame number"),
+    ),
+    Case(
+        "keypoints_likelihood_above_one",
+        _both(
+            _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES),
+            _keypoint_line("cam1", 6, "2,1,1,0.9,1,1,37.5,1,1,0.9"),
+        ),
+        ("cam1.csv", "L1_b", "likelihood", "37.5", "line 6"),
+    ),
+    Case(
+        "keypoints_two_individuals",
+        _both(_keypoints(("L1_a", "L1_b", "L1_c"), FRAMES), _two_individuals),
+        ("cam0.csv", "'m1', 'm2'", "keypoints.individual"),
+    ),
+    Case(
+        "keypoints_unknown_individual",
+        _both(
+            _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES),
+            _two_individuals,
+            _edit_toml("session.toml", _set(("keypoints", "individual"), "m3")),
+        ),
+        ("cam0.csv", "'m3'", "'m1', 'm2'"),
+    ),
+    Case(
+        "keypoints_part_on_two_legs",
+        _both(
+            _keypoints(("L1_a", "L1_b", "L1_c"), FRAMES),
+            _edit_toml("session.toml", _set(("keypoints", "R1"), ["L1_c", "L1_d", "L1_e"])),
+        ),
+        ("session.toml", "keypoints.R1", "'L1_c'", "leg L1", "leg R1"),
+    ),
+    Case(
+        "animal_leg_listed_twice",
+        _edit_toml("session.toml", _set(("animal", "legs"), [*LEGS, LEGS[0]])),
+        ("session.toml", "animal.legs", "twice"),
     ),
     # the other commands refuse bad input as clearly, and write nothing
     Case(
