@@ -194,13 +194,28 @@ def test_image_path_index_is_placed_by_its_number(tmp_path, index, frames):
     assert table.values.shape[0] == max(frames) + 1
 
 
-@pytest.mark.parametrize("label", ["abc", "vid1", "-3", "2.5", "labeled-data/vid/img.png"])
+@pytest.mark.parametrize("label", ["abc", "vid1", "-3", "2.5", "5e9", "labeled-data/vid/img.png"])
 def test_index_without_a_frame_number_is_refused(tmp_path, label):
     path = dlc_csv(tmp_path / "cam0.csv", detections(3), [0, label, 2])
     with pytest.raises(JaxposeError) as e:
         read_part_table(path)
     text = str(e.value)
     assert "cam0.csv" in text and "line 5" in text and "frame number" in text
+
+
+@pytest.mark.parametrize("cell", [1, 5])
+def test_a_header_that_breaks_the_column_layout_is_refused(tmp_path, cell):
+    """A body part renamed in one column: read by the layout, the frames would be garbled."""
+    path = dlc_csv(tmp_path / "cam0.csv", detections(4))
+    lines = path.read_text().splitlines()
+    cells = lines[1].split(",")
+    cells[cell] = "tail"
+    lines[1] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(JaxposeError) as e:
+        read_part_table(path)
+    assert "cam0.csv" in str(e.value) and "tail" in str(e.value)
+    assert f"column {cell + 1} " in str(e.value) and "header" in str(e.value)
 
 
 def test_gaps_are_nan_frames_and_noted(tmp_path):

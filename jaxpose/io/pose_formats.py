@@ -11,6 +11,7 @@ file (DeepLabCut multi-animal ``individuals``, SLEAP tracks) are read only by na
 
 from __future__ import annotations
 
+import itertools
 import re
 import warnings
 from dataclasses import dataclass
@@ -23,6 +24,9 @@ from jaxpose.errors import JaxposeError
 SLEAP_SCORE_MAX = 1.2
 """SLEAP's point scores are confidence-map peaks, which exceed 1 a little (1.05 is seen);
 scores in (1, SLEAP_SCORE_MAX] are read as 1, higher ones refused."""
+
+MAX_FRAME = 1_000_000
+"""The highest frame number a file with few rows may hold (2.8 h at 100 fps)."""
 
 _DLC_LEVELS = (("scorer", "bodyparts", "coords"), ("scorer", "individuals", "bodyparts", "coords"))
 _SLEAP_UNNAMED = ["id_0"]  # movement's name for the one animal of a file without tracks
@@ -97,7 +101,9 @@ def _dlc_frame(path: Path, header_lines: int):
     import pandas as pd
 
     if path.suffix.lower() != ".csv":
-        return pd.DataFrame(pd.read_hdf(path, key="df_with_missing"))
+        df = pd.DataFrame(pd.read_hdf(path, key="df_with_missing"))
+        _check_columns(df, path)
+        return df
     with open(path, newline="", encoding="utf-8") as f:
         levels = tuple(f.readline().split(",")[0].strip().lower() for _ in range(header_lines))
     if levels not in _DLC_LEVELS:
@@ -112,7 +118,52 @@ def _dlc_frame(path: Path, header_lines: int):
     df = df.set_index(df.columns[0])
     df.index.name = None
     df.columns = pd.MultiIndex.from_tuples(df.columns, names=list(levels))
+    _check_columns(df, path)
     return df
+
+
+def _check_columns(df, path: Path) -> None:
+    """Every (individual,) body part has the same coords, once each, in one block: the
+    layout ``movement`` reshapes the table by (else its frames would be garbled)."""
+    names = list(df.columns.names)
+    if "bodyparts" not in names or "coords" not in names:
+        raise JaxposeError(
+            "is not a DeepLabCut table: it has no bodyparts and coords column levels.",
+            file=path,
+            fix="Export the detections from DeepLabCut (or Lightning Pose).",
+        )
+    levels = [lv for lv in ("individuals", "bodyparts") if lv in names]
+    got = [tuple(str(c[names.index(lv)]) for lv in (*levels, "coords")) for c in df.columns]
+    uniques = [list(dict.fromkeys(g[i] for g in got)) for i in range(len(levels) + 1)]
+    expected = list(itertools.product(*uniques))
+    if got != expected:
+        k = _odd_column(got, uniques[-1])
+        what = got[k] if k < len(got) else got[-1]
+        raise JaxposeError(
+            f"column {k + 2} ({', '.join(what)}) breaks the header's layout: each "
+            f"{' and '.join(levels)} needs the coords {', '.join(uniques[-1])} once, side by "
+            f"side ({len(got)} columns where {len(expected)} are expected).",
+            file=path,
+            key="bodyparts",
+            fix="Fix the header rows (a body part name changed or missing?), or re-export the "
+            "file from DeepLabCut.",
+        )
+
+
+def _odd_column(got: list[tuple[str, ...]], coords: list[str]) -> int:
+    """The column that breaks the blocks of ``coords``: in the first broken block, the one
+    whose body part differs from the block's others (or whose coord is out of place)."""
+    n = len(coords)
+    for start in range(0, len(got), n):
+        block = got[start : start + n]
+        keys = [g[:-1] for g in block]
+        if len(set(keys)) == 1 and [g[-1] for g in block] == coords:
+            continue
+        common = max(set(keys), key=keys.count)
+        for j, g in enumerate(block):
+            if g[:-1] != common or g[-1] != coords[j]:
+                return start + j
+    return len(got) - 1  # the blocks are sound, their number is not (individuals differ)
 
 
 def dlc_frame_numbers(labels: list, path: Path, header_lines: int) -> np.ndarray:
@@ -124,8 +175,18 @@ def dlc_frame_numbers(labels: list, path: Path, header_lines: int) -> np.ndarray
             (file lines named).
     """
     frames = np.empty(len(labels), dtype=np.int64)
+    # frames are placed from 0 on: a number far past the rows would fill memory with NaN
+    last = max(MAX_FRAME, 10 * len(labels))
     for row, label in enumerate(labels):
         number = _frame_number(label)
+        if number is not None and number > last:
+            raise JaxposeError(
+                f"{_line(row, header_lines)}: frame {number} (row index {label!r}) lies far "
+                f"past the file's {len(labels)} rows (frames are placed by number from 0).",
+                file=path,
+                fix="Write each row's frame number (0 = the video's first frame) in the first "
+                "column, or re-export the predictions from DeepLabCut.",
+            )
         if number is None or number < 0:
             raise JaxposeError(
                 f"{_line(row, header_lines)}: row index {label!r} is not a frame number "
