@@ -273,6 +273,25 @@ def test_sleap_tracks_are_refused_then_chosen(tmp_path):
     np.testing.assert_allclose(table.values, values[:, 1], rtol=1e-6)
 
 
+def test_sleap_untracked_animals_are_refused(tmp_path):
+    """Two instances a frame without tracks: movement would keep the last, silently."""
+    import sleap_io as sio
+
+    path = sleap_slp(tmp_path / "cam0.slp", dict(enumerate(detections(3)[:, None])))
+    labels = sio.load_slp(str(path))
+    extra = detections(1, seed=5)[0]
+    frame = labels.labeled_frames[1]
+    frame.instances.append(
+        sio.PredictedInstance.from_numpy(
+            extra[:, :2], labels.skeletons[0], point_scores=extra[:, 2], score=1.0
+        )
+    )
+    sio.save_slp(labels, str(path))
+    with pytest.raises(JaxposeError) as e:
+        read_part_table(path)
+    assert "frame 1 holds 2 predicted instances" in str(e.value) and "tracks" in str(e.value)
+
+
 def test_sleap_analysis_tracks_are_refused(tmp_path):
     path = sleap_analysis(tmp_path / "cam0.analysis.h5", detections(3, animals=2), ("a", "b"))
     with pytest.raises(JaxposeError, match="'a', 'b'"):

@@ -88,6 +88,8 @@ def load_pose_arrays(
     names = [str(n) for n in ds["individuals"].values]
     if named is None:
         named = names != _SLEAP_UNNAMED
+        if not named and path.suffix.lower() == ".slp":
+            _refuse_untracked_animals(path)
     which = choose_individual(names, named, individual, path, software)
     parts = tuple(str(p) for p in ds["keypoints"].values)
     position = ds["position"].values[..., which]  # (time, space, keypoints)
@@ -148,6 +150,35 @@ def _check_columns(df, path: Path) -> None:
             fix="Fix the header rows (a body part name changed or missing?), or re-export the "
             "file from DeepLabCut.",
         )
+
+
+def _refuse_untracked_animals(path: Path) -> None:
+    """A .slp without tracks may still hold several instances in a frame (several animals,
+    never tracked); ``movement`` would keep the last one of each frame, whichever it is."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            frames, instances = f["frames"][:], f["instances"][:]
+    except (OSError, KeyError):
+        return  # movement read it: a layout this check does not know is left to it
+    first_video = frames["frame_id"][frames["video"] == 0]
+    for kind in (0, 1):  # user-labelled, predicted: movement takes one of each kind's
+        pick = (instances["instance_type"] == kind) & np.isin(instances["frame_id"], first_video)
+        ids, counts = np.unique(instances["frame_id"][pick], return_counts=True)
+        if counts.size and counts.max() > 1:
+            at = int(np.argmax(counts > 1))
+            frame = int(frames["frame_idx"][frames["frame_id"] == ids[at]][0])
+            raise JaxposeError(
+                f"frame {frame} holds {int(counts[at])} "
+                f"{'user-labelled' if kind == 0 else 'predicted'} instances and the file has "
+                f"no tracks ({int((counts > 1).sum())} such frames): several animals, and "
+                "which one is which from frame to frame is unknown.",
+                file=path,
+                key="keypoints.individual",
+                fix="Track and proofread them in SLEAP (then choose one with [keypoints] "
+                'individual = "track name"), or predict with max_instances = 1 for one animal.',
+            )
 
 
 def _odd_column(got: list[tuple[str, ...]], coords: list[str]) -> int:
