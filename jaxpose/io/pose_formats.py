@@ -28,6 +28,10 @@ scores in (1, SLEAP_SCORE_MAX] are read as 1, higher ones refused."""
 MAX_FRAME = 1_000_000
 """The highest frame number a file with few rows may hold (2.8 h at 100 fps)."""
 
+_INDEX_FIX = (
+    "Write each row's frame number (0 = the video's first frame) in the first column, or "
+    "re-export the predictions from DeepLabCut."
+)
 _DLC_LEVELS = (("scorer", "bodyparts", "coords"), ("scorer", "individuals", "bodyparts", "coords"))
 _SLEAP_UNNAMED = ["id_0"]  # movement's name for the one animal of a file without tracks
 
@@ -205,29 +209,31 @@ def dlc_frame_numbers(labels: list, path: Path, header_lines: int) -> np.ndarray
         JaxposeError: an index with no frame number, a negative one, or a frame on two rows
             (file lines named).
     """
-    frames = np.empty(len(labels), dtype=np.int64)
     # frames are placed from 0 on: a number far past the rows would fill memory with NaN
     last = max(MAX_FRAME, 10 * len(labels))
-    for row, label in enumerate(labels):
-        number = _frame_number(label)
-        if number is not None and number > last:
-            raise JaxposeError(
-                f"{_line(row, header_lines)}: frame {number} (row index {label!r}) lies far "
-                f"past the file's {len(labels)} rows (frames are placed by number from 0).",
-                file=path,
-                fix="Write each row's frame number (0 = the video's first frame) in the first "
-                "column, or re-export the predictions from DeepLabCut.",
-            )
-        if number is None or number < 0:
-            raise JaxposeError(
-                f"{_line(row, header_lines)}: row index {label!r} is not a frame number "
-                "(DeepLabCut writes the frame's number, or the image's path, e.g. "
-                "labeled-data/vid/img012.png).",
-                file=path,
-                fix="Write each row's frame number (0 = the video's first frame) in the first "
-                "column, or re-export the predictions from DeepLabCut.",
-            )
-        frames[row] = number
+    frames = _plain_numbers(labels)
+    if frames is None:
+        frames = np.empty(len(labels), dtype=np.int64)
+        for row, label in enumerate(labels):
+            number = _frame_number(label)
+            if number is None or number < 0:
+                raise JaxposeError(
+                    f"{_line(row, header_lines)}: row index {label!r} is not a frame number "
+                    "(DeepLabCut writes the frame's number, or the image's path, e.g. "
+                    "labeled-data/vid/img012.png).",
+                    file=path,
+                    fix=_INDEX_FIX,
+                )
+            frames[row] = number
+    far = frames > last
+    if far.any():
+        row = int(np.argmax(far))
+        raise JaxposeError(
+            f"{_line(row, header_lines)}: frame {frames[row]} (row index {labels[row]!r}) lies "
+            f"far past the file's {len(labels)} rows (frames are placed by number from 0).",
+            file=path,
+            fix=_INDEX_FIX,
+        )
     order = np.argsort(frames, kind="stable")
     same = np.flatnonzero(np.diff(frames[order]) == 0)
     if same.size:
@@ -240,6 +246,22 @@ def dlc_frame_numbers(labels: list, path: Path, header_lines: int) -> np.ndarray
             fix="Keep one row per frame (a file holds one video of one camera).",
         )
     return frames
+
+
+def _plain_numbers(labels: list) -> np.ndarray | None:
+    """The frame numbers where every label is a plain count (``"12"`` or 12), as DeepLabCut
+    writes for videos, at numpy speed; None where any is not (those go row by row)."""
+    if not labels:
+        return np.empty(0, dtype=np.int64)
+    if not all(
+        isinstance(x, str | int | np.integer) and x is not True and x is not False for x in labels
+    ):
+        return None  # int() would truncate 12.5, and take True for 1
+    try:
+        numbers = np.fromiter(map(int, labels), np.int64, len(labels))
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return None if numbers.min() < 0 else numbers
 
 
 def _frame_number(label) -> int | None:
