@@ -305,7 +305,9 @@ def test_a_single_animal_file_is_read_whatever_individual_says(tmp_path):
     """A file that names no animal holds one: the setting (for other cameras' files) is moot."""
     values = detections(3)
     path = dlc_csv(tmp_path / "cam0.csv", values)
-    np.testing.assert_allclose(read_part_table(path, "mouse2").values, values)
+    table = read_part_table(path, "mouse2")
+    np.testing.assert_allclose(table.values, values)
+    assert any("names no individuals" in n and "'mouse2'" in n for n in table.notes)
 
 
 def test_individual_setting_is_parsed_and_written_back(tmp_path):

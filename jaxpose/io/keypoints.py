@@ -160,6 +160,11 @@ def read_part_table(path: str | Path, individual: str | None = None) -> PartTabl
             fix="Remove or blank those cells (an empty cell = not detected).",
         )
     values, notes = likelihood_in_range(values, parts, path, software, where)
+    if individual is not None and arrays.individual is None:
+        notes.append(
+            f"{path.name} names no individuals: its one animal is taken for "
+            f"'{individual}' ([keypoints] individual)."
+        )
     if arrays.frames is None:
         return PartTable(parts, values, header_lines, tuple(notes))
     placed, rows, frame_notes = place_rows(values, arrays.frames, path)
