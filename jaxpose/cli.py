@@ -660,15 +660,25 @@ def export(
 
     Example: jaxpose export demo --run first --to nwb --to c3d,netcdf,angles
     """
-    from jaxpose.export import export_run
+    from jaxpose.export import export_files
 
     with _guard("export"):
-        paths = export_run(session, run, to, out_dir=out, method=method)
+        result = export_files(session, run, to, out_dir=out, method=method)
         _table(
             f"exported run {run}",
             ["file", "bytes"],
-            [[_escape(str(p)), p.stat().st_size] for p in paths],
+            [[_escape(str(p)), p.stat().st_size] for p in result.written],
         )
+        folder = _escape(str(result.written[0].parent))
+        if result.replaced:
+            names = ", ".join(p.name for p in result.replaced)
+            _console().print(f"replaced the earlier export's {names} in {folder}")
+        if result.left:
+            names = ", ".join(p.name for p in result.left)
+            _console().print(
+                f"[yellow]note:[/] {folder} also holds {names} of an earlier export, "
+                "not rewritten now (it may be of another run or method)"
+            )
 
 
 @app.command()

@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from jaxpose.export.common import ExportData
-from jaxpose.io.atomic import write_text
 from jaxpose.report.gait import angle_names, joint_angles
 
 
@@ -26,7 +25,8 @@ def columns(n_joints: int) -> list[str]:
 
 
 def write(data: ExportData, path: str | Path) -> Path:
-    """Write the joint angles of ``data`` as CSV at ``path``."""
+    """Write the joint angles of ``data`` as CSV at ``path`` (as given: ``export_run`` moves
+    it into place)."""
     angles = joint_angles(data.joints)  # (frames, legs, J-2)
     buffer = io.StringIO()
     out = csv.writer(buffer, lineterminator="\n")
@@ -35,4 +35,6 @@ def write(data: ExportData, path: str | Path) -> Path:
         for i, leg in enumerate(data.legs):
             values = ["NA" if not np.isfinite(a) else repr(float(a)) for a in angles[t, i]]
             out.writerow([t, repr(t / data.fps), leg, *values])
-    return write_text(path, buffer.getvalue())
+    path = Path(path)
+    path.write_text(buffer.getvalue(), encoding="utf-8")
+    return path

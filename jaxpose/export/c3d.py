@@ -5,21 +5,23 @@ C3D stores coordinates as 32-bit floats (to ~2e-5 mm at 300 mm from the origin).
 estimated in a frame is written as C3D marks a missing marker: residual -1 (its coordinates
 0); ezc3d reads it back as NaN. Where the run kept each joint's covariance, a known marker's
 residual is the joint's RMS standard deviation ``sqrt(trace(C) / 3)`` in mm, to within 1/255 of
-the largest (a C3D residual is one byte times ``POINT:SCALE``).
+the largest (a C3D residual is one byte times ``POINT:SCALE``). ezc3d reports success for a file
+a full disk cut short: its size is checked against its header.
 """
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 
 import numpy as np
 
 from jaxpose.export.common import ExportData
-from jaxpose.io.atomic import atomic_path
 
 
 def write(data: ExportData, path: str | Path) -> Path:
-    """Write ``data`` as a C3D file at ``path``."""
+    """Write ``data`` as a C3D file at ``path`` (as given: ``export_run`` moves it into place;
+    ezc3d adds ".c3d" to a name without it)."""
     import ezc3d
 
     path = Path(path)
@@ -52,7 +54,28 @@ def write(data: ExportData, path: str | Path) -> Path:
         "camera_masks": np.zeros((7,) + residuals.shape[1:], bool),
     }
     c3d.add_parameter("POINT", "UNITS", ["mm"])
-    # ezc3d adds ".c3d" to a name without it: the temporary keeps the suffix
-    with atomic_path(path, suffix=".c3d") as tmp:
-        c3d.write(str(tmp))
+    c3d.write(str(path))
+    _check_complete(path, n_frames=flat.shape[0], n_markers=flat.shape[1])
     return path
+
+
+def _check_complete(path: Path, n_frames: int, n_markers: int) -> None:
+    """ezc3d reports success for a file a full disk cut short: check the file against its
+    header. The header's ``DATA_START`` block is set last (a cut file keeps the placeholder,
+    not past the parameters' first block); the data that follow it are 4 float32 per marker
+    and frame (no analog channels)."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        header = f.read(18)
+    complete = len(header) == 18 and header[1] == 0x50
+    if complete:
+        parameter_start = header[0]
+        data_start = int.from_bytes(header[16:18], "little")
+        expected = (data_start - 1) * 512 + n_frames * n_markers * 16
+        complete = data_start > parameter_start >= 1 and size >= expected
+    if not complete:
+        raise OSError(
+            errno.ENOSPC,
+            f"the C3D writer stopped short after {size} bytes: the disk is likely full",
+            str(path),
+        )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,23 +100,8 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
     session = load_session(session_dir)
     poses = load_run(session, run_name)
     source = session.run_dir(run_name) / "poses.npz"
-    if method not in poses or not method.startswith("joints") or method == "joints_cov":
-        have = ", ".join(k for k in poses if k.startswith("joints") and k != "joints_cov")
-        raise JaxposeError(
-            f"holds no array '{method}' (it has {have}).",
-            file=source,
-            key="--method",
-            fix="Pick one of those.",
-        )
-    joints = np.asarray(poses[method], np.float64)
     legs = session.animal.legs
-    if joints.ndim != 4 or joints.shape[1] != len(legs) or joints.shape[3] != 3:
-        raise JaxposeError(
-            f"'{method}' has shape {joints.shape}, expected (frames, {len(legs)}, joints, 3).",
-            file=source,
-            key=method,
-            fix="Re-run `jaxpose track` with --force (the run does not match session.toml).",
-        )
+    joints = pose_array(poses, method, len(legs), source)
     cov = poses.get("joints_cov") if method == "joints" else None
     if cov is not None and (cov.shape != joints.shape + (3,) or not np.isfinite(cov).any()):
         cov = None
@@ -139,6 +123,65 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
         method=method,
         source=source,
     )
+
+
+def is_pose_name(key: str) -> bool:
+    """``joints`` and ``joints_<method>`` name poses; ``joints_cov`` is their covariance."""
+    return key == "joints" or (key.startswith("joints_") and key != "joints_cov")
+
+
+def methods_that_ran(poses: dict[str, np.ndarray], n_legs: int) -> list[str]:
+    """The poses.npz keys holding poses ``(frames, legs, J, 3)`` with at least one known joint."""
+    return [
+        key
+        for key, value in poses.items()
+        if is_pose_name(key)
+        and value.ndim == 4
+        and value.shape[1] == n_legs
+        and value.shape[3] == 3
+        and np.isfinite(value).any()
+    ]
+
+
+def pose_array(poses: dict[str, np.ndarray], method: str, n_legs: int, source: Path) -> np.ndarray:
+    """``poses[method]`` as float64, refused unless it is a pose array of a method that ran."""
+    ran = methods_that_ran(poses, n_legs)
+    have = (
+        f"the methods that ran: {', '.join(ran)}"
+        if ran
+        else "no method of this run has a single known joint"
+    )
+    pick = "Pick one of those with --method." if ran else None
+    rerun = "Re-run `jaxpose track` with --force and read its summary."
+    if method not in poses:
+        raise JaxposeError(
+            f"holds no array '{method}' ({have}).", file=source, key="--method", fix=pick or rerun
+        )
+    value = poses[method]
+    if not is_pose_name(method):
+        raise JaxposeError(
+            f"'{method}' (shape {value.shape}) is not a pose array: only joints and "
+            f"joints_<method> are ({have}).",
+            file=source,
+            key="--method",
+            fix=pick or rerun,
+        )
+    if value.ndim != 4 or value.shape[1] != n_legs or value.shape[3] != 3:
+        raise JaxposeError(
+            f"'{method}' has shape {value.shape}, expected (frames, {n_legs}, joints, 3).",
+            file=source,
+            key=method,
+            fix="Re-run `jaxpose track` with --force (the run does not match session.toml).",
+        )
+    if method not in ran:
+        raise JaxposeError(
+            f"'{method}' did not run: every joint of its {len(value)} frame(s) is NaN "
+            f"({have}); its export would hold no pose.",
+            file=source,
+            key="--method",
+            fix=pick or rerun,
+        )
+    return np.asarray(value, np.float64)
 
 
 def _rig(path: Path) -> dict[str, dict[str, np.ndarray]] | None:
@@ -187,41 +230,3 @@ def parse_formats(values: Iterable[str]) -> list[str]:
             fix=f"Add --to with one of: {', '.join(FORMATS)}.",
         )
     return out
-
-
-def export_run(
-    session_dir: str | Path,
-    run_name: str,
-    formats: Iterable[str],
-    *,
-    out_dir: str | Path | None = None,
-    method: str = "joints",
-) -> list[Path]:
-    """Write a run's poses in each format into ``out_dir`` (default ``runs/RUN/export/``).
-
-    Returns:
-        The files written, in the order of ``formats``.
-    """
-    names = parse_formats(formats)
-    for name in names:
-        _require(name)
-    data = load_export_data(session_dir, run_name, method)
-    out = Path(out_dir) if out_dir is not None else data.source.parent / "export"
-    written = []
-    for name in names:
-        module, filename, _ = FORMATS[name]
-        write = importlib.import_module(module).write
-        written.append(write(data, out / filename))
-    return written
-
-
-def _require(name: str) -> None:
-    for package in FORMATS[name][2]:
-        try:
-            importlib.import_module(package)
-        except ImportError as e:
-            raise JaxposeError(
-                f"the {name} export needs the Python package '{package}', not installed.",
-                key="--to",
-                fix="Install the export extra: pip install 'jaxpose[export]'.",
-            ) from e

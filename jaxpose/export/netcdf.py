@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from jaxpose.export.common import ExportData
-from jaxpose.io.atomic import atomic_path
 
 
 def to_dataset(data: ExportData):
@@ -62,9 +61,12 @@ def to_dataset(data: ExportData):
 
 
 def write(data: ExportData, path: str | Path) -> Path:
-    """Write ``data`` as a netCDF (HDF5, h5netcdf engine) at ``path``."""
+    """Write ``data`` as a netCDF (HDF5, h5netcdf engine) at ``path`` (as given:
+    ``export_run`` moves it into place)."""
     path = Path(path)
-    ds = to_dataset(data)
-    with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, engine="h5netcdf")
+    # built in memory, then one plain write: HDF5 writing to a full disk can crash the
+    # process (measured: a segfault from h5netcdf), a plain write raises OSError (ENOSPC)
+    image = to_dataset(data).to_netcdf(engine="h5netcdf")
+    with open(path, "wb") as f:
+        f.write(image)
     return path

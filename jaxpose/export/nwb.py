@@ -13,14 +13,15 @@ joint's covariance (``joints_cov``) it is the TimeSeries ``behavior/PoseCovarian
 from __future__ import annotations
 
 import datetime as dt
+import io
 from pathlib import Path
 
 from jaxpose.export.common import ExportData
-from jaxpose.io.atomic import atomic_path
 
 
 def write(data: ExportData, path: str | Path) -> Path:
-    """Write ``data`` as an NWB file at ``path``."""
+    """Write ``data`` as an NWB file at ``path`` (as given: ``export_run`` moves it into place)."""
+    import h5py
     import pynwb
     from ndx_pose import (
         CalibratedCamera,
@@ -114,9 +115,13 @@ def write(data: ExportData, path: str | Path) -> Path:
                 ),
             )
         )
-    with atomic_path(path, suffix=".nwb") as tmp:
-        with pynwb.NWBHDF5IO(str(tmp), mode="w") as io:
-            io.write(nwbfile)
+    # the HDF5 file is built in memory and written with one plain write: HDF5 writing to a
+    # full disk can crash the process, a plain write raises OSError (ENOSPC)
+    image = io.BytesIO()
+    with h5py.File(image, "w") as h5, pynwb.NWBHDF5IO(mode="w", file=h5) as nwb_io:
+        nwb_io.write(nwbfile)
+    with open(path, "wb") as f:
+        f.write(image.getbuffer())
     return path
 
 

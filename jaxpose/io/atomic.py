@@ -1,6 +1,7 @@
 """Atomic writes: write a temporary file beside the target, then rename it into place.
 
-A run that is killed mid-write leaves either the old file or the new one, never half of one.
+A run that is killed mid-write leaves either the old file or the new one, never half of one;
+:func:`atomic_paths` writes several files together (all of them, or none).
 """
 
 from __future__ import annotations
@@ -8,8 +9,9 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,58 @@ import numpy as np
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it onto ``path`` on success."""
     path = Path(path)
+    with atomic_paths([path], [suffix]) as (tmp,):
+        yield tmp
+
+
+@contextlib.contextmanager
+def atomic_paths(
+    paths: Sequence[str | Path], suffixes: Sequence[str | None] | None = None
+) -> Iterator[list[Path]]:
+    """Yield one temporary path per target, each in its target's folder; on success move them
+    all into place, else none.
+
+    Several files are not one rename: each earlier file is first kept under a hard link
+    (a copy where the filesystem has none), every temporary is renamed onto its target, and a
+    failed rename puts every earlier file back. A failure while the caller writes leaves the
+    targets as they were and no temporary behind. An ``OSError`` that names no file, or a
+    temporary, is raised again naming the target the user asked for.
+
+    Args:
+        paths: the files to write.
+        suffixes: each temporary's suffix (default: the target's suffix + ``.tmp``); a
+            writer that adds its own extension needs the bare one.
+    """
+    targets = [Path(p) for p in paths]
+    if len(set(targets)) != len(targets):
+        raise ValueError(f"a target is named twice: {[str(p) for p in targets]}")
+    suffixes = list(suffixes) if suffixes is not None else [None] * len(targets)
+    tmps: list[Path] = []
+    try:
+        for path, suffix in zip(targets, suffixes, strict=True):
+            tmps.append(_temporary(path, suffix))
+        with _naming_targets(tmps, targets):
+            yield list(tmps)
+        mode = 0o666 & ~_umask()  # mkstemp makes files 0600; give what open() would
+        together = len(targets) > 1
+        for tmp in tmps:
+            if tmp.exists():
+                os.chmod(tmp, mode)
+                if together:  # on the disk before any of them replaces an earlier file
+                    _fsync(tmp)
+        with _naming_targets(tmps, targets):
+            _replace_all(tmps, targets)
+        if together:
+            for folder in {p.parent for p in targets}:
+                _fsync(folder)
+    finally:
+        for tmp in tmps:
+            if tmp.exists():
+                tmp.unlink()
+
+
+def _temporary(path: Path, suffix: str | None) -> Path:
+    """A new empty file beside ``path`` (an OSError names ``path``, not the temporary)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         fd, tmp = tempfile.mkstemp(
@@ -29,16 +83,72 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     except OSError as e:  # name the file the user asked for, not our temporary one
         raise type(e)(e.errno, e.strerror, str(path)) from e
     os.close(fd)
-    tmp_path = Path(tmp)
+    return Path(tmp)
+
+
+def _replace_all(tmps: list[Path], targets: list[Path]) -> None:
+    """Rename each temporary onto its target; on a failure, restore every earlier target."""
+    if len(targets) == 1:
+        os.replace(tmps[0], targets[0])  # one rename is atomic by itself
+        return
+    kept: list[tuple[Path, Path]] = []  # (target, its earlier file under a temporary name)
+    moved: list[Path] = []
     try:
-        yield tmp_path
-        # mkstemp makes the file 0600; the result gets the mode of any file the user creates
-        if tmp_path.exists():
-            os.chmod(tmp_path, 0o666 & ~_umask())
-        os.replace(tmp_path, path)
+        for target in targets:
+            if target.is_file():
+                backup = _temporary(target, ".old")
+                backup.unlink()
+                try:
+                    os.link(target, backup)
+                except OSError:  # no hard links here (FAT, some network filesystems)
+                    shutil.copy2(target, backup)
+                kept.append((target, backup))
+        for tmp, target in zip(tmps, targets, strict=True):
+            os.replace(tmp, target)
+            moved.append(target)
+    except BaseException:
+        earlier = {target for target, _ in kept}
+        for target in moved:
+            if target not in earlier:
+                target.unlink(missing_ok=True)
+        for target, backup in kept:
+            os.replace(backup, target)
+        raise
     finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        for _, backup in kept:
+            backup.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def _naming_targets(tmps: list[Path], targets: list[Path]) -> Iterator[None]:
+    """An OSError naming a temporary (or no file, with one target) again naming its target."""
+    try:
+        yield
+    except OSError as e:
+        by_tmp = {str(t): str(p) for t, p in zip(tmps, targets, strict=False)}
+        if e.errno is None:
+            raise
+        if e.filename is None and len(targets) == 1:
+            name = str(targets[0])
+        elif e.filename is not None and str(e.filename) in by_tmp:
+            name = by_tmp[str(e.filename)]
+        else:
+            raise
+        raise type(e)(e.errno, e.strerror, name) from e
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file's (or a folder's entries') data to the disk, where the OS allows it."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # a folder that cannot be fsync'd (some filesystems): the rename still holds
+    finally:
+        os.close(fd)
 
 
 def _umask() -> int:
