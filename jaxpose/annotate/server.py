@@ -14,26 +14,24 @@ writes only with the random token it put in the page's address.
 
 from __future__ import annotations
 
-import json
 import secrets
+import sys
 import threading
 import webbrowser
 from dataclasses import dataclass
-from http import HTTPStatus
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from importlib import resources
+from http.server import ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlparse
 
 import numpy as np
 
+from jaxpose.annotate.page_handler import PageHandler
+from jaxpose.annotate.request_body import READ_TIMEOUT_S
 from jaxpose.errors import JaxposeError
 from jaxpose.io.init_file import InitClicks, init_to_dict, parse_init, read_init, write_init
 from jaxpose.io.session import Session, load_session
 
 EPIPOLAR_SAMPLES = 64
-_MAX_BODY = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -240,97 +238,28 @@ class Annotation:
 # -- HTTP ---------------------------------------------------------------------------------------
 
 
-def _static(name: str) -> bytes:
-    return resources.files("jaxpose.annotate").joinpath("static", name).read_bytes()
-
-
-class _Handler(BaseHTTPRequestHandler):
-    server: AnnotationServer
-
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - stdlib signature
-        pass  # quiet: the terminal shows only what the user needs
-
-    def _host_ok(self) -> bool:
-        host = (self.headers.get("Host") or "").rsplit(":", 1)[0]
-        return host in ("127.0.0.1", "localhost")
-
-    def _send(self, status: int, body: bytes, content_type: str) -> None:
-        self.send_response(status)
-        self.send_header("Content-Type", content_type)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store")
-        self.end_headers()
-        self.wfile.write(body)
-
-    def _json(self, status: int, data: Any) -> None:
-        self._send(status, json.dumps(data).encode(), "application/json")
-
-    def do_GET(self) -> None:  # noqa: N802 - stdlib name
-        if not self._host_ok():
-            return self._json(HTTPStatus.FORBIDDEN, {"error": "wrong host"})
-        url = urlparse(self.path)
-        try:
-            if url.path in ("/", "/index.html"):
-                return self._send(HTTPStatus.OK, _static("index.html"), "text/html; charset=utf-8")
-            if url.path == "/annotate.js":
-                return self._send(HTTPStatus.OK, _static("annotate.js"), "text/javascript")
-            if url.path == "/favicon.ico":
-                return self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
-            if url.path == "/api/state":
-                return self._json(HTTPStatus.OK, self.server.annotation.state())
-            if url.path.startswith("/frame/"):
-                cam = url.path[len("/frame/") :].removesuffix(".png")
-                if cam not in self.server.annotation.session.cameras:
-                    return self._json(HTTPStatus.NOT_FOUND, {"error": f"no camera {cam}"})
-                return self._send(HTTPStatus.OK, self.server.annotation.frame_png(cam), "image/png")
-        except JaxposeError as e:
-            return self._json(HTTPStatus.INTERNAL_SERVER_ERROR, {"error": e.message})
-        self._json(HTTPStatus.NOT_FOUND, {"error": "not found"})
-
-    def do_POST(self) -> None:  # noqa: N802 - stdlib name
-        if not self._host_ok():
-            return self._json(HTTPStatus.FORBIDDEN, {"error": "wrong host"})
-        if not secrets.compare_digest(self.headers.get("X-Token", ""), self.server.token):
-            return self._json(HTTPStatus.FORBIDDEN, {"error": "missing or wrong token"})
-        length = int(self.headers.get("Content-Length") or 0)
-        if length > _MAX_BODY:
-            return self._json(HTTPStatus.REQUEST_ENTITY_TOO_LARGE, {"error": "too large"})
-        try:
-            body = json.loads(self.rfile.read(length) or b"{}")
-        except json.JSONDecodeError:
-            return self._json(HTTPStatus.BAD_REQUEST, {"error": "invalid JSON"})
-        url = urlparse(self.path)
-        annotation = self.server.annotation
-        try:
-            if url.path == "/api/solve":
-                result = annotation.solve(body.get("clicks", {}), body.get("active"))
-                result["seq"] = body.get("seq")
-                return self._json(HTTPStatus.OK, result)
-            if url.path == "/api/save":
-                path = annotation.save(body.get("clicks", {}))
-                self.server.saved.set()
-                return self._json(HTTPStatus.OK, {"ok": True, "path": str(path)})
-            if url.path == "/api/quit":
-                self._json(HTTPStatus.OK, {"ok": True})
-                self.server.quit.set()
-                return None
-        except JaxposeError as e:
-            return self._json(HTTPStatus.BAD_REQUEST, {"error": e.message})
-        self._json(HTTPStatus.NOT_FOUND, {"error": "not found"})
-
-
 class AnnotationServer(ThreadingHTTPServer):
     """The page's HTTP server on 127.0.0.1; ``url`` includes the write token."""
 
     daemon_threads = True
 
-    def __init__(self, annotation: Annotation, port: int = 0):
-        super().__init__(("127.0.0.1", port), _Handler)
+    def __init__(self, annotation: Annotation, port: int = 0, read_timeout: float = READ_TIMEOUT_S):
+        super().__init__(("127.0.0.1", port), PageHandler)
         self.annotation = annotation
+        self.read_timeout = read_timeout
         self.token = secrets.token_urlsafe(16)
         self.saved = threading.Event()
         self.quit = threading.Event()
         self._thread: threading.Thread | None = None
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        """A failure outside a handler's answer: one line, no traceback (a client that went
+        away, none)."""
+        error = sys.exc_info()[1]
+        if isinstance(error, (ConnectionError, TimeoutError)):
+            return
+        what = f"{type(error).__name__}: {' '.join(str(error).split())[:200]}"
+        print(f"annotation page: a request failed ({what})", file=sys.stderr)
 
     @property
     def url(self) -> str:

@@ -63,7 +63,7 @@ def _check_complete(path: Path, n_frames: int, n_markers: int) -> None:
     """ezc3d reports success for a file a full disk cut short: check the file against its
     header. The header's ``DATA_START`` block is set last (a cut file keeps the placeholder,
     not past the parameters' first block); the data that follow it are 4 float32 per marker
-    and frame (no analog channels)."""
+    and frame (no analog channels), padded to whole 512-byte blocks."""
     size = path.stat().st_size
     with open(path, "rb") as f:
         header = f.read(18)
@@ -71,7 +71,8 @@ def _check_complete(path: Path, n_frames: int, n_markers: int) -> None:
     if complete:
         parameter_start = header[0]
         data_start = int.from_bytes(header[16:18], "little")
-        expected = (data_start - 1) * 512 + n_frames * n_markers * 16
+        data_blocks = -(-n_frames * n_markers * 16 // 512)
+        expected = (data_start - 1 + data_blocks) * 512
         complete = data_start > parameter_start >= 1 and size >= expected
     if not complete:
         raise OSError(
