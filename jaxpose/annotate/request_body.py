@@ -16,9 +16,9 @@ from email.message import Message
 from http import HTTPStatus
 from typing import Any
 
-# the page's largest body, every target clicked in every camera, is tens of kB (8 cameras,
-# 46 targets: ~25 kB); 1 MiB leaves room for big rigs and bounds what a stray client can make
-# a handler hold
+# the page's largest body, every target clicked in every camera at full float precision, is
+# 12 kB for the default rig (6 cameras, 42 targets) and 31 kB for 16 cameras: 1 MiB leaves
+# room for any rig and bounds what a stray client can make a handler hold
 MAX_BODY = 1 << 20
 # a client that sends less than its Content-Length gets its answer (408) after this long
 READ_TIMEOUT_S = 10.0
