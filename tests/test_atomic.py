@@ -56,3 +56,35 @@ def test_a_folder_that_cannot_be_written_names_the_target(tmp_path, monkeypatch)
     with pytest.raises(PermissionError) as e:
         write_text(tmp_path / "report.md", "x")
     assert e.value.filename == str(tmp_path / "report.md") and e.value.errno == errno.EACCES
+
+
+def test_a_full_disk_while_writing_names_the_target(tmp_path):
+    """A write error carries no file name (ENOSPC from write()): raised again naming the
+    file the user asked for, and nothing is left."""
+    import errno
+
+    target = tmp_path / "poses.npz"
+    with pytest.raises(OSError) as e:
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise OSError(errno.ENOSPC, "No space left on device")
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(target)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_several_files_appear_together_or_not_at_all(tmp_path):
+    from jaxpose.io.atomic import atomic_paths
+
+    targets = [tmp_path / "a.nwb", tmp_path / "b.csv"]
+    targets[0].write_text("earlier")
+    with pytest.raises(RuntimeError):
+        with atomic_paths(targets) as tmps:
+            tmps[0].write_text("new")
+            raise RuntimeError("the second writer failed")
+    assert [p.name for p in tmp_path.iterdir()] == ["a.nwb"]
+    assert targets[0].read_text() == "earlier"
+    with atomic_paths(targets) as tmps:
+        for tmp, text in zip(tmps, ("new a", "new b"), strict=True):
+            tmp.write_text(text)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.nwb", "b.csv"]
+    assert [p.read_text() for p in targets] == ["new a", "new b"]
