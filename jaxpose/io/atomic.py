@@ -134,7 +134,11 @@ def _naming_targets(tmps: list[Path], targets: list[Path]) -> Iterator[None]:
             name = by_tmp[str(e.filename)]
         else:
             raise
-        raise type(e)(e.errno, e.strerror, name) from e
+        try:
+            renamed = type(e)(e.errno, e.strerror, name)
+        except TypeError:  # a subclass with other arguments (BlockingIOError): as it was
+            raise e from None
+        raise renamed from e
 
 
 def _fsync(path: Path) -> None:
