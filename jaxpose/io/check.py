@@ -764,6 +764,10 @@ def _check_keypoints(session: Session, report: _Report, rig=None) -> None:
     """The DeepLabCut/SLEAP files, read exactly as `track` reads them (one validation)."""
     folder = session.root / "keypoints"
     if session.keypoints is None:
+        from jaxpose.io.skeleton_check import check_skeleton
+
+        if check_skeleton(session, report):
+            return
         if folder.is_dir() and any(folder.iterdir()):
             report.add(
                 session.toml_path,

@@ -86,6 +86,7 @@ class Session:
     silhouette: dict[str, Any] = field(default_factory=dict)
     keypoints: KeypointsSpec | None = None
     animal_given: bool = True
+    skeleton: dict[str, Any] | None = None
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -150,7 +151,7 @@ class Session:
             ) from None
 
 
-_SECTIONS = ("recording", "board", "animal", "silhouette", "keypoints")
+_SECTIONS = ("recording", "board", "animal", "silhouette", "keypoints", "skeleton")
 _RUN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 
 
@@ -273,7 +274,17 @@ def parse_session(data: dict[str, Any], root: Path) -> Session:
                     key=f"keypoints.{leg}",
                 )
         keypoints = parsed
-    return Session(root, recording, board, animal, dict(silhouette), keypoints, "animal" in data)
+    skeleton = data.get("skeleton")
+    if skeleton is not None and not isinstance(skeleton, dict):
+        raise JaxposeError(
+            "must be a table (preset, nodes, edges, rigid, symmetry, limbs, priors).",
+            file=file,
+            key="skeleton",
+        )
+    return Session(
+        root, recording, board, animal, dict(silhouette), keypoints, "animal" in data,
+        None if skeleton is None else dict(skeleton),
+    )  # fmt: skip
 
 
 def _legs_of_parts(parts: dict[str, tuple[str, ...]], file: Path) -> dict[str, str]:
@@ -344,6 +355,8 @@ def session_to_dict(session: Session) -> dict[str, Any]:
             out["keypoints"]["body"] = list(session.keypoints.body)
         if session.keypoints.individual is not None:
             out["keypoints"]["individual"] = session.keypoints.individual
+    if session.skeleton is not None:
+        out["skeleton"] = dict(session.skeleton)
     return out
 
 

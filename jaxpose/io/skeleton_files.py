@@ -256,3 +256,47 @@ def check_nodes_in_files(skeleton: Skeleton, parts: dict[Path, tuple[str, ...]])
                 key="skeleton.nodes",
                 fix="Fix the node names in [skeleton], or track the missing parts.",
             )
+
+
+def skeleton_sources(session) -> list[Path]:
+    """The files of a session that may carry its skeleton: each camera's pose file, a
+    DeepLabCut ``config.yaml`` and DANNCE skeleton ``.mat`` files placed in ``keypoints/``."""
+    from jaxpose.io.keypoints import keypoint_file
+
+    files = [p for cam in session.cameras if (p := keypoint_file(session, cam)) is not None]
+    folder = session.root / "keypoints"
+    for name in ("config.yaml", "config.yml"):
+        if (folder / name).is_file():
+            files.append(folder / name)
+    if folder.is_dir():
+        files += sorted(folder.glob("*.mat"))
+    return files
+
+
+def session_skeleton(session) -> Skeleton | None:
+    """The session's skeleton: what its files carry, completed or overridden by
+    ``[skeleton]`` in session.toml; None where neither gives one."""
+    base = skeleton_of_files(skeleton_sources(session))
+    if session.skeleton is None:
+        return base
+    return skeleton_from_table(session.skeleton, base, file=session.toml_path)
+
+
+def node_coverage(
+    skeleton: Skeleton, parts: dict[Path, tuple[tuple[str, ...], np.ndarray]], min_likelihood=0.5
+) -> np.ndarray:
+    """Per node, the number of frames in which two or more cameras detected it confidently.
+
+    Args:
+        parts: per camera's file, its body part names and ``(frames, parts, 3)`` x, y,
+            likelihood (as :func:`jaxpose.io.keypoints.read_part_table` gives).
+    """
+    check_nodes_in_files(skeleton, {p: names for p, (names, _) in parts.items()})
+    n_frames = max((v.shape[0] for _, v in parts.values()), default=0)
+    views = np.zeros((n_frames, len(skeleton.nodes)), int)
+    for names, values in parts.values():
+        cols = [names.index(n) for n in skeleton.nodes]
+        v = values[:, cols]
+        ok = np.all(np.isfinite(v[..., :2]), axis=-1) & (np.nan_to_num(v[..., 2]) >= min_likelihood)
+        views[: len(ok)] += ok
+    return np.sum(views >= 2, axis=0)
