@@ -79,6 +79,8 @@ class _Report:
     board_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     frame_counts: dict[str, int] = field(default_factory=dict)
     rig: Any = None  # calibration.toml's rig where it is usable with the session as it is
+    clicks: Any = None  # init.toml's clicks, where readable
+    keypoints: Any = None  # the keypoint files as `track` reads them, where readable
     area: str = "session"
 
     def add(
@@ -512,6 +514,7 @@ def _check_init(session: Session, report: _Report, rig) -> None:
     clicks = report.guard(path, lambda: read_init(path, session))
     if clicks is None:
         return
+    report.clicks = clicks
     counts = set(report.frame_counts.values())
     if counts and clicks.frame >= min(counts):
         report.add(
@@ -788,12 +791,33 @@ def _check_keypoints(session: Session, report: _Report, rig=None) -> None:
     frames = max(report.frame_counts.values(), default=None)
     sizes = None if rig is None else tuple(tuple(int(v) for v in s) for s in rig.sizes)
     kp = report.guard(folder, lambda: read_keypoints(session, frames, sizes))
+    report.keypoints = kp
     for note in getattr(kp, "warnings", ()):
         report.add(folder, None, note, None, "warning")
 
 
 def _check_rig(session: Session, report: _Report) -> None:
+    from jaxpose.calib.sanity import rig_findings
+
     report.rig = _check_calibration(session, report)
+    if report.rig is not None:  # a broken camera's rig is not built upon (clicks, keypoints)
+        report.rig = _add_rig_findings(session, report, rig_findings(report.rig))
+
+
+def _check_rig_detections(session: Session, report: _Report) -> None:
+    """Each camera's reprojection of the points the others triangulate from the detections."""
+    from jaxpose.io.rig_sanity import detection_findings
+
+    if report.rig is not None:
+        found = detection_findings(report.rig, report.keypoints, report.clicks)
+        _add_rig_findings(session, report, found)
+
+
+def _add_rig_findings(session: Session, report: _Report, findings):
+    """The calibration sanity findings as problems; the rig, or None where one is an error."""
+    for f in findings:
+        report.add(session.calibration_toml, f.camera, f.message, f.fix, f.severity)
+    return None if any(f.severity == "error" for f in findings) else report.rig
 
 
 # The checks, in order, each with the area its problems count against (a command heeds only
@@ -809,6 +833,7 @@ CHECKS: tuple[tuple[str, Callable[[Session, _Report], None]], ...] = (
     ("init", lambda session, report: _check_init(session, report, report.rig)),
     ("truth", _check_truth),
     ("keypoints", lambda session, report: _check_keypoints(session, report, report.rig)),
+    ("rig", _check_rig_detections),
 )
 
 

@@ -51,6 +51,32 @@ def _array(value: Any, shape: tuple[int, ...], file: Path, key: str) -> np.ndarr
     return arr
 
 
+# a rotation given as a matrix: how far R^T R may be from the identity (files print ~1e-8)
+_ORTHONORMAL_TOL = 1e-5
+
+
+def _rotation(value: Any, file: Path, key: str) -> np.ndarray:
+    """A rotation vector (3 numbers), or a 3x3 rotation matrix (as some tools write it)."""
+    arr = np.asarray(value, dtype=object)
+    if arr.shape != (3, 3):
+        return _array(value, (3,), file, key)
+    R = _array(value, (3, 3), file, key)
+    det = float(np.linalg.det(R))
+    off = float(np.abs(R.T @ R - np.eye(3)).max())
+    if off > _ORTHONORMAL_TOL or det <= 0:
+        raise JaxposeError(
+            f"is a 3x3 matrix but not a rotation (det {det:.6g}, R^T R off the identity by "
+            f"{off:.3g}): a camera's rotation must be orthonormal with det +1.",
+            file=file,
+            key=key,
+            fix="Write the rotation as a rotation vector (Rodrigues, 3 numbers), as "
+            "`jaxpose calibrate` and aniposelib do, or correct the matrix.",
+        )
+    import cv2
+
+    return cv2.Rodrigues(R)[0].ravel()
+
+
 def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, Any]]:
     """Parse the tables of a calibration.toml into a rig and its metadata."""
     cam_keys = sorted((k for k in data if k.startswith("cam_")), key=lambda k: int(k[4:]))
@@ -99,7 +125,16 @@ def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, A
             )
         d = _array(np.pad(d, (0, 5 - d.size)), (5,), file, f"{key}.distortions")
         size = _array(table["size"], (2,), file, f"{key}.size")
-        rvecs.append(_array(table["rotation"], (3,), file, f"{key}.rotation"))
+        if np.any(size < 1) or np.any(size != np.round(size)):
+            raise JaxposeError(
+                f"is {[float(v) if v != int(v) else int(v) for v in size]}: a camera's image "
+                "size is its [width, height] in whole px (the focal length, the principal "
+                "point and the detections are judged against it).",
+                file=file,
+                key=f"{key}.size",
+                fix="Set it to the calibration images' [width, height].",
+            )
+        rvecs.append(_rotation(table["rotation"], file, f"{key}.rotation"))
         tvecs.append(_array(table["translation"], (3,), file, f"{key}.translation"))
         focals.append([k[0, 0], k[1, 1]])
         centers.append([k[0, 2], k[1, 2]])

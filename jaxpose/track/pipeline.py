@@ -23,6 +23,7 @@ import jaxpose
 from jaxpose.errors import JaxposeError
 from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.io.atomic import write_text
+from jaxpose.io.rig_sanity import refuse_broken_rig
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
 from jaxpose.track import adapters
@@ -220,6 +221,8 @@ def _track(
     reader = adapters.open_frames(session) if images else None
     try:
         keypoints = adapters.load_keypoints(session, reader and reader.n_frames, rig)
+        # a broken camera (check's "rig" errors) stops the run before anything is fitted
+        refuse_broken_rig(session, rig, keypoints)
         if reader is None and keypoints is None:
             raise JaxposeError(
                 "has neither videos/ nor keypoints: there is nothing to track.",
