@@ -179,6 +179,16 @@ def test_the_radial_fold_is_where_the_polynomial_turns():
     assert sanity.radial_reach(np.array([0.2, 0.1, 0, 0, 0.0]), needed=2.0)[0] == np.inf
 
 
+def test_an_absurd_tangential_term_is_caught_by_the_round_trip():
+    """No radial fold, but p1 = 0.5 cannot be undistorted over most of the image: the grid's
+    round trip (undistort with the core's iterations, distort back) names it."""
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    found = sanity.lens_findings("c", K, np.array([0, 0, 0.5, 0, 0.0]), (640, 480))
+    assert [(f.kind, f.severity) for f in found] == [("lens", "error")]
+    assert "cannot be inverted" in found[0].message
+    assert sanity.lens_findings("c", K, np.array([-0.3, 0.1, 1e-3, 1e-3, 0.0]), (640, 480)) == []
+
+
 def _dannce_rig(shared_data):
     """DANNCE's six calibrated cameras converted as its README says (skew dropped)."""
     scipy_io = pytest.importorskip("scipy.io")

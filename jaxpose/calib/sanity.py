@@ -289,12 +289,12 @@ class Reprojection:
         all_views: the points triangulated from every camera that saw them (NaN: too few).
         others: each point triangulated from pairs of the other cameras (the median over
             pairs), so that a bad camera does not spoil the rest (NaN: too few).
-        points: the points each camera's ``others`` figure rests on.
+        counts: how many points each camera's ``others`` figure rests on.
     """
 
     all_views: np.ndarray
     others: np.ndarray
-    points: np.ndarray
+    counts: np.ndarray
 
 
 def _errors(arrays: RigArrays, c: int, world: np.ndarray, pixels: np.ndarray) -> np.ndarray:
@@ -397,7 +397,7 @@ def reprojection_findings(rig: Camera, pixels: np.ndarray) -> tuple[list[RigFind
                     name,
                     "reprojection",
                     f"camera {name}'s detections lie {scores[c]:.3g} px (median, "
-                    f"{result.points[c]} points) from where the other cameras place them, the "
+                    f"{result.counts[c]} points) from where the other cameras place them, the "
                     f"other cameras' {typical:.3g} px: its calibration (pose, focal length or "
                     f"lens) does not fit the others'. Reprojection error of the points "
                     f"triangulated from all cameras, median px: {table}.",
