@@ -34,7 +34,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-_state = {"debug": False, "command": ""}
+_state: dict[str, Any] = {"debug": False, "command": "", "cache_dir": None}
 
 
 def _switch(default: bool, name: str, help: str) -> Any:
@@ -61,9 +61,26 @@ def _main(
     debug: bool = _switch(
         False, "debug", "Show the full traceback of unexpected errors (or JAXPOSE_DEBUG=1)."
     ),
+    cache: bool = _switch(
+        True,
+        "cache",
+        "Reuse the fits compiled by earlier runs (in JAXPOSE_CACHE_DIR, else the per-user "
+        "cache folder); --no-cache compiles afresh (or JAXPOSE_NO_CACHE=1).",
+    ),
 ) -> None:
     """Multi-view 3D pose tracking of small articulated animals, differentiable, in JAX."""
+    from jaxpose import compile_cache
+
     _state["debug"] = debug
+    _state["cache_dir"] = compile_cache.enable() if cache else compile_cache.disable()
+
+
+def _compile_notice(command: str) -> contextlib.AbstractContextManager:
+    """Says once per machine (and JAX version) that `command` compiles, and for how long."""
+    from jaxpose.compile_cache import compile_notice
+
+    say = _console(stderr=True).print
+    return compile_notice(command, _state.get("cache_dir"), lambda m: say(f"[dim]{_escape(m)}[/]"))
 
 
 @contextlib.contextmanager
@@ -341,26 +358,19 @@ def calibrate(
 
     Example: jaxpose calibrate demo
     """
+    from jaxpose import compile_cache
     from jaxpose.calib.config import load_calibration_config
     from jaxpose.calib.pipeline import calibrate_session
 
     with _guard("calibrate"):
         cfg = load_calibration_config(config)
-        _calibration_compilation_cache(cfg.compilation_cache_dir)
-        with _console().status("calibrating (board detection, then bundle adjustment) ..."):
+        compile_cache.enable(cfg.compilation_cache_dir)
+        with (
+            _compile_notice("calibrate"),
+            _console().status("calibrating (board detection, then bundle adjustment) ..."),
+        ):
             result = calibrate_session(session, config=cfg)
         _calibration_summary(Path(session), result)
-
-
-def _calibration_compilation_cache(directory: str) -> None:
-    """JAX's persistent compilation cache for `calibrate` (process-wide: the entry point sets
-    it). The bundle adjustment's kernels compile in less than the 0.5 s the tracker's asks."""
-    import jax
-
-    from jaxpose.fit.solve import enable_compilation_cache
-
-    if enable_compilation_cache(directory) is not None:
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def _calibration_summary(session: Path, result: Any) -> None:
@@ -449,14 +459,15 @@ def track(
         if config is not None:
             config = resolve_config(config, session)
         _refuse_unusable(session, areas=_TRACK_AREAS, need=_track_needs(session))
-        run_dir = track_session(
-            session,
-            config=config,
-            run_name=run,
-            force=force,
-            restart=force,
-            allow_degraded=True if allow_degraded else None,
-        )
+        with _compile_notice("track"):
+            run_dir = track_session(
+                session,
+                config=config,
+                run_name=run,
+                force=force,
+                restart=force,
+                allow_degraded=True if allow_degraded else None,
+            )
         _track_summary(Path(run_dir))
 
 
@@ -591,7 +602,8 @@ def run_cmd(
 
         if is_batch(config):
             return _run_batch(config, scheduler, workers, force)
-        out = run_experiment(config, force=force, progress=progress, plots=plots)
+        with _compile_notice("run"):
+            out = run_experiment(config, force=force, progress=progress, plots=plots)
         _track_summary(Path(out))
         report = Path(out) / "report.md"
         if report.is_file():

@@ -37,3 +37,5 @@ def synth_session(tmp_path_factory) -> Path:
 
 
 os.environ.setdefault("JAXPOSE_TEST", "1")
+# JAX's compilation cache of the tests goes beside pytest's own, never into the user's
+os.environ["JAXPOSE_CACHE_DIR"] = str(REPO / ".pytest_cache" / "jax")

@@ -176,6 +176,7 @@ def test_compilation_cache_falls_back_then_turns_off_once(tmp_path: Path, monkey
     blocker.write_text("")  # nothing can be made below a file, not even by root
     monkeypatch.setenv("HOME", str(blocker / "home"))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.delenv("JAXPOSE_CACHE_DIR", raising=False)  # the tests' own folder
     assert solve.enable_compilation_cache("~/.cache/jaxpose/jax") == tmp_path / "xdg/jaxpose/jax"
     assert updates["jax_compilation_cache_dir"] == str(tmp_path / "xdg/jaxpose/jax")
     updates.clear()

@@ -8,14 +8,12 @@ problem drawn from :data:`STATUS_NAMES` (the order of ``optimistix.RESULTS``).
 from __future__ import annotations
 
 import os
-import tempfile
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-import jax
 from jaxtyping import Array, Float, PyTree
 
+from jaxpose import compile_cache
 from jaxpose.solvers import (
     MAX_STEPS,
     NONFINITE,
@@ -93,52 +91,6 @@ def least_squares(
     return dense_solver(solver, max_steps, rtol, atol, damping).solve(residuals, params0, args)
 
 
-_CACHE_WARNED: set[tuple[str, ...]] = set()
-
-
-def _writable_folder(path: Path) -> bool:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError:
-        return False
-    return True
-
-
 def enable_compilation_cache(directory: str | os.PathLike | None) -> Path | None:
-    """Turn on JAX's persistent compilation cache (``~`` expanded; "" = off).
-
-    Later processes reuse the compiled fit instead of recompiling it. Process-wide state: the
-    entry points call it (``track_session``, benchmarks), not the objects that compile. Where
-    ``directory`` cannot be written (an unwritable HOME on a cluster or in a container) the
-    cache goes to ``$XDG_CACHE_HOME/jaxpose/jax``; where that cannot be written either, the
-    cache is off, with one warning naming the folders.
-
-    Returns:
-        The folder in use, or None (off).
-    """
-    if not directory:
-        return None
-    tried: list[Path] = []
-    candidates = [Path(os.path.expanduser(str(directory)))]
-    if os.environ.get("XDG_CACHE_HOME"):
-        candidates.append(Path(os.environ["XDG_CACHE_HOME"]) / "jaxpose" / "jax")
-    for path in candidates:
-        if path in tried:
-            continue
-        tried.append(path)
-        if _writable_folder(path):
-            jax.config.update("jax_compilation_cache_dir", str(path))
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-            return path
-    key = tuple(str(p) for p in tried)
-    if key not in _CACHE_WARNED:
-        _CACHE_WARNED.add(key)
-        warnings.warn(
-            f"JAX's compilation cache is off: cannot write {' or '.join(key)}; every run "
-            "compiles the fit afresh. Set [fit] compilation_cache_dir (or XDG_CACHE_HOME) to "
-            'a writable folder, or compilation_cache_dir = "" to silence this.',
-            stacklevel=2,
-        )
-    return None
+    """Turn on JAX's persistent compilation cache: :func:`jaxpose.compile_cache.enable`."""
+    return compile_cache.enable(directory)
