@@ -39,7 +39,10 @@ CLI = "from jaxpose.cli import app; app()"
 
 
 def baseline_copy(ref: str, dest: Path) -> Path:
-    """The ``jaxpose`` package of git revision ``ref``, unpacked into ``dest``."""
+    """The ``jaxpose`` package of git revision ``ref``, unpacked into ``dest`` (a folder that
+    holds a ``jaxpose`` package already is used as it is)."""
+    if (Path(ref) / "jaxpose" / "__init__.py").is_file():
+        return Path(ref)
     dest.mkdir(parents=True)
     archive = subprocess.run(
         ["git", "-C", str(REPO), "archive", ref, "jaxpose"], capture_output=True, check=True
@@ -70,16 +73,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=15)
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--baseline", default="main", help="git revision to compare with")
+    parser.add_argument(
+        "--baseline",
+        default="main",
+        help="git revision (or a folder with its code) to compare with",
+    )
     args = parser.parse_args()
     sys.path.insert(0, str(REPO))
     from jaxpose.synth.writer import write_synthetic_session
 
-    print(f"{os.cpu_count()} CPUs, {load()}", flush=True)
+    print(f"baseline {args.baseline}; {os.cpu_count()} CPUs, {load()}", flush=True)
     best: dict[tuple[str, str], float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        codes = {args.baseline: baseline_copy(args.baseline, root / "baseline"), "this": REPO}
+        codes = {"baseline": baseline_copy(args.baseline, root / "baseline"), "this": REPO}
         session = write_synthetic_session(
             root / "session", frames=args.frames, seed=0, overrides=KEYPOINTS_ONLY
         )
@@ -101,7 +108,7 @@ def main() -> None:
                     print(f"[{r}] {name:>8} {what:<11} {seconds:7.2f} s  ({load()})", flush=True)
                     key = (name, what)
                     best[key] = min(best.get(key, float("inf")), seconds)
-    base = args.baseline
+    base = "baseline"
     print(f"\nmin of {args.repeat} (s), {args.frames}-frame keypoint session, {load()}:")
     print(f"{'command':<12} {base:>9} {'this':>9} {'ratio':>7}")
     for what in ("--help", "check", "track cold", "track warm"):
