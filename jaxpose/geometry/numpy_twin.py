@@ -20,14 +20,33 @@ from jaxpose.geometry.triangulate import TRIANGULATE_ITERATIONS
 
 
 def project_points(
-    points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, K: np.ndarray, dist: np.ndarray
+    points: np.ndarray,
+    rvec: np.ndarray,
+    tvec: np.ndarray,
+    K: np.ndarray,
+    dist: np.ndarray,
+    fisheye: bool = False,
 ) -> np.ndarray:
-    """World points ``(n, 3)`` → distorted pixels ``(n, 2)`` (``cv2.projectPoints``)."""
+    """World points ``(n, 3)`` → distorted pixels ``(n, 2)``.
+
+    ``cv2.projectPoints``, or ``cv2.fisheye.projectPoints`` for a fisheye lens (``dist`` then
+    holds k1..k4 in its first four entries); ``K[0, 1]`` (skew) is honoured in both.
+    """
     pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 1, 3)
     if len(pts) == 0:
         return np.zeros((0, 2))
-    out, _ = cv2.projectPoints(pts, np.asarray(rvec, float), np.asarray(tvec, float), K, dist)
-    return out.reshape(-1, 2)
+    K = np.asarray(K, float)
+    rvec, tvec = np.asarray(rvec, float).reshape(3, 1), np.asarray(tvec, float).reshape(3, 1)
+    dist = np.asarray(dist, float).ravel()
+    if fisheye:
+        out, _ = cv2.fisheye.projectPoints(pts, rvec, tvec, K, dist[:4], alpha=K[0, 1] / K[0, 0])
+        return out.reshape(-1, 2)
+    out, _ = cv2.projectPoints(pts, rvec, tvec, K, dist)
+    out = out.reshape(-1, 2)
+    if K[0, 1] != 0.0:
+        # cv2.projectPoints ignores K's skew: add it back, skew * yd with yd = (v - cy) / fy
+        out[:, 0] += K[0, 1] * (out[:, 1] - K[1, 2]) / K[1, 1]
+    return out
 
 
 def undistort_normalized(
@@ -50,9 +69,28 @@ def undistort_normalized(
     return x, y
 
 
+def undistort_fisheye_normalized(
+    xd: np.ndarray, yd: np.ndarray, k: np.ndarray, iterations: int = UNDISTORT_ITERATIONS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Invert ``cv2.fisheye``'s distortion (k1..k4) on normalized coordinates, as the core does."""
+    k1, k2, k3, k4 = (float(v) for v in np.asarray(k, float).ravel()[:4])
+    xd, yd = np.asarray(xd, dtype=float), np.asarray(yd, dtype=float)
+    theta_d = np.sqrt(xd * xd + yd * yd)
+    theta = theta_d.copy()
+    for _ in range(iterations):
+        t2 = theta * theta
+        ratio = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+        slope = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
+        theta = theta - (theta * ratio - theta_d) / slope
+    small = theta_d * theta_d < 1e-20  # the core's limit on the optical axis
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(small, 1.0, np.tan(theta) / np.where(small, 1.0, theta_d))
+    return xd * scale, yd * scale
+
+
 @dataclass(frozen=True)
 class RigArrays:
-    """Per-camera K, distortion, R, t and P = K [R | t] as float64 arrays."""
+    """Per-camera K (skew included), distortion, R, t, P = K [R | t] and lens as float64 arrays."""
 
     K: np.ndarray  # (cams, 3, 3)
     dist: np.ndarray  # (cams, 5)
@@ -60,6 +98,7 @@ class RigArrays:
     t: np.ndarray  # (cams, 3)
     P: np.ndarray  # (cams, 3, 4)
     sizes: tuple[tuple[int, int], ...]
+    fisheye: np.ndarray | None = None  # (cams,) bool; None: all pinhole
 
     @property
     def n_cams(self) -> int:
@@ -73,18 +112,27 @@ class RigArrays:
         K = np.zeros((n, 3, 3))
         K[:, 0, 0], K[:, 1, 1] = focal[:, 0], focal[:, 1]
         K[:, 0, 2], K[:, 1, 2] = center[:, 0], center[:, 1]
+        K[:, 0, 1] = np.asarray(rig.skew, float).reshape(n)
         K[:, 2, 2] = 1.0
         rvec = np.asarray(rig.rvec, float).reshape(n, 3)
         R = np.stack([cv2.Rodrigues(r)[0] for r in rvec])
         t = np.asarray(rig.tvec, float).reshape(n, 3)
         P = K @ np.concatenate([R, t[:, :, None]], axis=2)
         sizes = tuple(rig.sizes) if rig.sizes else tuple((0, 0) for _ in range(n))
-        return RigArrays(K, np.asarray(rig.dist, float).reshape(n, 5), R, t, P, sizes)
+        dist = np.asarray(rig.dist, float).reshape(n, 5)
+        fisheye = np.asarray(rig.fisheye, float).reshape(n) > 0.5
+        return RigArrays(K, dist, R, t, P, sizes, fisheye)
+
+    def is_fisheye(self, cam: int) -> bool:
+        """Whether camera ``cam`` has a fisheye lens."""
+        return self.fisheye is not None and bool(self.fisheye[cam])
 
     def project(self, cam: int, points: np.ndarray) -> np.ndarray:
         """World points (n, 3) → distorted pixels (n, 2) of camera ``cam``."""
         rvec = cv2.Rodrigues(self.R[cam])[0]
-        return project_points(points, rvec, self.t[cam], self.K[cam], self.dist[cam])
+        return project_points(
+            points, rvec, self.t[cam], self.K[cam], self.dist[cam], self.is_fisheye(cam)
+        )
 
     def depth(self, cam: int, points: np.ndarray) -> np.ndarray:
         """Depth (mm) of world points along camera ``cam``'s optical axis."""
@@ -94,11 +142,12 @@ class RigArrays:
     def undistort(self, cam: int, pixels: np.ndarray) -> np.ndarray:
         """Distorted pixels (n, 2) → undistorted pixels of the same K (the core's solve)."""
         px = np.asarray(pixels, float).reshape(-1, 2)
-        f = np.array([self.K[cam, 0, 0], self.K[cam, 1, 1]])
-        c = self.K[cam, :2, 2]
-        target = (px - c) / f
-        x, y = undistort_normalized(target[:, 0], target[:, 1], self.dist[cam])
-        return np.stack([x, y], axis=1) * f + c
+        k = self.K[cam]
+        yd = (px[:, 1] - k[1, 2]) / k[1, 1]
+        xd = (px[:, 0] - k[0, 2] - k[0, 1] * yd) / k[0, 0]
+        solve = undistort_fisheye_normalized if self.is_fisheye(cam) else undistort_normalized
+        x, y = solve(xd, yd, self.dist[cam])
+        return np.stack([x * k[0, 0] + y * k[0, 1] + k[0, 2], y * k[1, 1] + k[1, 2]], axis=1)
 
     def triangulate(self, pixels: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         """World points ``(n, 3)`` from distorted pixels ``(cams, n, 2)``, as the core's.
@@ -239,5 +288,6 @@ __all__ = [
     "epipolar_distances",
     "project_points",
     "triangulate_views",
+    "undistort_fisheye_normalized",
     "undistort_normalized",
 ]
