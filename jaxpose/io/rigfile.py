@@ -3,6 +3,12 @@
 One table per camera, ``[cam_0]``, ``[cam_1]``, … (zero-padded once there are more than ten so
 they sort in camera order), each with ``name, size, matrix, distortions, rotation,
 translation``; a free-form ``[metadata]`` table.
+
+Lenses and camera matrices as anipose has them: a pinhole camera's ``distortions`` are OpenCV's
+``k1 k2 p1 p2 k3``; a fisheye camera (``cv2.fisheye``) has ``fisheye = true`` and four,
+``k1 k2 k3 k4``. A matrix may carry a skew ``matrix[0][1]`` (Label3D/DANNCE calibrations have
+one): it is kept in the projection, ``u = fx xd + skew yd + cx``, and written back. (aniposelib
+itself projects with OpenCV, which ignores a skew: its pixels then differ from jaxpose's.)
 """
 
 from __future__ import annotations
@@ -21,8 +27,10 @@ from jaxpose.io.atomic import write_text
 from jaxpose.io.session import BoardSpec
 
 _CAMERA_KEYS = {"name", "size", "matrix", "distortions", "rotation", "translation"}
-# aniposelib writes these for fisheye cameras; a pinhole rig must not silently ignore them
+# aniposelib writes ``fisheye = true`` for fisheye cameras (and nothing for pinhole ones)
 _OPTIONAL_KEYS = {"fisheye"}
+_PINHOLE_TERMS = "k1 k2 p1 p2 k3"
+_FISHEYE_TERMS = "k1 k2 k3 k4"
 
 
 def _section_names(n: int) -> list[str]:
@@ -62,6 +70,7 @@ def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, A
     if not cam_keys:
         raise JaxposeError("no [cam_N] tables.", file=file, fix="Is this a calibration.toml?")
     rvecs, tvecs, focals, centers, dists, names, sizes = [], [], [], [], [], [], []
+    skews, lenses = [], []
     for key in cam_keys:
         table = data[key]
         if not isinstance(table, dict):
@@ -72,44 +81,68 @@ def rig_from_dict(data: dict[str, Any], file: Path) -> tuple[Camera, dict[str, A
         unknown = set(table) - _CAMERA_KEYS - _OPTIONAL_KEYS
         if unknown:
             raise JaxposeError(f"unknown key(s) {sorted(unknown)}.", file=file, key=key)
-        if table.get("fisheye", False):
-            raise JaxposeError("fisheye cameras are not supported.", file=file, key=key)
-        k = _array(table["matrix"], (3, 3), file, f"{key}.matrix")
-        if abs(k[0, 1]) > 1e-9 or np.any(np.abs(k[2] - [0, 0, 1]) > 1e-9) or abs(k[1, 0]) > 1e-9:
+        fisheye = table.get("fisheye", False)
+        if not isinstance(fisheye, bool):
             raise JaxposeError(
-                "matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].",
+                f"must be true or false, got {fisheye!r}.", file=file, key=f"{key}.fisheye"
+            )
+        k = _array(table["matrix"], (3, 3), file, f"{key}.matrix")
+        if np.any(np.abs(k[2] - [0, 0, 1]) > 1e-9) or abs(k[1, 0]) > 1e-9:
+            raise JaxposeError(
+                "matrix must be [[fx, skew, cx], [0, fy, cy], [0, 0, 1]].",
                 file=file,
                 key=f"{key}.matrix",
             )
         if k[0, 0] <= 0 or k[1, 1] <= 0:
             raise JaxposeError("focal lengths must be positive.", file=file, key=f"{key}.matrix")
-        try:
-            d = np.asarray(table["distortions"], dtype=float).ravel()
-        except (TypeError, ValueError):
-            raise JaxposeError(
-                f"must be 1 to 5 numbers (k1 k2 p1 p2 k3), got {table['distortions']!r}.",
-                file=file,
-                key=f"{key}.distortions",
-            ) from None
-        if d.size > 5 or d.size == 0:
-            raise JaxposeError(
-                f"needs 1 to 5 distortion terms (k1 k2 p1 p2 k3), got {d.size}.",
-                file=file,
-                key=f"{key}.distortions",
-            )
-        d = _array(np.pad(d, (0, 5 - d.size)), (5,), file, f"{key}.distortions")
+        dists.append(_distortions(table["distortions"], fisheye, file, f"{key}.distortions"))
         size = _array(table["size"], (2,), file, f"{key}.size")
         rvecs.append(_array(table["rotation"], (3,), file, f"{key}.rotation"))
         tvecs.append(_array(table["translation"], (3,), file, f"{key}.translation"))
         focals.append([k[0, 0], k[1, 1]])
         centers.append([k[0, 2], k[1, 2]])
-        dists.append(d)
+        skews.append(k[0, 1])
+        lenses.append(fisheye)
         names.append(str(table["name"]))
         sizes.append((int(size[0]), int(size[1])))
     if len(set(names)) != len(names):
         raise JaxposeError(f"camera names repeat: {names}.", file=file)
-    rig = make_camera(rvecs, tvecs, focals, centers, dists, names=tuple(names), sizes=tuple(sizes))
+    rig = make_camera(
+        rvecs,
+        tvecs,
+        focals,
+        centers,
+        dists,
+        names=tuple(names),
+        sizes=tuple(sizes),
+        skew=skews,
+        fisheye=lenses,
+    )
     return rig, dict(data.get("metadata", {}))
+
+
+def _distortions(value: Any, fisheye: bool, file: Path, key: str) -> np.ndarray:
+    """A camera's distortion terms as the core's 5-vector (a fisheye's k1..k4, then 0)."""
+    terms = _FISHEYE_TERMS if fisheye else _PINHOLE_TERMS
+    most = len(terms.split())
+    lens = "a fisheye camera" if fisheye else "a pinhole camera (no `fisheye = true`)"
+    try:
+        d = np.asarray(value, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise JaxposeError(
+            f"must be 1 to {most} numbers ({terms}), got {value!r}.", file=file, key=key
+        ) from None
+    if d.size > most or d.size == 0:
+        raise JaxposeError(
+            f"{lens} needs 1 to {most} distortion terms ({terms}), got {d.size}.",
+            file=file,
+            key=key,
+            fix="A fisheye lens (cv2.fisheye) has four terms: remove `fisheye = true` if these "
+            "are a pinhole camera's k1 k2 p1 p2 k3."
+            if fisheye and d.size == 5
+            else None,
+        )
+    return _array(np.pad(d, (0, 5 - d.size)), (5,), file, key)
 
 
 def read_rig(path: str | Path) -> tuple[Camera, dict[str, Any]]:
@@ -128,14 +161,19 @@ def rig_to_dict(rig: Camera, metadata: dict[str, Any] | None = None) -> dict[str
         cam = rig[i] if rig.rvec.ndim == 2 else rig
         fx, fy = (float(v) for v in np.asarray(cam.focal))
         cx, cy = (float(v) for v in np.asarray(cam.center))
+        skew = float(np.asarray(cam.skew))
+        fisheye = bool(np.asarray(cam.fisheye) > 0.5)
+        dist = [float(v) for v in np.asarray(cam.dist)]
         out[key] = {
             "name": names[i],
             "size": [int(sizes[i][0]), int(sizes[i][1])],
-            "matrix": [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]],
-            "distortions": [float(v) for v in np.asarray(cam.dist)],
+            "matrix": [[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]],
+            "distortions": dist[:4] if fisheye else dist,
             "rotation": [float(v) for v in np.asarray(cam.rvec)],
             "translation": [float(v) for v in np.asarray(cam.tvec)],
         }
+        if fisheye:
+            out[key]["fisheye"] = True
     out["metadata"] = _plain(metadata or {})
     return out
 
