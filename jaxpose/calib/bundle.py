@@ -19,6 +19,9 @@ codes of :data:`jaxpose.solvers.STATUS_NAMES`).
 
 Fixed parameters (the reference camera's pose, distortion terms not freed, all intrinsics when
 they are not refined) are given by a 0/1 ``free`` mask of shape ``(cams, 15)``.
+
+A fisheye camera (``BundleData.cam_fisheye``) reads its 15-vector's distortion entries as
+``(k1, k2, k3, k4, unused)``: the last should be held fixed. The bundle models no skew.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ class BundleData(eqx.Module):
         mask: 1 where a corner is observed and used, ``(views, n_corners)``.
         n_cams: number of cameras (static).
         n_boards: number of board instants (static).
+        cam_fisheye: 1.0 for each fisheye camera, ``(cams,)``; all pinhole by default.
     """
 
     board_points: Float[Array, "n 3"]
@@ -71,6 +75,16 @@ class BundleData(eqx.Module):
     mask: Float[Array, "views n"]
     n_cams: int = eqx.field(static=True)
     n_boards: int = eqx.field(static=True)
+    cam_fisheye: Float[Array, " cams"] = None  # type: ignore[assignment]
+
+    def __post_init__(self):
+        if self.cam_fisheye is None:
+            self.cam_fisheye = jnp.zeros(self.n_cams)
+
+    @property
+    def view_fisheye(self) -> Float[Array, " views"]:
+        """The lens flag of each view's camera."""
+        return self.cam_fisheye[self.view_cam]
 
 
 class BundleParams(eqx.Module):
@@ -80,9 +94,9 @@ class BundleParams(eqx.Module):
     boards: Float[Array, "boards 6"]
 
 
-def camera_from_params(p: Float[Array, "15"]) -> Camera:
-    """A Camera from a 15-vector."""
-    return Camera(p[0:3], p[3:6], p[6:8], p[8:10], p[10:15])
+def camera_from_params(p: Float[Array, "15"], fisheye=0.0) -> Camera:
+    """A Camera from a 15-vector (``fisheye``: 1.0 for a fisheye lens)."""
+    return Camera(p[0:3], p[3:6], p[6:8], p[8:10], p[10:15], fisheye=jnp.asarray(fisheye, p.dtype))
 
 
 def params_from_rig(rig: Camera) -> Float[Array, "cams 15"]:
@@ -91,7 +105,7 @@ def params_from_rig(rig: Camera) -> Float[Array, "cams 15"]:
 
 
 def rig_from_params(cams: Float[Array, "cams 15"], like: Camera) -> Camera:
-    """A rig with the names and sizes of ``like`` and the parameters ``cams``."""
+    """A rig with the names, sizes and lenses of ``like`` and the parameters ``cams``."""
     return Camera(
         cams[:, 0:3],
         cams[:, 3:6],
@@ -100,6 +114,7 @@ def rig_from_params(cams: Float[Array, "cams 15"], like: Camera) -> Camera:
         cams[:, 10:15],
         like.names,
         like.sizes,
+        fisheye=jnp.asarray(like.fisheye, cams.dtype),
     )
 
 
@@ -109,21 +124,23 @@ def view_residual(
     board_points: Float[Array, "n 3"],
     corners: Float[Array, "n 2"],
     mask: Float[Array, " n"],
+    fisheye=0.0,
 ) -> Float[Array, "n 2"]:
     """Projected minus observed corners of one view (px), 0 where masked."""
     world = board_points @ rodrigues(board[:3]).T + board[3:]
-    proj = project(camera_from_params(cam), world)
+    proj = project(camera_from_params(cam, fisheye), world)
     return (proj - corners) * mask[:, None]
 
 
 def residuals(params: BundleParams, data: BundleData) -> Float[Array, "views n 2"]:
     """Corner residuals of every view (px), 0 where masked."""
-    return jax.vmap(view_residual, in_axes=(0, 0, None, 0, 0))(
+    return jax.vmap(view_residual, in_axes=(0, 0, None, 0, 0, 0))(
         params.cams[data.view_cam],
         params.boards[data.view_board],
         data.board_points,
         data.corners,
         data.mask,
+        data.view_fisheye,
     )
 
 
@@ -133,8 +150,8 @@ class _ViewResidual(AbstractAutodiffBlockResidual):
     board_points: Float[Array, "n 3"]
 
     def __call__(self, cam, board, block):
-        corners, mask = block
-        return view_residual(cam, board, self.board_points, corners, mask).reshape(-1)
+        corners, mask, fisheye = block
+        return view_residual(cam, board, self.board_points, corners, mask, fisheye).reshape(-1)
 
 
 def structured_problem(
@@ -145,7 +162,7 @@ def structured_problem(
     groups of two residuals."""
     return StructuredProblem(
         _ViewResidual(data.board_points),
-        (data.corners, data.mask),
+        (data.corners, data.mask, data.view_fisheye),
         data.view_cam,
         data.view_board,
         free,

@@ -20,6 +20,7 @@ def pack_views(
     board_points: np.ndarray,
     min_corners: int = 4,
     view_mask: np.ndarray | None = None,
+    fisheye: np.ndarray | None = None,
 ) -> tuple[BundleData, np.ndarray, np.ndarray]:
     """A :class:`BundleData` of the views of ``corners`` (NaN = unseen).
 
@@ -28,6 +29,7 @@ def pack_views(
         board_points: ``(n_corners, 3)`` mm.
         min_corners: fewest corners for a view to be packed.
         view_mask: optional ``(cams, instants, n_corners)`` bool of corners to use.
+        fisheye: optional ``(cams,)`` lens flags (a rig's ``fisheye``); default all pinhole.
 
     Returns:
         The data (board index = instant index) and the ``(cam, instant)`` of each view.
@@ -46,6 +48,7 @@ def pack_views(
         jnp.asarray(mask, dtype=float),
         int(n_cams),
         int(n_inst),
+        jnp.zeros(n_cams) if fisheye is None else jnp.asarray(fisheye, dtype=float).reshape(n_cams),
     )
     return data, cam, inst
 
@@ -60,4 +63,5 @@ def with_mask(data: BundleData, mask: np.ndarray) -> BundleData:
         jnp.asarray(mask, dtype=float),
         data.n_cams,
         data.n_boards,
+        data.cam_fisheye,
     )

@@ -315,7 +315,7 @@ def rig_rms_on(rig: Camera, corners: np.ndarray, board_points: np.ndarray, min_c
     """
     import cv2
 
-    data, vcam, vinst = pack_views(corners, board_points, min_corners)
+    data, vcam, vinst = pack_views(corners, board_points, min_corners, fisheye=rig.fisheye)
     n_inst = corners.shape[1]
     boards = np.zeros((n_inst, 6))
     from scipy.spatial.transform import Rotation

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxpose.calib.boards import chessboard_points
 from jaxpose.geometry.camera import Camera, make_camera
+from jaxpose.geometry.numpy_twin import RigArrays
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,9 @@ def _project_np(cam: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray
     rot = Rotation.from_rotvec(np.array(cam.rvec)).as_matrix()
     p = points @ rot.T + np.asarray(cam.tvec)
     z = p[:, 2]
+    if float(cam.fisheye) > 0.5 or float(cam.skew) != 0.0:
+        arrays = RigArrays.from_rig(cam)
+        return arrays.project(0, points), z
     xy = p[:, :2] / z[:, None]
     k1, k2, p1, p2, k3 = np.asarray(cam.dist)
     x, y = xy[:, 0], xy[:, 1]

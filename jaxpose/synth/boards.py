@@ -107,7 +107,7 @@ def _board_center(cam: CameraNp, target: np.ndarray, rng: np.random.Generator) -
     about the distance of the target: boards land in every region of that camera's image."""
     w, h = cam.size
     px = np.array([[[rng.uniform(0.2, 0.8) * w, rng.uniform(0.2, 0.8) * h]]])
-    xy = cv2.undistortPoints(px, cam.matrix, cam.dist).reshape(2)
+    xy = cam.normalized(px).reshape(2)
     d = cam.rotation.T @ np.array([xy[0], xy[1], 1.0])
     d /= np.linalg.norm(d)
     dist = np.linalg.norm(target - cam.position) * rng.uniform(0.8, 1.05)

@@ -18,7 +18,11 @@ import cv2
 import numpy as np
 from scipy.interpolate import RectBivariateSpline
 
-from jaxpose.geometry.numpy_twin import project_points, undistort_normalized
+from jaxpose.geometry.numpy_twin import (
+    project_points,
+    undistort_fisheye_normalized,
+    undistort_normalized,
+)
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,8 @@ class CameraNp:
     center: np.ndarray
     dist: np.ndarray
     size: tuple[int, int]
+    skew: float = 0.0
+    fisheye: bool = False
 
     @cached_property
     def rotation(self) -> np.ndarray:
@@ -44,14 +50,25 @@ class CameraNp:
     def matrix(self) -> np.ndarray:
         fx, fy = self.focal
         cx, cy = self.center
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        return np.array([[fx, self.skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
     def project(self, points: np.ndarray) -> np.ndarray:
-        """World points ``(n, 3)`` → distorted pixels ``(n, 2)`` (OpenCV)."""
-        return project_points(points, self.rvec, self.tvec, self.matrix, self.dist)
+        """World points ``(n, 3)`` → distorted pixels ``(n, 2)`` (OpenCV, either lens)."""
+        return project_points(points, self.rvec, self.tvec, self.matrix, self.dist, self.fisheye)
 
     def depth(self, points: np.ndarray) -> np.ndarray:
         return points @ self.rotation[2] + self.tvec[2]
+
+    def normalized(self, pixels: np.ndarray) -> np.ndarray:
+        """Distorted pixels ``(n, 2)`` → undistorted normalized coordinates ``(n, 2)``."""
+        px = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        if not self.fisheye and self.skew == 0.0:
+            # OpenCV's solve, as the pinhole rigs' board plans were drawn with
+            return cv2.undistortPoints(px[:, None], self.matrix, self.dist).reshape(-1, 2)
+        yd = (px[:, 1] - self.center[1]) / self.focal[1]
+        xd = (px[:, 0] - self.center[0] - self.skew * yd) / self.focal[0]
+        solve = undistort_fisheye_normalized if self.fisheye else undistort_normalized
+        return np.stack(solve(xd, yd, self.dist), axis=1)
 
 
 def cameras_from_arrays(arrays: dict[str, np.ndarray], sizes) -> list[CameraNp]:
@@ -64,6 +81,8 @@ def cameras_from_arrays(arrays: dict[str, np.ndarray], sizes) -> list[CameraNp]:
             np.asarray(arrays["center"][i], dtype=float),
             np.asarray(arrays["dist"][i], dtype=float),
             tuple(int(v) for v in sizes[i]),
+            float(arrays["skew"][i]) if "skew" in arrays else 0.0,
+            bool(arrays["fisheye"][i] > 0.5) if "fisheye" in arrays else False,
         )
         for i in range(len(sizes))
     ]
@@ -79,8 +98,10 @@ def pixel_rays(cam: CameraNp, ss: int) -> np.ndarray:
     step = 6
     cx = np.append(xs[::step], xs[-1]) if (len(xs) - 1) % step else xs[::step]
     cy = np.append(ys[::step], ys[-1]) if (len(ys) - 1) % step else ys[::step]
-    gx, gy = np.meshgrid((cx - cam.center[0]) / cam.focal[0], (cy - cam.center[1]) / cam.focal[1])
-    ux, uy = undistort_normalized(gx, gy, cam.dist)
+    gx, gy = np.meshgrid(cx - cam.center[0], (cy - cam.center[1]) / cam.focal[1])
+    gx = (gx - cam.skew * gy) / cam.focal[0]
+    solve = undistort_fisheye_normalized if cam.fisheye else undistort_normalized
+    ux, uy = solve(gx, gy, cam.dist)
     x = RectBivariateSpline(cy, cx, ux, kx=3, ky=3)(ys, xs).astype(np.float32)
     y = RectBivariateSpline(cy, cx, uy, kx=3, ky=3)(ys, xs).astype(np.float32)
     inv = 1.0 / np.sqrt(x * x + y * y + np.float32(1.0))

@@ -86,7 +86,8 @@ def make_rig(cfg: SynthConfig, seed: int) -> Camera:
 
 def rig_arrays(rig: Camera) -> dict[str, np.ndarray]:
     """The rig as plain numpy arrays (for renderer processes that never touch JAX)."""
-    return {k: np.asarray(getattr(rig, k)) for k in ("rvec", "tvec", "focal", "center", "dist")}
+    keys = ("rvec", "tvec", "focal", "center", "dist", "skew", "fisheye")
+    return {k: np.asarray(getattr(rig, k)) for k in keys}
 
 
 def scale_rig(rig: Camera, scale: float) -> Camera:
