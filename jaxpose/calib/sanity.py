@@ -89,7 +89,11 @@ def rig_findings(rig: Camera) -> list[RigFinding]:
     for c, name in enumerate(names):
         own = intrinsics_findings(name, arrays.K[c], arrays.sizes[c])
         found += own
-        if not own:  # a lens is judged over its image: needs a sane size, focal and centre
+        if own:  # a lens is judged over its image: needs a sane size, focal and centre
+            continue
+        if arrays.fisheye is not None and bool(arrays.fisheye[c]):
+            found += fisheye_lens_findings(name, arrays.K[c], arrays.dist[c], arrays.sizes[c])
+        else:
             found += lens_findings(name, arrays.K[c], arrays.dist[c], arrays.sizes[c])
     return found + same_pose_findings(names, arrays.R, arrays.t)
 
@@ -244,6 +248,60 @@ def lens_findings(
             f"{where}, in the image's corners (the farthest is {needed * scale:.0f} px away): "
             f"{share:.0%} of its pixels cannot be undistorted, and detections there are "
             "misplaced.",
+            "Re-calibrate with the board seen in the image's corners too.",
+            "advice",
+        )
+    ]
+
+
+def fisheye_lens_findings(
+    name: str, K: np.ndarray, dist: np.ndarray, size: tuple[int, int], samples: int = 4000
+) -> list[RigFinding]:
+    """A fisheye lens (``cv2.fisheye``: ``theta_d = theta (1 + k1 theta^2 + ... + k4 theta^8)``)
+    is invertible while ``theta_d`` increases with the ray's angle ``theta``; it must do so out
+    to the image's farthest corner, or to 90 deg where the lens's field ends first (a circular
+    fisheye's black corners are no fault). A fold inside the image's inscribed rectangle is an
+    error, one in its corners only an advice."""
+    w, h = (int(v) for v in size)
+    f = float(np.mean([K[0, 0], K[1, 1]]))
+    c = K[:2, 2]
+    corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], float) - c
+    needed = float(np.linalg.norm(corners, axis=1).max()) / f
+    inner = float(min(c[0], w - c[0], c[1], h - c[1])) / f
+    k1, k2, k3, k4 = (float(v) for v in dist[:4])
+    theta = np.linspace(0.0, np.pi / 2, samples)
+    t2 = theta * theta
+    theta_d = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    slope = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+    folds = np.flatnonzero(slope <= 0)
+    if not folds.size:
+        return []
+    reach = float(theta_d[: folds[0]].max()) if folds[0] else 0.0
+    if reach >= needed:
+        return []
+    u, v = np.meshgrid(np.linspace(0, w, 41), np.linspace(0, h, 41))
+    share = float(np.mean(np.hypot(u - c[0], v - c[1]) / f > reach))
+    terms = f"k1 {k1:.4g}, k2 {k2:.4g}, k3 {k3:.4g}, k4 {k4:.4g}"
+    where = (
+        f"its fisheye distortion ({terms}) folds back at {np.degrees(theta[folds[0]]):.0f} deg "
+        f"from the axis: past {reach * f:.0f} px from the principal point no ray maps there"
+    )
+    if reach < inner or share > LENS_ERROR_SHARE:
+        return [
+            RigFinding(
+                name,
+                "lens",
+                f"{where}; the image's nearest edge is {inner * f:.0f} px away: {share:.0%} of "
+                "its pixels cannot be undistorted.",
+                "Re-calibrate with the board seen out to the image's edges, or fix the "
+                "distortions (k1 k2 k3 k4) in calibration.toml.",
+            )
+        ]
+    return [
+        RigFinding(
+            name,
+            "lens",
+            f"{where}, in the image's corners: {share:.0%} of its pixels cannot be undistorted.",
             "Re-calibrate with the board seen in the image's corners too.",
             "advice",
         )
