@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from jaxpose.geometry.camera import Camera, project
+from jaxpose.geometry.camera import Camera, any_fisheye, project
 from jaxpose.geometry.rotation import rodrigues
 from jaxpose.solvers import OptimistixLM, SolveResult, StructuredLM, robust_loss, safe_norm
 from jaxpose.solvers.schur import (
@@ -76,15 +76,18 @@ class BundleData(eqx.Module):
     n_cams: int = eqx.field(static=True)
     n_boards: int = eqx.field(static=True)
     cam_fisheye: Float[Array, " cams"] = None  # type: ignore[assignment]
+    has_fisheye: bool = eqx.field(static=True, default=None)  # type: ignore[assignment]
 
     def __post_init__(self):
         if self.cam_fisheye is None:
             self.cam_fisheye = jnp.zeros(self.n_cams)
+        if self.has_fisheye is None:
+            self.has_fisheye = any_fisheye(self.cam_fisheye)
 
     @property
-    def view_fisheye(self) -> Float[Array, " views"]:
-        """The lens flag of each view's camera."""
-        return self.cam_fisheye[self.view_cam]
+    def view_fisheye(self) -> Float[Array, " views"] | None:
+        """The lens flag of each view's camera (None when every camera is pinhole)."""
+        return self.cam_fisheye[self.view_cam] if self.has_fisheye else None
 
 
 class BundleParams(eqx.Module):
@@ -94,9 +97,10 @@ class BundleParams(eqx.Module):
     boards: Float[Array, "boards 6"]
 
 
-def camera_from_params(p: Float[Array, "15"], fisheye=0.0) -> Camera:
-    """A Camera from a 15-vector (``fisheye``: 1.0 for a fisheye lens)."""
-    return Camera(p[0:3], p[3:6], p[6:8], p[8:10], p[10:15], fisheye=jnp.asarray(fisheye, p.dtype))
+def camera_from_params(p: Float[Array, "15"], fisheye=None) -> Camera:
+    """A Camera from a 15-vector (``fisheye``: 1.0 for a fisheye lens; None: pinhole)."""
+    fish = None if fisheye is None else jnp.asarray(fisheye, p.dtype)
+    return Camera(p[0:3], p[3:6], p[6:8], p[8:10], p[10:15], fisheye=fish)
 
 
 def params_from_rig(rig: Camera) -> Float[Array, "cams 15"]:
@@ -115,6 +119,7 @@ def rig_from_params(cams: Float[Array, "cams 15"], like: Camera) -> Camera:
         like.names,
         like.sizes,
         fisheye=jnp.asarray(like.fisheye, cams.dtype),
+        has_fisheye=like.has_fisheye,
     )
 
 
@@ -124,7 +129,7 @@ def view_residual(
     board_points: Float[Array, "n 3"],
     corners: Float[Array, "n 2"],
     mask: Float[Array, " n"],
-    fisheye=0.0,
+    fisheye=None,
 ) -> Float[Array, "n 2"]:
     """Projected minus observed corners of one view (px), 0 where masked."""
     world = board_points @ rodrigues(board[:3]).T + board[3:]

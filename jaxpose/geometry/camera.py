@@ -9,6 +9,9 @@ normalized point ``(xd, yd)``.
 The lens is a per-camera array flag, so one rig may mix pinhole and fisheye cameras and stay
 one stackable pytree: both formulas are evaluated and ``jnp.where`` keeps the camera's, each
 fed neutral inputs where it is not the camera's so neither can put a NaN into the gradient.
+A static ``has_fisheye`` (whether any camera may be fisheye) lets all-pinhole rigs skip the
+fisheye formulas: it is worked out from the flags when they are concrete (True when they are
+traced, the safe side), so change a lens with :func:`make_camera`, not ``eqx.tree_at``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from jaxpose.geometry.fisheye import fisheye_distort, fisheye_jacobian, fisheye_undistort
@@ -38,6 +42,7 @@ class Camera(eqx.Module):
         fisheye: 1.0 for OpenCV's fisheye lens (``cv2.fisheye``), 0.0 for the pinhole one,
             ``(*cams,)``; 0 by default. A float, not a bool, so that ``jax.grad`` and
             ``jax.jacfwd`` over a camera accept it (its derivative is 0).
+        has_fisheye: static; False when no camera is fisheye (the pinhole formulas only).
     """
 
     rvec: Float[Array, "*cams 3"]
@@ -49,6 +54,7 @@ class Camera(eqx.Module):
     sizes: tuple[tuple[int, int], ...] = eqx.field(static=True, default=())
     skew: Float[Array, "*cams"] = None  # type: ignore[assignment]
     fisheye: Float[Array, "*cams"] = None  # type: ignore[assignment]
+    has_fisheye: bool = eqx.field(static=True, default=None)  # type: ignore[assignment]
 
     def __post_init__(self):
         cams = jnp.shape(self.rvec)[:-1]
@@ -56,6 +62,10 @@ class Camera(eqx.Module):
             self.skew = jnp.zeros(cams, dtype=jnp.result_type(self.rvec))
         if self.fisheye is None:
             self.fisheye = jnp.zeros(cams, dtype=jnp.result_type(self.rvec))
+            if self.has_fisheye is None:
+                self.has_fisheye = False
+        if self.has_fisheye is None:
+            self.has_fisheye = any_fisheye(self.fisheye)
 
     @property
     def n_cams(self) -> int:
@@ -66,7 +76,20 @@ class Camera(eqx.Module):
         """Camera ``i`` of a rig (keeps its own name and size)."""
         names = (self.names[i],) if self.names else ()
         sizes = (self.sizes[i],) if self.sizes else ()
-        return Camera(**{k: getattr(self, k)[i] for k in _ARRAY_FIELDS}, names=names, sizes=sizes)
+        return Camera(
+            **{k: getattr(self, k)[i] for k in _ARRAY_FIELDS},
+            names=names,
+            sizes=sizes,
+            has_fisheye=self.has_fisheye,
+        )
+
+
+def any_fisheye(flags) -> bool:
+    """Whether any of these lens flags may be fisheye (True for traced flags: unknown)."""
+    try:
+        return bool(np.any(np.asarray(flags) > 0.5))
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return True
 
 
 def make_camera(
@@ -109,7 +132,12 @@ def stack_cameras(cameras: list[Camera]) -> Camera:
     arrays = [jnp.stack([getattr(c, k) for c in cameras]) for k in _ARRAY_FIELDS]
     names = tuple(n for c in cameras for n in c.names)
     sizes = tuple(s for c in cameras for s in c.sizes)
-    return Camera(**dict(zip(_ARRAY_FIELDS, arrays, strict=True)), names=names, sizes=sizes)
+    return Camera(
+        **dict(zip(_ARRAY_FIELDS, arrays, strict=True)),
+        names=names,
+        sizes=sizes,
+        has_fisheye=any(c.has_fisheye for c in cameras),
+    )
 
 
 _ARRAY_FIELDS = ("rvec", "tvec", "focal", "center", "dist", "skew", "fisheye")
@@ -181,6 +209,8 @@ def distort(camera: Camera, xy: Float[Array, "*n 2"]) -> Float[Array, "*n 2"]:
 
     OpenCV's radial-tangential model for a pinhole camera, ``cv2.fisheye``'s for a fisheye one.
     """
+    if not camera.has_fisheye:
+        return _pinhole_distort(camera.dist, xy)
     fish, pin, fe = _split(camera, xy)
     return jnp.where(fish, fisheye_distort(*fe), _pinhole_distort(*pin))
 
@@ -234,6 +264,8 @@ UNDISTORT_ITERATIONS = 8
 
 def distortion_jacobian(camera: Camera, xy: Float[Array, "*n 2"]) -> Float[Array, "*n 2 2"]:
     """Jacobian of :func:`distort` with respect to the normalized point (closed form)."""
+    if not camera.has_fisheye:
+        return _pinhole_jacobian(camera.dist, xy)
     fish, pin, fe = _split(camera, xy)
     return jnp.where(fish, fisheye_jacobian(*fe), _pinhole_jacobian(*pin))
 
@@ -248,7 +280,11 @@ def undistort_normalized(
     ~1e-13 px within the image, more precise than OpenCV's default fixed-point iteration.
     Fisheye: Newton on the ray's angle (:func:`jaxpose.geometry.fisheye.fisheye_undistort`).
     """
-    fish, (pin_dist, target), (fish_k, fish_target) = _split(camera, _from_pixels(camera, pixels))
+    normalized = _from_pixels(camera, pixels)
+    if camera.has_fisheye:
+        fish, (pin_dist, target), (fish_k, fish_target) = _split(camera, normalized)
+    else:
+        pin_dist, target = camera.dist, normalized
 
     def step(xy, _):
         r = _pinhole_distort(pin_dist, xy) - target
@@ -260,6 +296,8 @@ def undistort_normalized(
         return xy - jnp.stack([dx, dy], axis=-1), None
 
     xy, _ = jax.lax.scan(step, target, None, length=iterations)
+    if not camera.has_fisheye:
+        return xy
     return jnp.where(fish, fisheye_undistort(fish_k, fish_target, iterations), xy)
 
 
