@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from jaxpose.fit.buckets import first_frames, frame_bucket, pad_frames
 from jaxpose.fit.config import FitConfig
 from jaxpose.fit.data import FrameData, LegContext, leg_axes, leg_contexts
 from jaxpose.fit.fabrik import JointLimit, fabrik, hinge_normal
@@ -238,13 +239,38 @@ def fit_frame(
     return FitResult(by_method[methods[-1]], by_method, status, steps, cost, fab_it, joints_cov)
 
 
+@eqx.filter_jit
+def _fit_one(model, rig, loss, data, config: FitConfig) -> FitResult:
+    return fit_frame(model, rig, loss, data, config)
+
+
+@eqx.filter_jit
+def _fit_many(model, rig, loss, data, config: FitConfig) -> FitResult:
+    return jax.vmap(lambda d: fit_frame(model, rig, loss, d, config))(data)
+
+
+@eqx.filter_jit
+def _track(model, rig, loss, data, config: FitConfig, follow_roots: bool) -> FitResult:
+    def step(prev, frame):
+        roots = prev[:, 0] if follow_roots else frame.roots
+        frame = eqx.tree_at(lambda d: (d.prev_joints, d.roots), frame, (prev, roots))
+        res = fit_frame(model, rig, loss, frame, config)
+        ok = jnp.all(jnp.isfinite(res.joints), axis=(-1, -2))
+        return jnp.where(ok[:, None, None], res.joints, prev), res
+
+    _, out = jax.lax.scan(step, data.prev_joints[0], data)
+    return out
+
+
 class FrameFitter:
     """Fits frames of one session: FABRIK, the paper's correction, and the joint solve.
 
     Build once per run and call :meth:`fit` once per frame; the first call compiles (a few
     seconds, cached on disk for later processes where the entry point turned the cache on
     with :func:`jaxpose.fit.solve.enable_compilation_cache`), the following ones reuse it as
-    long as the FrameData shapes stay the same.
+    long as the FrameData shapes stay the same. The compiled fits are module-level, keyed on
+    the shapes and the (hashable) config: a second FrameFitter of the same shapes and
+    settings, in the same process, reuses the first one's compiled code.
 
     Args:
         model: the animal (link lengths) from :func:`jaxpose.fit.model.load_model`.
@@ -265,32 +291,10 @@ class FrameFitter:
         self.rig = rig
         self.config = FitConfig() if config is None else config
         self.loss = build_loss(self.config)
-        cfg = self.config
-
-        def one(model, rig, loss, data):
-            return fit_frame(model, rig, loss, data, cfg)
-
-        def many(model, rig, loss, data):
-            return jax.vmap(one, in_axes=(None, None, None, 0))(model, rig, loss, data)
-
-        def sequence(model, rig, loss, data, follow_roots):
-            def step(prev, frame):
-                roots = prev[:, 0] if follow_roots else frame.roots
-                frame = eqx.tree_at(lambda d: (d.prev_joints, d.roots), frame, (prev, roots))
-                res = one(model, rig, loss, frame)
-                ok = jnp.all(jnp.isfinite(res.joints), axis=(-1, -2))
-                return jnp.where(ok[:, None, None], res.joints, prev), res
-
-            _, out = jax.lax.scan(step, data.prev_joints[0], data)
-            return out
-
-        self._fit = eqx.filter_jit(one)
-        self._fit_batch = eqx.filter_jit(many)
-        self._track = eqx.filter_jit(sequence)
 
     def fit(self, data: FrameData) -> FitResult:
         """Fit one frame. ``data.prev_joints`` is the start (the previous frame's result)."""
-        return self._fit(self.model, self.rig, self.loss, data)
+        return _fit_one(self.model, self.rig, self.loss, data, self.config)
 
     def fit_batch(self, data: FrameData) -> FitResult:
         """Fit independent frames at once: every FrameData field has a leading frame axis.
@@ -298,9 +302,9 @@ class FrameFitter:
         Each frame starts from its own ``prev_joints`` (e.g. a first pass's poses), so this is
         for re-fitting or for frames whose starts are known, not for sequential tracking.
         """
-        return self._fit_batch(self.model, self.rig, self.loss, data)
+        return _fit_many(self.model, self.rig, self.loss, data, self.config)
 
-    def track(self, data: FrameData, follow_roots: bool = False) -> FitResult:
+    def track(self, data: FrameData, follow_roots: bool = False, bucket: bool = True) -> FitResult:
         """Track a sequence in one compiled loop: every FrameData field has a leading frame
         axis; frame t starts from frame t-1's result (frame 0 from ``data.prev_joints[0]``; the
         other frames' ``prev_joints`` are not read), a leg whose fit is not finite keeps its
@@ -309,5 +313,13 @@ class FrameFitter:
         memory whole, such as 2D keypoints without images (give ``skeleton_dt`` a tiny blank
         image per camera and no skeleton or silhouette term); the image tracking loop
         (``jaxpose track``) fits frame by frame instead.
+
+        ``bucket``: the frame axis is padded to :func:`jaxpose.fit.buckets.frame_bucket`'s
+        length (the last frame repeated, its results dropped), so sequences of other lengths
+        reuse one compiled loop; the poses are those of the unpadded loop.
         """
-        return self._track(self.model, self.rig, self.loss, data, bool(follow_roots))
+        n_frames = data.prev_joints.shape[0]
+        if bucket:
+            data = pad_frames(data, frame_bucket(n_frames))
+        out = _track(self.model, self.rig, self.loss, data, self.config, bool(follow_roots))
+        return first_frames(out, n_frames) if bucket else out

@@ -8,6 +8,9 @@ import numpy as np
 
 from jaxpose.geometry.camera import Camera, project_rig
 
+# module-level: every run of the same rig shape reuses one compiled projection
+_project_rig = jax.jit(project_rig)
+
 
 def bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Sample ``image`` (H, W) at pixel positions ``xy`` (n, 2); NaN outside the image."""
@@ -35,7 +38,7 @@ class SkeletonReprojection:
     """
 
     def __init__(self, rig: Camera, n_legs: int, n_joints: int):
-        self._project = jax.jit(lambda pts: project_rig(rig, pts))
+        self._rig = rig
         self.n_cams = rig.n_cams
         self.shape = (n_legs * n_joints, 3)
 
@@ -43,7 +46,7 @@ class SkeletonReprojection:
         """Per camera: sum of squared distances and the number of joints measured."""
         pts = np.asarray(joints, float).reshape(self.shape)
         finite = np.all(np.isfinite(pts), axis=-1)
-        xy = np.asarray(self._project(jnp.asarray(np.where(finite[:, None], pts, 0.0))))
+        xy = np.asarray(_project_rig(self._rig, jnp.asarray(np.where(finite[:, None], pts, 0.0))))
         sq = np.zeros(self.n_cams)
         cnt = np.zeros(self.n_cams, dtype=np.int64)
         view_ok = np.asarray(getattr(obs, "view_ok", np.ones(self.n_cams, bool)), bool)
