@@ -133,13 +133,10 @@ def click_covariance(rig: Camera, points_2d, points) -> np.ndarray:
         points_2d: ``(cams, legs, J, 2)`` px clicks, NaN where not clicked.
         points: ``(legs, J, 3)`` their triangulation.
     """
-    from jaxpose.geometry.camera import project_rig
-
     uv = np.asarray(points_2d, float)
     x = jnp.asarray(points, float)
     seen = np.all(np.isfinite(uv), axis=-1)  # cams, legs, J
-    proj = np.asarray(project_rig(rig, x))
-    jac = np.asarray(jax.vmap(jax.vmap(jax.jacfwd(lambda p: project_rig(rig, p))))(x))
+    proj, jac = map(np.asarray, _project_with_jacobian(rig, x))
     jac = np.where(seen[..., None, None], np.moveaxis(jac, 2, 0), 0.0)  # cams, legs, J, 2, 3
     r2 = np.where(seen, np.sum((np.where(seen[..., None], uv, 0.0) - proj) ** 2, -1), 0.0)
     k = seen.sum(0)  # legs, J
@@ -150,6 +147,16 @@ def click_covariance(rig: Camera, points_2d, points) -> np.ndarray:
     sigma2 = _click_noise(jac, inv, r2, seen, ok)  # cams, J
     meat = np.einsum("cj,cljai,cljak->ljik", np.nan_to_num(sigma2), jac, jac)
     return np.where(ok[..., None, None], inv @ meat @ inv, np.nan)
+
+
+@jax.jit
+def _project_with_jacobian(rig: Camera, points: Float[Array, "legs J 3"]):
+    """The points' projections ``(cams, legs, J, 2)`` and each one's Jacobian ``(legs, J,
+    cams, 2, 3)`` (jitted: run eagerly, the nested vmap of jacfwd compiles dozens of ops)."""
+    from jaxpose.geometry.camera import project_rig
+
+    jac = jax.vmap(jax.vmap(jax.jacfwd(lambda p: project_rig(rig, p))))(points)
+    return project_rig(rig, points), jac
 
 
 def _click_noise(jac, inv, r2, seen, ok) -> np.ndarray:
