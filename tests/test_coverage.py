@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxpose.experiment.evaluate import coverage
 from jaxpose.geometry.align import Similarity
-from jaxpose.track.output import empty_poses, poses_csv_text
+from jaxpose.record.poses import Names, Poses, poses_csv_text
 
 
 def _gaussian_run(seed: int = 0, shape=(60, 4, 5)):
@@ -57,10 +57,10 @@ def test_coverage_skips_joints_without_covariance():
 
 
 def test_csv_standard_deviations_are_the_covariance_diagonal():
-    poses = empty_poses(2, 1, 2, ["joint"])
-    poses["joints"][:] = 1.0
-    poses["joints_cov"][:] = np.diag([0.04, 0.09, 0.16])
-    rows = poses_csv_text(poses, ("L1",), ["joint"]).splitlines()
+    poses = Poses.empty(2, Names.of(("L1",), 2), ["joint"])
+    poses.joints[:] = 1.0
+    poses.cov[:] = np.diag([0.04, 0.09, 0.16])
+    rows = poses_csv_text(poses).splitlines()
     head = rows[0].split(",")
     first = dict(zip(head, rows[1].split(","), strict=True))
     assert [float(first[k]) for k in ("std_x", "std_y", "std_z")] == [0.2, 0.3, 0.4]
@@ -70,4 +70,6 @@ def test_csv_standard_deviations_are_the_covariance_diagonal():
 def test_covariances_are_not_a_method():
     from jaxpose.experiment.evaluate import methods_in
 
-    assert methods_in(empty_poses(2, 1, 2, ["fabrik", "joint"])) == ["fabrik", "joint"]
+    arrays = Poses.empty(2, Names.of(("L1",), 2), ["fabrik", "joint"]).to_arrays()
+    assert "joints_cov" in arrays
+    assert methods_in(Poses.from_arrays(arrays)) == ["fabrik", "joint"]

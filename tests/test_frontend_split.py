@@ -196,8 +196,8 @@ def test_a_run_with_its_views_on_two_processes_equals_a_one_process_run(
     import json
 
     from jaxpose.experiment.config import resolve_config
+    from jaxpose.record.chunks import load_chunk
     from jaxpose.track.pipeline import track_session
-    from jaxpose.track.store import load_chunk
 
     session = tmp_path / "session"
     shutil.copytree(synth_session, session, ignore=shutil.ignore_patterns("runs", "calibration"))

@@ -54,7 +54,7 @@ def _digest(path: Path) -> str:
 
 @pytest.mark.slow
 def test_sigkill_then_resume(session: Path, tmp_path: Path):
-    from jaxpose.track.store import chunk_path, load_chunk
+    from jaxpose.record.chunks import chunk_path, load_chunk
 
     run_dir = session / "runs" / "r"
     first = chunk_path(run_dir, 0)

@@ -40,8 +40,8 @@ def frontend_calls(monkeypatch) -> list[int]:
 @pytest.mark.slow
 def test_resume_makes_no_frontend_call_for_finished_frames(session, tmp_path, frontend_calls):
     from jaxpose.experiment.config import resolve_config
+    from jaxpose.record.chunks import load_chunk
     from jaxpose.track.pipeline import track_session
-    from jaxpose.track.store import load_chunk
 
     config = resolve_config(tmp_path / "exp.toml", session)
     track_session(session, config, run_name="whole")

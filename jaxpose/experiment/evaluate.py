@@ -21,6 +21,7 @@ from jaxpose.geometry.align import Similarity, align_rig
 from jaxpose.io.atomic import write_text
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
+from jaxpose.record.poses import Names, Poses, poses_path, read_poses
 
 
 def apply_similarity(points: np.ndarray, sim: Similarity) -> np.ndarray:
@@ -104,11 +105,9 @@ def coverage(
     }
 
 
-def methods_in(poses: dict[str, np.ndarray]) -> list[str]:
-    """The methods of a poses.npz: every ``joints_<method>`` key, then ``joints`` as 'final'."""
-    # joints_cov holds the final joints' covariances, not a method's joints
-    names = [k[len("joints_") :] for k in poses if k.startswith("joints_") and k != "joints_cov"]
-    return names
+def methods_in(poses: Poses) -> list[str]:
+    """The methods of a run, in poses.npz's order."""
+    return list(poses.methods)
 
 
 def alignment_to_truth(session_rig, true_rig) -> dict[str, Any]:
@@ -132,12 +131,12 @@ def alignment_to_truth(session_rig, true_rig) -> dict[str, Any]:
 
 
 def evaluate_poses(
-    poses: dict[str, np.ndarray], truth_joints: np.ndarray, legs: tuple[str, ...], alignment: dict
+    poses: Poses, truth_joints: np.ndarray, legs: tuple[str, ...], alignment: dict
 ) -> dict[str, Any]:
-    """Error summaries of every method in a poses.npz mapping against the true joints."""
+    """Error summaries of every method of a run against the true joints."""
     out: dict[str, Any] = {}
-    for method in methods_in(poses):
-        pred = apply_similarity(poses[f"joints_{method}"], alignment["similarity"])
+    for method, joints in poses.methods.items():
+        pred = apply_similarity(joints, alignment["similarity"])
         out[method] = error_summary(joint_errors(pred, truth_joints), legs)
     return out
 
@@ -179,13 +178,8 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
     """
     session = load_session(session_dir)
     run_dir = session.run_dir(run_name)
-    poses_file = run_dir / "poses.npz"
-    if not poses_file.is_file():
-        raise JaxposeError(
-            "the run has no poses.npz.",
-            file=run_dir,
-            fix=f"Run `jaxpose track {session.root} --run {run_name}` first.",
-        )
+    if not poses_path(run_dir).is_file():
+        read_poses(run_dir)  # its missing-file error
     truth_file = session.truth_dir / "joints.npz"
     true_rig_file = session.truth_dir / "calibration.toml"
     for f in (truth_file, true_rig_file):
@@ -201,25 +195,23 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
             file=session.calibration_toml,
             fix="Run `jaxpose calibrate` first.",
         )
-    with np.load(poses_file, allow_pickle=False) as z:
-        poses = {k: z[k] for k in z.files}
+    poses = read_poses(run_dir, Names.of(session.animal.legs, 0, session.cameras))
     with np.load(truth_file, allow_pickle=False) as z:
         truth_joints = np.asarray(z["joints"], float)
-    if truth_joints.shape[1:] != poses["joints"].shape[1:]:
+    if truth_joints.shape[1:] != poses.joints.shape[1:]:
         raise JaxposeError(
-            f"truth joints have shape {truth_joints.shape[1:]}, "
-            f"the run {poses['joints'].shape[1:]}.",
+            f"truth joints have shape {truth_joints.shape[1:]}, the run {poses.joints.shape[1:]}.",
             file=truth_file,
         )
     rig = read_rig(session.calibration_toml)[0]
     alignment = alignment_to_truth(rig, read_rig(true_rig_file)[0])
     methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
     clicks = clicks_floor(session, rig, truth_joints, alignment["similarity"])
-    cov = poses.get("joints_cov")
+    cov = poses.cov
     cover = None
     if cov is not None and np.isfinite(cov).any():
-        cover = coverage(poses["joints"], cov, truth_joints, alignment["similarity"])
-    status = poses.get("status")
+        cover = coverage(poses.joints, cov, truth_joints, alignment["similarity"])
+    status = poses.status
     report_file = run_dir / "report.json"
     report = json.loads(report_file.read_text()) if report_file.is_file() else {}
     evaluation = {

@@ -11,6 +11,7 @@ import numpy as np
 
 from jaxpose.errors import JaxposeError
 from jaxpose.io.session import load_session
+from jaxpose.record.poses import poses_path
 
 # format -> (module, file name, the packages it needs)
 FORMATS: dict[str, tuple[str, str, tuple[str, ...]]] = {
@@ -100,16 +101,16 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
 
     session = load_session(session_dir)
     poses = load_run(session, run_name)
-    source = session.run_dir(run_name) / "poses.npz"
-    if method not in poses or not method.startswith("joints") or method == "joints_cov":
-        have = ", ".join(k for k in poses if k.startswith("joints") and k != "joints_cov")
+    source = poses_path(session.run_dir(run_name))
+    if method not in poses.keys():
+        have = ", ".join(poses.keys())
         raise JaxposeError(
             f"holds no array '{method}' (it has {have}).",
             file=source,
             key="--method",
             fix="Pick one of those.",
         )
-    joints = np.asarray(poses[method], np.float64)
+    joints = np.asarray(poses.joints_of(method), np.float64)
     legs = session.animal.legs
     if joints.ndim != 4 or joints.shape[1] != len(legs) or joints.shape[3] != 3:
         raise JaxposeError(
@@ -118,14 +119,14 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
             key=method,
             fix="Re-run `jaxpose track` with --force (the run does not match session.toml).",
         )
-    cov = poses.get("joints_cov") if method == "joints" else None
+    cov = poses.cov if method == "joints" else None
     if cov is not None and (cov.shape != joints.shape + (3,) or not np.isfinite(cov).any()):
         cov = None
     # the body points ride with the run's final pose (their body pose comes from its roots)
-    body = poses.get("body_points") if method == "joints" else None
+    body = poses.body_points if method == "joints" else None
     if body is not None and (body.ndim != 3 or body.shape[0] != len(joints)):
         body = None
-    names = () if body is None else tuple(str(n) for n in poses["body_point_names"])
+    names = () if body is None else poses.body_point_names
     return ExportData(
         body=None if body is None else np.asarray(body, np.float64),
         body_names=names,

@@ -26,6 +26,7 @@ import numpy as np
 from jaxpose.errors import JaxposeError
 from jaxpose.io.atomic import write_bytes, write_text
 from jaxpose.io.session import Session, load_session
+from jaxpose.record.poses import Names, Poses, poses_path, read_poses
 from jaxpose.report.gait import (
     GaitThresholds,
     angle_names,
@@ -60,27 +61,10 @@ def _save(fig, path: Path) -> Path:
     return write_bytes(path, buffer.getvalue())
 
 
-def load_run(session: Session, run_name: str) -> dict[str, np.ndarray]:
-    """The arrays of ``runs/RUN/poses.npz`` (a JaxposeError naming the fix if missing)."""
-    run_dir = session.run_dir(run_name)
-    poses_file = run_dir / "poses.npz"
-    if not poses_file.is_file():
-        runs = sorted(p.name for p in (session.root / "runs").glob("*") if p.is_dir())
-        have = f" Runs here: {', '.join(runs)}." if runs else ""
-        raise JaxposeError(
-            f"run '{run_name}' has no poses.npz.{have}",
-            file=poses_file,
-            fix=f"Run `jaxpose track {session.root} --run {run_name}` first (or pick a run).",
-        )
-    try:
-        with np.load(poses_file, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except Exception as e:  # noqa: BLE001 - a damaged file is the user's to fix
-        raise JaxposeError(
-            f"cannot be read ({type(e).__name__}).",
-            file=poses_file,
-            fix="Re-run `jaxpose track` with --force.",
-        ) from e
+def load_run(session: Session, run_name: str) -> Poses:
+    """The poses of ``runs/RUN`` (a JaxposeError naming the fix if missing)."""
+    names = Names.of(session.animal.legs, 0, session.cameras)
+    return read_poses(session.run_dir(run_name), names)
 
 
 def _truth(session: Session) -> dict[str, np.ndarray] | None:
@@ -91,7 +75,7 @@ def _truth(session: Session) -> dict[str, np.ndarray] | None:
         return {k: z[k] for k in z.files}
 
 
-def _to_truth_frame(session: Session, poses: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _to_truth_frame(session: Session, poses: Poses) -> Poses:
     """Map every joints array of a run into the truth's world frame (identity without truth)."""
     true_rig = session.truth_dir / "calibration.toml"
     if not (true_rig.is_file() and session.calibration_toml.is_file()):
@@ -106,29 +90,15 @@ def _to_truth_frame(session: Session, poses: dict[str, np.ndarray]) -> dict[str,
         with_scale=True,
         use_orientations=False,
     ).similarity
-    out = {
-        k: (sim.apply(np.asarray(v, float)) if k in _method_keys(poses) or k == "joints" else v)
-        for k, v in poses.items()
-    }
-    if "joints_cov" in poses:  # C -> s² R C Rᵀ
-        rot = sim.rotation
-        out["joints_cov"] = sim.scale**2 * np.einsum(
-            "ij,...jk,lk->...il", rot, poses["joints_cov"], rot
-        )
-    return out
+    rot = sim.rotation
+    return poses.map_points(
+        lambda joints: sim.apply(np.asarray(joints, float)),
+        # C -> s² R C Rᵀ
+        lambda cov: sim.scale**2 * np.einsum("ij,...jk,lk->...il", rot, cov, rot),
+    )
 
 
-def _method_keys(poses: dict[str, np.ndarray]) -> list[str]:
-    """The ``joints_<method>`` arrays of a run (not ``joints_cov``, the covariance of joints)."""
-    shape = poses["joints"].shape if "joints" in poses else None
-    return [
-        k
-        for k, v in poses.items()
-        if k.startswith("joints_") and (shape is None or np.shape(v) == shape)
-    ]
-
-
-def _errors(report: dict, poses_true: dict, truth: dict, legs) -> dict[str, dict]:
+def _errors(report: dict, poses_true: Poses, truth: dict, legs) -> dict[str, dict]:
     """Per-method error summaries: the run's evaluation if present, else computed here."""
     evaluation = report.get("evaluation", {}).get("methods")
     if evaluation:
@@ -136,9 +106,8 @@ def _errors(report: dict, poses_true: dict, truth: dict, legs) -> dict[str, dict
     from jaxpose.experiment.evaluate import error_summary, joint_errors
 
     out = {}
-    for key in _method_keys(poses_true):
-        errors = joint_errors(poses_true[key], truth["joints"])
-        out[key.removeprefix("joints_")] = error_summary(errors, legs)
+    for method, joints in poses_true.methods.items():
+        out[method] = error_summary(joint_errors(joints, truth["joints"]), legs)
     return out
 
 
@@ -167,12 +136,12 @@ def draw_figures(
     truth = _truth(session)
     poses_true = _to_truth_frame(session, poses) if truth is not None else poses
     aligned = poses_true is not poses
-    joints = poses_true["joints"]
+    joints = poses_true.joints
     tracked = np.flatnonzero(np.any(np.isfinite(joints), axis=(1, 2, 3)))
     if tracked.size == 0:
         raise JaxposeError(
             "the run holds no estimated joint in any frame.",
-            file=run_dir / "poses.npz",
+            file=poses_path(run_dir),
             fix="Look at its report.json (flagged frames) and re-run `jaxpose track`.",
         )
     figures: dict[str, Any] = {}
@@ -181,7 +150,7 @@ def draw_figures(
     if truth is not None and "joints" in truth:
         errors = _errors(report, poses_true, truth, legs)
         # only the run's methods (an evaluation may hold other entries)
-        known = {k.removeprefix("joints_") for k in _method_keys(poses_true)}
+        known = set(poses_true.methods)
         errors = {m: e for m, e in errors.items() if m in known} or errors
         figures["errors"] = _plot_errors(errors, legs, n_joints)
         figures["errors_over_time"] = _plot_error_time(poses_true, truth["joints"], t)
@@ -198,7 +167,7 @@ def draw_figures(
         agree = np.mean(gait["contacts"] == contacts_true[segment].astype(bool))
         gait_out["contact_agreement"] = round(float(agree), 4)
     figures["joint_angles"] = _plot_angles(joints, t, legs)
-    cov = poses_true.get("joints_cov")
+    cov = poses_true.cov
     # no figure without covariances (an older run, or a method that has none)
     if cov is not None and cov.shape == joints.shape + (3,) and np.isfinite(cov).any():
         true_joints = None if truth is None else truth.get("joints")
@@ -231,13 +200,13 @@ def plot_run(
     session = load_session(session_dir)
     run_dir = session.run_dir(run_name)
     if ellipses and overlays:
-        cov = load_run(session, run_name).get("joints_cov")
+        cov = load_run(session, run_name).cov
         if cov is None or not np.isfinite(cov).any():
             raise JaxposeError(
                 "ellipses were asked for, but the run keeps no joint covariances (joints_cov "
                 "is missing or NaN throughout: a run from an older jaxpose, or of a method "
                 "without them).",
-                file=run_dir / "poses.npz",
+                file=poses_path(run_dir),
                 fix="Draw the overlays without --ellipses, or track the session again.",
             )
     drawn = draw_figures(session_dir, run_name, thresholds=thresholds)
@@ -259,11 +228,11 @@ def plot_run(
             write_overlays(
                 session,
                 rig,
-                poses["joints"],
+                poses.joints,
                 out_overlays,
                 overlay_stills,
                 progress=progress,
-                cov=poses.get("joints_cov") if ellipses else None,
+                cov=poses.cov if ellipses else None,
             )
         written += _move_into_place(plots, run_dir / "plots")
         if out_overlays.is_dir():
@@ -376,14 +345,12 @@ def _nan(values) -> np.ndarray:
 def _plot_error_time(poses_true, truth_joints, t):
     fig, ax = _figure(figsize=(10, 3.8))
     n = min(len(truth_joints), len(t))
-    keys = _method_keys(poses_true)
+    drawn = dict(poses_true.methods)
     # "joints" (the run's result) is one of the methods' arrays: drawn only if it is not
-    if "joints" in poses_true and not any(
-        np.array_equal(poses_true["joints"], poses_true[k], equal_nan=True) for k in keys
-    ):
-        keys.append("joints")
-    for key in method_order([k.removeprefix("joints_") for k in keys]):
-        joints = poses_true["joints" if key == "joints" else f"joints_{key}"]
+    if not any(np.array_equal(poses_true.joints, v, equal_nan=True) for v in drawn.values()):
+        drawn["joints"] = poses_true.joints
+    for key in method_order(list(drawn)):
+        joints = drawn[key]
         err = np.linalg.norm(joints[:n] - truth_joints[:n], axis=-1)
         with np.errstate(invalid="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)

@@ -189,14 +189,14 @@ def load_body(session, rig, keypoints, model, fit_config=None) -> BodySetup | No
     return BodySetup(obs, model, rig, keypoints)
 
 
-def body_outputs(body: BodySetup, joints) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+def body_outputs(body: BodySetup, joints) -> tuple[np.ndarray, tuple[str, ...], dict[str, Any]]:
     """The body points of a finished run, carried by the fitted roots of ``joints``
-    ``(frames, legs, J, 3)``: poses.npz arrays (``body_points`` ``(frames, B, 3)``,
-    ``body_point_names``) and report.json's ``body_points`` entry (each point's rest place,
-    frames with a body pose, how often its triangulation was used, the median distance from
-    it to the carried place (mm: how rigid the part is), and the median reprojection error
-    (px) of the carried points against their detections (the median: a network's confident
-    outliers, tens of px off, would dominate an RMS))."""
+    ``(frames, legs, J, 3)``: their places ``(frames, B, 3)``, their names, and report.json's
+    ``body_points`` entry (each point's rest place, frames with a body pose, how often its
+    triangulation was used, the median distance from it to the carried place (mm: how rigid
+    the part is), and the median reprojection error (px) of the carried points against their
+    detections (the median: a network's confident outliers, tens of px off, would dominate an
+    RMS))."""
     from jaxpose.fit.body import carry_body_points, rest_body_points
 
     obs, roots = body.observations, np.asarray(joints, float)[:, :, 0]
@@ -216,8 +216,7 @@ def body_outputs(body: BodySetup, joints) -> tuple[dict[str, np.ndarray], dict[s
             "median_gap_mm": float(np.nanmedian(gap[:, b])) if used[:, b].any() else None,
             "reprojection_median_px": float(np.nanmedian(dist[:, :, b])) if n_seen else None,
         }
-    arrays = {"body_points": points, "body_point_names": np.array(obs.names)}
-    return arrays, report
+    return points, tuple(str(n) for n in obs.names), report
 
 
 def track_keypoints(

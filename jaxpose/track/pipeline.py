@@ -11,6 +11,7 @@ folder's manifest is refused unless ``force`` (``--force``) starts it afresh.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,28 +26,21 @@ from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.io.atomic import write_text
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
+from jaxpose.record.chunks import (
+    MAIN,
+    Chunk,
+    chunk_path,
+    finished_chunks,
+    read_chunk,
+)
+from jaxpose.record.poses import Names, write_body_points_csv, write_poses, write_poses_csv
 from jaxpose.track import adapters
 from jaxpose.track import sequence as seq
+from jaxpose.track.chunk_tracking import MAIN_METHODS, track_chunks
 from jaxpose.track.config import TrackingSettings, tracking_config
-from jaxpose.track.output import (
-    empty_poses,
-    write_body_points_csv,
-    write_poses,
-    write_poses_csv,
-    write_report,
-)
+from jaxpose.track.output import write_report
 from jaxpose.track.reprojection import SkeletonReprojection
-from jaxpose.track.store import (
-    chunk_path,
-    file_digest,
-    finished_chunks,
-    load_chunk,
-    prepare_run,
-    run_lock,
-    save_chunk,
-)
-
-MAIN_METHODS = ("fabrik", "paper", "joint")
+from jaxpose.track.store import file_digest, prepare_run, run_lock
 
 
 def load_rig_for(session: Session):
@@ -87,7 +81,7 @@ class _FitSlot:
 
     @property
     def tag(self) -> str:
-        return self.name or "main"
+        return self.name or MAIN
 
 
 def _config_manifest(cfg: TrackingSettings) -> dict:
@@ -278,14 +272,16 @@ def _track(
         show = cfg.track.progress if progress is None else progress
         todo = bounds[done:] if max_chunks is None else bounds[done : done + max_chunks]
         if reader is None:
-            _loop(run_dir, todo, done, fits, None, None, None, keypoints, show)
+            track_chunks(run_dir, todo, done, fits, None, None, None, keypoints, show)
         else:
             try:
                 frontend = adapters.make_frontend(session, rig, clicks, cfg.frontend, reader, saved)
                 frontend, frames = _frontend_for(session, rig, frontend, reader, cfg, todo, submit)
                 try:
                     reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
-                    _loop(run_dir, todo, done, fits, frontend, frames, reproj, keypoints, show)
+                    track_chunks(
+                        run_dir, todo, done, fits, frontend, frames, reproj, keypoints, show
+                    )
                 finally:
                     adapters.close_frontend(frontend)
                     if frames is not reader:
@@ -345,18 +341,16 @@ def _sequence(
     """The ``sequence`` method's stages (:mod:`jaxpose.track.sequence`) once the per-frame
     tracking has finished: the anatomy, then the run tracked again with it. Returns the
     anatomy, or None when ``max_chunks`` stopped it before its last chunk."""
-    import dataclasses
-
     done = finished_chunks(run_dir, len(bounds), seq.STAGE)
     if done < len(bounds) and max_chunks is not None and max_chunks <= 0:
         return None  # the per-frame pass used this call's chunks up
     n_total = max(b for _, b in bounds)
     joints = None
     for k in range(len(bounds)):
-        arrays, _ = load_chunk(run_dir, k)
+        chunk = read_chunk(run_dir, k, _fit_names(cfg), MAIN_METHODS)
         if joints is None:
-            joints = np.full((n_total, *arrays["joints"].shape[1:]), np.nan)
-        joints[arrays["frames"]] = arrays["joints"]
+            joints = np.full((n_total, *chunk.joints.shape[1:]), np.nan)
+        joints[chunk.frames] = chunk.joints
     anatomy = seq.ensure_anatomy(
         run_dir, session, rig, clicks, cfg, model, bounds, joints, keypoints, show
     )
@@ -380,7 +374,9 @@ def _sequence(
         )
         try:
             reproj = SkeletonReprojection(rig, model.n_legs, model.n_joints)
-            _loop(run_dir, todo, done, fits, shifted, frames, reproj, keypoints, show, seq.STAGE)
+            track_chunks(
+                run_dir, todo, done, fits, shifted, frames, reproj, keypoints, show, seq.STAGE
+            )
         finally:
             shifted.close()
             if frames is not reader:
@@ -401,179 +397,36 @@ def _toml_ready(data: Any) -> Any:
 def _restore(run_dir: Path, index: int, fits, start: int, stage: str = ""):
     """Continue from the end of chunk ``index`` (of ``stage``): sets each fit's last pose;
     returns the front end's saved state as :func:`adapters.make_frontend` takes it."""
-    arrays, meta = load_chunk(run_dir, index, stage)
+    chunk = read_chunk(run_dir, index, [f.tag for f in fits], MAIN_METHODS, stage)
     for f in fits:
-        f.prev = arrays[f"carry_{f.tag}"]
+        saved = chunk.fits[f.tag]
+        f.prev = saved.carry
         # chunks written before the covariance was carried: start it afresh
-        f.prev_cov = arrays.get(f"carrycov_{f.tag}", np.zeros((*np.shape(f.prev), 3)))
-    state = {k[len("frontend_") :]: v for k, v in arrays.items() if k.startswith("frontend_")}
-    return state, start, int(meta["last_frame"]), chunk_path(run_dir, index, stage)
+        f.prev_cov = saved.carry_cov
+        if f.prev_cov is None:
+            f.prev_cov = np.zeros((*np.shape(f.prev), 3))
+    return dict(chunk.frontend), start, chunk.last_frame, chunk_path(run_dir, index, stage)
 
 
-def _loop(
-    run_dir, todo, first_index, fits, frontend, reader, reproj, keypoints, show, stage=""
-) -> None:
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    total = sum(b - a for a, b in todo)
-    columns = (
-        TextColumn(f"tracking again ({stage})" if stage else "tracking"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, disable=not show, transient=False) as bar:
-        task = bar.add_task("frames", total=total)
-        size = max(b - a for a, b in todo)
-        for k, (a, b) in enumerate(todo, start=first_index):
-            if frontend is None:
-                arrays, meta = _keypoint_chunk(a, b, fits, keypoints, size)
-                bar.advance(task, b - a)
-            else:
-                arrays, meta = _track_chunk(
-                    a, b, fits, frontend, reader, reproj, keypoints, bar, task
-                )
-            save_chunk(run_dir, k, arrays, meta, stage)
+def _fit_names(cfg: TrackingSettings) -> list[str]:
+    """The names of a run's fits in its chunks: the main fit's, then each variant's."""
+    return [name or MAIN for name in cfg.fit_configs()]
 
 
-def _keypoint_chunk(a, b, fits, keypoints, size):
-    """Frames ``a..b`` of a session without videos: each fit tracks them from the detections
-    in one compiled loop (frame t starts from t-1; the roots are the chains' first joints)."""
-    n = b - a
-    out: dict[str, np.ndarray] = {"frames": np.arange(a, b)}
-    for key in ("read", "frontend", "prepare"):
-        out[f"time_{key}"] = np.zeros(n)
-    for f in fits:
-        t0 = time.perf_counter()
-        res = adapters.track_keypoints(f.fitter, f.prev, keypoints, a, b, size)
-        out[f"time_fit_{f.tag}"] = np.full(n, (time.perf_counter() - t0) / n)
-        final = res["joints"]
-        for key in ("status", "steps", "cost"):
-            out[f"{key}_{f.tag}"] = res[key]
-        if f.name:
-            out[f"joints_{f.name}"] = final
-            scored = {f.name: final}
-        else:
-            out["joints"] = final
-            out["joints_cov"] = res["joints_cov"]
-            for m in MAIN_METHODS:
-                out[f"joints_{m}"] = final if m == "joint" else np.full_like(final, np.nan)
-            scored = {"joint": final, "final": final}
-        # every scored pose is this fit's final one: its residuals once, under each name
-        sq, cnt = adapters.keypoint_residuals(f.fitter.rig, final, keypoints, a, b)
-        for m in scored:
-            out[f"ksq_{m}"], out[f"kcnt_{m}"] = sq, cnt
-        ok = np.all(np.isfinite(final[-1]), axis=(-1, -2))
-        f.prev = np.where(ok[:, None, None], final[-1], f.prev)
-        out[f"carry_{f.tag}"] = f.prev
-    return out, {"first_frame": a, "last_frame": b - 1, "flags": {}}
-
-
-def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task):
-    n = b - a
-    out: dict[str, list] = {}
-    flags: dict[str, list[str]] = {}
-    times = {k: np.zeros(n) for k in ("read", "frontend", "prepare")}
-    for f in fits:
-        times[f"fit_{f.tag}"] = np.zeros(n)
-        for m in f.timers:
-            times[f"fit_{f.tag}_{m}_only"] = np.zeros(n)
-
-    def put(key, value):
-        out.setdefault(key, []).append(np.asarray(value))
-
-    for i, t in enumerate(range(a, b)):
-        t0 = time.perf_counter()
-        images, problems = reader.read(t)
-        t1 = time.perf_counter()
-        obs = frontend.process(t, images)
-        t2 = time.perf_counter()
-        kp = None if keypoints is None else (keypoints.points[t], keypoints.confidence[t])
-        starts = [adapters.start_pose(f.fitter, f.prev, obs) for f in fits]
-        start_covs = [adapters.start_cov(f.prev_cov, obs) for f in fits]
-        data = adapters.frame_data(obs, starts[0], kp, start_covs[0])
-        times["read"][i], times["frontend"][i] = t1 - t0, t2 - t1
-        times["prepare"][i] = time.perf_counter() - t2
-        frame_flags = [*problems, *(str(s) for s in (getattr(obs, "flags", None) or []))]
-        if frame_flags:
-            flags[str(t)] = frame_flags
-        for f, start, start_cov in zip(fits, starts, start_covs, strict=True):
-            d = data if f is fits[0] else adapters.with_prev(data, start, start_cov)
-            for m, timer in f.timers.items():  # the same frame, stopping after method m
-                t3 = time.perf_counter()
-                adapters.fit_data(timer, d)
-                times[f"fit_{f.tag}_{m}_only"][i] = time.perf_counter() - t3
-            t3 = time.perf_counter()
-            res = adapters.fit_data(f.fitter, d)
-            times[f"fit_{f.tag}"][i] = time.perf_counter() - t3
-            final = res["joints"]
-            # the next frame starts from this one; a leg without a pose keeps its last one
-            ok = np.all(np.isfinite(final), axis=(-1, -2))
-            f.prev = np.where(ok[:, None, None], final, f.prev)
-            cov = res.get("joints_cov")
-            if cov is not None:
-                f.prev_cov = np.where(ok[:, None, None, None], np.nan_to_num(cov), f.prev_cov)
-            for key in ("status", "steps", "cost"):
-                put(f"{key}_{f.tag}", res[key])
-            if f.name:
-                put(f"joints_{f.name}", final)
-                put(f"cov_{f.name}", res["joints_cov"])
-                scored = {f.name: final}
-            else:
-                put("joints", final)
-                put("joints_cov", res["joints_cov"])
-                nan = np.full_like(final, np.nan)
-                scored = {m: res.get(f"joints_{m}", nan) for m in MAIN_METHODS}
-                for m, joints in scored.items():
-                    put(f"joints_{m}", joints)
-                scored["final"] = final
-            for m, joints in scored.items():
-                sq, cnt = reproj.residuals(joints, obs)
-                put(f"rsq_{m}", sq)
-                put(f"rcnt_{m}", cnt)
-        bar.advance(task)
-    arrays = {k: np.stack(v) for k, v in out.items()}
-    arrays["frames"] = np.arange(a, b)
-    for k, v in times.items():
-        arrays[f"time_{k}"] = v
-    for f in fits:
-        arrays[f"carry_{f.tag}"] = f.prev
-        arrays[f"carrycov_{f.tag}"] = f.prev_cov
-    for k, v in adapters.frontend_state(frontend).items():
-        arrays[f"frontend_{k}"] = v
-    meta = {"first_frame": a, "last_frame": b - 1, "flags": flags}
-    return arrays, meta
-
-
-def _merge_sequence(arrays: dict, extra: dict, file: Path) -> dict:
-    """A tracking chunk with the same frames' chunk of the sequence pass (``file``) folded
-    in: its ``*_sequence`` arrays, its timings as ``time_<step>_sequence``, and its poses,
-    covariances and residuals as the final ones (the sequence method is the run's answer)."""
-    if not np.array_equal(arrays["frames"], extra["frames"]):
+def _with_sequence(run_dir: Path, index: int, chunk: Chunk) -> Chunk:
+    """A tracking chunk with the same frames' chunk of the sequence pass folded in (the
+    sequence method is the run's answer: its poses, covariances and residuals are the final
+    ones)."""
+    file = chunk_path(run_dir, index, seq.STAGE)
+    try:
+        stage = read_chunk(run_dir, index, [seq.STAGE], MAIN_METHODS, seq.STAGE)
+        return chunk.with_sequence(stage, seq.STAGE)
+    except ValueError:
         raise JaxposeError(
             "this chunk of the sequence pass holds other frames than the tracking's chunk.",
             file=file,
             fix="Start the run afresh (--force).",
-        )
-    out = dict(arrays)
-    for k, v in extra.items():
-        if k.startswith(("carry_", "carrycov_", "frontend_")) or k == "frames":
-            continue
-        if k in ("time_read", "time_frontend", "time_prepare"):
-            k = f"{k}_{seq.STAGE}"
-        out[k] = v
-    out["joints"] = extra[f"joints_{seq.STAGE}"]
-    out["joints_cov"] = extra[f"cov_{seq.STAGE}"]
-    out["rsq_final"], out["rcnt_final"] = extra[f"rsq_{seq.STAGE}"], extra[f"rcnt_{seq.STAGE}"]
-    return out
+        ) from None
 
 
 def _finish(
@@ -592,34 +445,16 @@ def _finish(
     from jaxpose.track.summary import assemble, degradation, run_report
 
     t0 = time.perf_counter()
-    chunks = [load_chunk(run_dir, k) for k in range(len(bounds))]
+    names = [f.tag for f in fits]
+    chunks = [read_chunk(run_dir, k, names, MAIN_METHODS) for k in range(len(bounds))]
     main_methods = list(MAIN_METHODS)
     if anatomy is not None:
         main_methods.append(seq.STAGE)
-        chunks = [
-            (
-                _merge_sequence(
-                    arrays, load_chunk(run_dir, k, seq.STAGE)[0], chunk_path(run_dir, k, seq.STAGE)
-                ),
-                meta,
-            )
-            for k, (arrays, meta) in enumerate(chunks)
-        ]
+        chunks = [_with_sequence(run_dir, k, chunk) for k, chunk in enumerate(chunks)]
     variant_names = [f.name for f in fits if f.name]
-    poses, extra = assemble(
-        chunks,
-        n_total,
-        fits[0].prev.shape[0],
-        fits[0].prev.shape[1],
-        main_methods,
-        variant_names,
-    )
-    if anatomy is not None:  # the run's answer is the sequence pass's: its solve's figures
-        frames = extra["frames"]
-        for key in ("status", "steps", "cost"):
-            poses[key][frames] = extra[f"{key}_{seq.STAGE}"]
-    methods = [*main_methods, *variant_names]
-    report = run_report(chunks, extra, poses, session, cfg, rig_meta, info)
+    names = Names.of(session.animal.legs, fits[0].prev.shape[1], session.cameras)
+    poses = assemble(chunks, n_total, names, main_methods, variant_names)
+    report = run_report(chunks, poses, session, cfg, rig_meta, info)
     if anatomy is not None:
         report["sequence"] = seq.anatomy_report(anatomy, session.animal.legs)
     causes = degradation(report, poses)
@@ -635,13 +470,13 @@ def _finish(
             "anyway (the finished chunks are reused).",
         )
     if body is not None:
-        arrays, report["body_points"] = adapters.body_outputs(body, poses["joints"])
-        poses.update(arrays)
-        write_body_points_csv(run_dir, arrays)
+        points, point_names, report["body_points"] = adapters.body_outputs(body, poses.joints)
+        poses = dataclasses.replace(poses, body_points=points, body_point_names=point_names)
+        write_body_points_csv(run_dir, poses)
     write_poses(run_dir, poses)
-    write_poses_csv(run_dir, poses, session.animal.legs, methods)
+    write_poses_csv(run_dir, poses)
     report["timings_s"]["write"] = time.perf_counter() - t0
     write_report(run_dir, report)
 
 
-__all__ = ["track_session", "empty_poses"]
+__all__ = ["track_session"]

@@ -30,8 +30,8 @@ import numpy as np
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import umeyama
 from jaxpose.io.atomic import save_npz
+from jaxpose.record.chunks import stage_dir
 from jaxpose.track import adapters
-from jaxpose.track.store import stage_dir
 
 STAGE = "sequence"
 TRACKING_METHODS = ("fabrik", "joint")

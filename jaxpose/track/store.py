@@ -1,7 +1,8 @@
 """The run folder of a tracking run: a manifest, finished chunks, resume.
 
 ``runs/NAME/chunks/manifest.json`` records what the run was made from (the resolved config and
-a hash of the input files); ``chunks/chunk_NNNNNN.npz`` holds the frames of one finished chunk.
+a hash of the input files); ``chunks/chunk_NNNNNN.npz`` holds the frames of one finished chunk
+(:mod:`jaxpose.record.chunks` writes and reads them).
 Every file is written atomically, so a run killed at any instant leaves only whole chunks; a
 re-run with the same manifest resumes after the last contiguous finished chunk. A re-run whose
 config or inputs differ is refused (naming what changed) unless ``force`` starts it afresh.
@@ -13,22 +14,21 @@ import contextlib
 import hashlib
 import json
 import shutil
-import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from jaxpose.errors import JaxposeError
-from jaxpose.io.atomic import save_npz, write_text
+from jaxpose.io.atomic import write_text
+from jaxpose.record.chunks import chunk_files
+from jaxpose.record.poses import BODY_CSV, POSES_CSV, POSES_FILE
 
 MANIFEST_VERSION = 1
 # Files of a run that a fresh (--force) start removes; nothing else in the folder is touched.
 RUN_OUTPUTS = (
-    "poses.npz",
-    "poses.csv",
-    "body_points.csv",
+    POSES_FILE,
+    POSES_CSV,
+    BODY_CSV,
     "config.toml",
     "report.json",
     "report.md",
@@ -74,16 +74,6 @@ def manifest_differences(old: dict, new: dict, defaults: dict | None = None) -> 
         return a.get(k, missing) != b.get(k, missing)
 
     return sorted(k for k in set(a) | set(b) if differs(k))
-
-
-def stage_dir(run_dir: Path, stage: str = "") -> Path:
-    """Where a stage of the run keeps its files: ``chunks/`` (the tracking), ``chunks/STAGE/``
-    (a later stage, e.g. ``sequence``)."""
-    return run_dir / "chunks" / stage if stage else run_dir / "chunks"
-
-
-def chunk_path(run_dir: Path, index: int, stage: str = "") -> Path:
-    return stage_dir(run_dir, stage) / f"chunk_{index:06d}.npz"
 
 
 def _clean_temporaries(folder: Path) -> None:
@@ -147,8 +137,8 @@ def prepare_run(
             )
     if not resumed:
         # the tracking's chunks and every later stage's files (chunks/STAGE/*.npz)
-        for p in [*chunks.glob("chunk_*.npz"), *chunks.glob("*/*.npz")] if chunks.is_dir() else []:
-            p.unlink()
+        for p in [*chunk_files(run_dir), *chunks.glob("*/*.npz")] if chunks.is_dir() else []:
+            p.unlink(missing_ok=True)
         for name in RUN_OUTPUTS:
             (run_dir / name).unlink(missing_ok=True)
         for name in RUN_FOLDERS:
@@ -200,34 +190,3 @@ def run_lock(run_dir: Path) -> Iterator[None]:
             for folder in reversed(created):
                 with contextlib.suppress(OSError):
                     folder.rmdir()
-
-
-def finished_chunks(run_dir: Path, n_chunks: int, stage: str = "") -> int:
-    """How many chunks from the first on are finished and readable (the resume point)."""
-    for k in range(n_chunks):
-        path = chunk_path(run_dir, k, stage)
-        if not path.is_file():
-            return k
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                z.files  # noqa: B018  (opens the archive's directory)
-        except (OSError, ValueError, zipfile.BadZipFile):
-            path.unlink(missing_ok=True)
-            return k
-    return n_chunks
-
-
-def save_chunk(
-    run_dir: Path, index: int, arrays: dict[str, np.ndarray], meta: dict, stage: str = ""
-) -> Path:
-    """Write one finished chunk atomically; ``meta`` (JSON-able) rides along as a string."""
-    path = chunk_path(run_dir, index, stage)
-    return save_npz(path, **arrays, _meta=np.array(json.dumps(meta)))
-
-
-def load_chunk(run_dir: Path, index: int, stage: str = "") -> tuple[dict[str, np.ndarray], dict]:
-    """Read one chunk back: its arrays and its metadata."""
-    with np.load(chunk_path(run_dir, index, stage), allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k != "_meta"}
-        meta = json.loads(str(z["_meta"])) if "_meta" in z.files else {}
-    return arrays, meta

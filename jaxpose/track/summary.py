@@ -6,37 +6,36 @@ from typing import Any
 
 import numpy as np
 
-from jaxpose.track.output import empty_poses
+from jaxpose.record.chunks import FINAL, MAIN, SKELETON, Chunk
+from jaxpose.record.poses import Names, Poses
 
 
 def assemble(
-    chunks, n_total: int, n_legs: int, n_joints: int, methods: list[str], variants: list[str]
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """poses.npz arrays over the whole recording, and the per-frame extras of the report.
+    chunks: list[Chunk], n_total: int, names: Names, methods: list[str], variants: list[str]
+) -> Poses:
+    """The poses over the whole recording (the run's answer: the main fit's, or the sequence
+    pass's where it ran). Frames outside the tracked range stay NaN with status -1 (not
+    tracked)."""
+    poses = Poses.empty(n_total, names, [*methods, *variants])
+    for chunk in chunks:
+        frames = chunk.frames
+        poses.joints[frames] = chunk.final_joints
+        cov = chunk.final_cov
+        if cov is not None:  # chunks written before covariances were kept have none
+            poses.cov[frames] = cov
+        every = chunk.all_methods()
+        for m in [*methods, *variants]:
+            poses.methods[m][frames] = every[m]
+        solve = chunk.all_fits()[chunk.answer_fit]
+        poses.status[frames] = solve.status
+        poses.steps[frames] = solve.steps
+        poses.cost[frames] = solve.cost
+    return poses
 
-    Frames outside the tracked range stay NaN with status -1 (not tracked).
-    """
-    poses = empty_poses(n_total, n_legs, n_joints, [*methods, *variants])
-    extra: dict[str, list] = {}
-    for arrays, _meta in chunks:
-        frames = arrays["frames"]
-        poses["joints"][frames] = arrays["joints"]
-        if "joints_cov" in arrays:  # chunks written before covariances were kept have none
-            poses["joints_cov"][frames] = arrays["joints_cov"]
-        for m in methods:
-            poses[f"joints_{m}"][frames] = arrays[f"joints_{m}"]
-        for v in variants:
-            poses[f"joints_{v}"][frames] = arrays[f"joints_{v}"]
-        poses["status"][frames] = arrays["status_main"]
-        poses["steps"][frames] = arrays["steps_main"]
-        poses["cost"][frames] = arrays["cost_main"]
-        for k, v in arrays.items():
-            if k.startswith(
-                ("time_", "rsq_", "rcnt_", "ksq_", "kcnt_", "status_", "steps_", "cost_")
-            ):
-                extra.setdefault(k, []).append(v)
-        extra.setdefault("frames", []).append(frames)
-    return poses, {k: np.concatenate(v) for k, v in extra.items()}
+
+def _joined(chunks: list[Chunk], part) -> np.ndarray:
+    """``part(chunk)`` of every chunk, joined along the frames."""
+    return np.concatenate([part(c) for c in chunks])
 
 
 def _status_name(code: int) -> str:
@@ -88,14 +87,22 @@ def calibration_rms(metadata: dict[str, Any], cameras: tuple[str, ...]) -> dict[
     return out
 
 
-def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, Any]:
+def run_report(chunks: list[Chunk], poses: Poses, session, cfg, rig_meta, info) -> dict[str, Any]:
     """report.json of a run: timings, reprojection RMS, convergence, flagged frames."""
     cams = session.cameras
-    frames = extra["frames"]
-    fit_tags = [k[len("status_") :] for k in extra if k.startswith("status_")]
-    timings = {k[len("time_") :]: float(v.sum()) for k, v in extra.items() if k.startswith("time_")}
+    frames = _joined(chunks, lambda c: c.frames)
+    fit_tags = list(chunks[0].all_fits())
+    solves = {
+        tag: {
+            k: _joined(chunks, lambda c, t=tag, k=k: getattr(c.all_fits()[t], k))
+            for k in ("status", "steps")
+        }
+        for tag in fit_tags
+    }
+    times = {k: _joined(chunks, lambda c, k=k: c.timings_s()[k]) for k in chunks[0].timings_s()}
+    timings = {k: float(v.sum()) for k, v in times.items()}
     timings["setup"] = info["setup"]
-    per_frame = {k[len("time_") :]: _timing(v) for k, v in extra.items() if k.startswith("time_")}
+    per_frame = {k: _timing(v) for k, v in times.items()}
     # ms per frame after compile (median over frames): the front end, then each method's fit;
     # with [track] time_methods the fit stopped after each earlier method is timed too
     ms_per_frame: dict[str, float] = {
@@ -110,34 +117,32 @@ def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, 
         methods = cfg.fit.per_frame_methods
         ms_per_frame[methods[-1]] = total
         for m in methods[:-1]:
-            key = f"time_fit_main_{m}_only"
-            if key in extra:
-                ms_per_frame[m] = per_frame[f"fit_main_{m}_only"].get("median_ms", float("nan"))
-        last_before = f"time_fit_main_{methods[-2]}_only" if len(methods) > 1 else ""
-        if last_before in extra:
+            key = f"fit_main_{m}_only"
+            if key in times:
+                ms_per_frame[m] = per_frame[key].get("median_ms", float("nan"))
+        last_before = f"fit_main_{methods[-2]}_only" if len(methods) > 1 else ""
+        if last_before in times:
             ms_per_frame[f"{methods[-1]}_refinement"] = float(
-                1000 * np.median((extra["time_fit_main"] - extra[last_before])[1:])
+                1000 * np.median((times["fit_main"] - times[last_before])[1:])
             )
 
     rms: dict[str, dict[str, float]] = {}
     cal = calibration_rms(rig_meta, cams)
     if cal:
         rms["calibration"] = cal
-    for k in extra:
-        if not k.startswith(("rsq_", "ksq_")):
-            continue
-        name = k[len("rsq_") :]
-        # rsq: distance to the skeletons (image runs); ksq: to the 2D detections used
-        source, count = ("skeleton", "rcnt") if k.startswith("rsq_") else ("keypoints", "kcnt")
-        sq, cnt = extra[k].sum(0), extra[f"{count}_{name}"].sum(0)
-        rms[f"{source}_{name}"] = {
+    scored = chunks[0].all_residuals()
+    for name, first in scored.items():
+        # the distance to the skeletons (image runs), or to the 2D detections used
+        sq = _joined(chunks, lambda c, n=name: c.all_residuals()[n].sq).sum(0)
+        cnt = _joined(chunks, lambda c, n=name: c.all_residuals()[n].count).sum(0)
+        rms[f"{first.source}_{name}"] = {
             c: float(np.sqrt(sq[i] / cnt[i])) if cnt[i] else float("nan")
             for i, c in enumerate(cams)
         }
 
     convergence = {}
     for tag in fit_tags:
-        st, sp = extra[f"status_{tag}"], extra[f"steps_{tag}"]
+        st, sp = solves[tag]["status"], solves[tag]["steps"]
         codes, counts = np.unique(st, return_counts=True)
         convergence[tag] = {
             "solved": int(np.sum(st == 0)),
@@ -149,26 +154,28 @@ def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, 
         }
 
     flagged: dict[int, list[str]] = {}
-    for _arrays, meta in chunks:
-        for t, fl in meta.get("flags", {}).items():
+    for chunk in chunks:
+        for t, fl in chunk.flags.items():
             flagged.setdefault(int(t), []).extend(fl)
     # a fixed-budget solve that used its budget is not a failure; anything else is
-    failed = (extra["status_main"] != 0) & (extra["status_main"] != _max_steps_code())
+    main = solves[MAIN]["status"]
+    failed = (main != 0) & (main != _max_steps_code())
     for i in np.flatnonzero(np.any(failed, axis=1)):
         legs = [session.animal.legs[li] for li in np.flatnonzero(failed[i])]
-        codes = sorted({_status_name(int(c)) for c in extra["status_main"][i][failed[i]]})
+        codes = sorted({_status_name(int(c)) for c in main[i][failed[i]]})
         flagged.setdefault(int(frames[i]), []).append(
             f"fit failed for legs {','.join(legs)} ({', '.join(codes)})"
         )
-    if "rsq_final" in extra:
-        sq, cnt = extra["rsq_final"].sum(1), extra["rcnt_final"].sum(1)
+    if FINAL in scored and scored[FINAL].source == SKELETON:
+        sq = _joined(chunks, lambda c: c.all_residuals()[FINAL].sq).sum(1)
+        cnt = _joined(chunks, lambda c: c.all_residuals()[FINAL].count).sum(1)
         frame_rms = np.sqrt(sq / np.maximum(cnt, 1))
         # hidden leg points keep every frame's RMS above zero: flag the outliers of this run
         limit = max(cfg.track.flag_rms_px, 2.0 * float(np.median(frame_rms)))
         for t, r in zip(frames, frame_rms, strict=True):
             if r > limit:
                 flagged.setdefault(int(t), []).append(f"skeleton RMS {r:.2f} px")
-    lost = ~np.all(np.isfinite(poses["joints"][frames]), axis=(1, 2, 3))
+    lost = ~np.all(np.isfinite(poses.joints[frames]), axis=(1, 2, 3))
     for t in frames[lost]:
         flagged.setdefault(int(t), []).append("joints not estimated")
     timings["total_tracking"] = float(
@@ -190,7 +197,7 @@ def run_report(chunks, extra, poses, session, cfg, rig_meta, info) -> dict[str, 
     }
 
 
-def degradation(report: dict[str, Any], poses: dict[str, np.ndarray]) -> list[str]:
+def degradation(report: dict[str, Any], poses: Poses) -> list[str]:
     """Why a finished run cannot be trusted, one cause a line (empty: it did its job).
 
     A run is degraded when more than half of its leg-frames have no pose or a failed solve,
@@ -201,8 +208,8 @@ def degradation(report: dict[str, Any], poses: dict[str, np.ndarray]) -> list[st
     from collections import Counter
 
     frames = np.arange(*report["frames"])
-    joints = poses["joints"][frames]
-    status = poses["status"][frames]
+    joints = poses.joints[frames]
+    status = poses.status[frames]
     lost = ~np.all(np.isfinite(joints), axis=(-1, -2))
     failed = lost | ((status != 0) & (status != _max_steps_code()))
     n_flagged = len(report["flagged_frames"])
