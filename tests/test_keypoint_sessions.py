@@ -157,25 +157,28 @@ def test_a_degraded_run_exits_non_zero_and_writes_no_poses(tracked, monkeypatch)
 
 
 def test_degradation_names_the_leading_causes():
+    from jaxpose.record.poses import Poses
+    from jaxpose.record.report import RunReport
     from jaxpose.track.summary import degradation
 
     n, legs = 10, 4
-    poses = {
-        "joints": np.zeros((n, legs, 3, 3)),
-        "status": np.zeros((n, legs), np.int64),
-    }
-    report = {"frames": [0, n], "n_frames": n, "flagged_frames": []}
+    poses = Poses(joints=np.zeros((n, legs, 3, 3)), status=np.zeros((n, legs), np.int64))
+    report = RunReport(frames=[0, n], n_frames=n, flagged_frames=[])
     assert degradation(report, poses) == []
-    poses["joints"][:, :3] = np.nan  # 3 of 4 legs lost in every frame
-    report["flagged_frames"] = [
-        {"frame": t, "flags": [f"tip L{t % 3 + 1} lost for 2.5 frames"]} for t in range(6)
-    ]
+    poses.joints[:, :3] = np.nan  # 3 of 4 legs lost in every frame
+    report = report.replace(
+        flagged_frames=[
+            {"frame": t, "flags": [f"tip L{t % 3 + 1} lost for 2.5 frames"]} for t in range(6)
+        ]
+    )
     causes = degradation(report, poses)
     assert causes[0].startswith("30 of 40 leg-frames")
     assert causes[1] == "6 frames: tip <leg> lost for # frames"
     # every frame flagged, every leg fine: degraded too
-    poses["joints"][:] = 0.0
-    report["flagged_frames"] = [{"frame": t, "flags": ["skeleton RMS 9.1 px"]} for t in range(n)]
+    poses.joints[:] = 0.0
+    report = report.replace(
+        flagged_frames=[{"frame": t, "flags": ["skeleton RMS 9.1 px"]} for t in range(n)]
+    )
     assert degradation(report, poses)[1] == "10 frames: skeleton RMS # px"
 
 

@@ -198,7 +198,7 @@ def track_task(cfg: ExperimentConfig, calibrated: dict) -> dict:
 def evaluate_task(cfg: ExperimentConfig, tracked: dict) -> dict:
     """Errors against truth/ where the session has it; the session's summary row."""
     from jaxpose.experiment.evaluate import evaluate_run
-    from jaxpose.track.output import read_report
+    from jaxpose.record.report import read_report
 
     if not tracked.get("ok", True) or "run_dir" not in tracked:
         return tracked
@@ -209,7 +209,7 @@ def evaluate_task(cfg: ExperimentConfig, tracked: dict) -> dict:
         if (spec.session / "truth" / "joints.npz").is_file():
             evaluate_run(spec.session, spec.run)
         report = read_report(Path(tracked["run_dir"]))
-        methods = (report.get("evaluation") or {}).get("methods") or {}
+        methods = (report.evaluation or {}).get("methods") or {}
         final = methods.get(cfg.fit.methods[-1]) if cfg.fit.methods else None
         if final and final.get("mean") is not None:
             mean = float(final["mean"])
@@ -224,7 +224,7 @@ def evaluate_task(cfg: ExperimentConfig, tracked: dict) -> dict:
             "done",
             run_dir=tracked["run_dir"],
             calibration=tracked["calibration"],
-            frames=report.get("n_frames"),
+            frames=report.n_frames,
             mean_mm=mean,
             seconds=tracked["seconds"] + time.perf_counter() - t0,
         )

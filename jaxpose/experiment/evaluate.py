@@ -9,7 +9,6 @@ reports its coverage: how often the true joint lies inside the joint's 90% ellip
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -18,10 +17,10 @@ from scipy import stats
 
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import Similarity, align_rig
-from jaxpose.io.atomic import write_text
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
 from jaxpose.record.poses import Names, Poses, poses_path, read_poses
+from jaxpose.record.report import read_report, write_report
 
 
 def apply_similarity(points: np.ndarray, sim: Similarity) -> np.ndarray:
@@ -212,8 +211,7 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
     if cov is not None and np.isfinite(cov).any():
         cover = coverage(poses.joints, cov, truth_joints, alignment["similarity"])
     status = poses.status
-    report_file = run_dir / "report.json"
-    report = json.loads(report_file.read_text()) if report_file.is_file() else {}
+    report = read_report(run_dir)
     evaluation = {
         "methods": methods,
         "frames": int(len(truth_joints)),
@@ -224,33 +222,17 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
             "center_error_mm": alignment["center_error_mm"],
             "rotation_error_deg": alignment["rotation_error_deg"],
         },
-        "reprojection_rms_px": report.get("reprojection_rms_px"),
-        "ms_per_frame": report.get("ms_per_frame"),
+        "reprojection_rms_px": report.reprojection_rms_px,
+        "ms_per_frame": report.ms_per_frame,
         "coverage": cover,
         "clicks": clicks,
     }
-    report["evaluation"] = evaluation
-    write_text(report_file, json.dumps(_finite(report), indent=1))
+    write_report(run_dir, report.replace(evaluation=evaluation))
     if not quiet:
         print_table(
             evaluation, title=f"{session.root.name} / {run_name}: joint error vs truth (mm)"
         )
     return evaluation
-
-
-def _finite(value: Any) -> Any:
-    """JSON has no NaN: write it as null."""
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    if isinstance(value, np.generic):
-        return _finite(value.item())
-    if isinstance(value, np.ndarray):
-        return _finite(value.tolist())
-    return value
 
 
 def print_table(evaluation: dict, title: str = "joint error vs truth (mm)") -> None:

@@ -20,7 +20,7 @@ from jaxpose.errors import JaxposeError
 from jaxpose.experiment.config import ExperimentConfig, load_experiment
 from jaxpose.experiment.report import markdown_report
 from jaxpose.io.atomic import write_text
-from jaxpose.track.output import json_ready, read_report, write_report
+from jaxpose.record.report import json_ready, read_report, write_report
 from jaxpose.track.store import file_digest
 
 
@@ -220,8 +220,7 @@ def run_experiment(
         with _step(progress, step, n_steps, f"{what}: {run_dir / 'plots'}", spinner=True):
             plot_run(spec.session, spec.run, overlays=spec.overlays)
         timings["plots"] = time.perf_counter() - t0
-    report = read_report(run_dir)
-    report["experiment"] = {
+    experiment = {
         "name": spec.name,
         "config": str(cfg.source),
         "session": str(spec.session),
@@ -233,9 +232,10 @@ def run_experiment(
         "variants": [v.name for v in spec.variants],
         "timings_s": timings,
     }
+    report = read_report(run_dir).replace(experiment=experiment)
     write_report(run_dir, report)
     out = spec.output or run_dir
-    md = markdown_report(report, title=f"Experiment {spec.name}")
+    md = markdown_report(report.to_dict(), title=f"Experiment {spec.name}")
     write_text(run_dir / "report.md", md)
     if out != run_dir:
         write_report(out, report)

@@ -27,6 +27,7 @@ from jaxpose.errors import JaxposeError
 from jaxpose.io.atomic import write_bytes, write_text
 from jaxpose.io.session import Session, load_session
 from jaxpose.record.poses import Names, Poses, poses_path, read_poses
+from jaxpose.record.report import RunReport, read_report
 from jaxpose.report.gait import (
     GaitThresholds,
     angle_names,
@@ -98,9 +99,9 @@ def _to_truth_frame(session: Session, poses: Poses) -> Poses:
     )
 
 
-def _errors(report: dict, poses_true: Poses, truth: dict, legs) -> dict[str, dict]:
+def _errors(report: RunReport, poses_true: Poses, truth: dict, legs) -> dict[str, dict]:
     """Per-method error summaries: the run's evaluation if present, else computed here."""
-    evaluation = report.get("evaluation", {}).get("methods")
+    evaluation = (report.evaluation or {}).get("methods")
     if evaluation:
         return evaluation
     from jaxpose.experiment.evaluate import error_summary, joint_errors
@@ -129,8 +130,7 @@ def draw_figures(
     session = load_session(session_dir)
     run_dir = session.run_dir(run_name)
     poses = load_run(session, run_name)
-    report_file = run_dir / "report.json"
-    report = json.loads(report_file.read_text()) if report_file.is_file() else {}
+    report = read_report(run_dir)
     legs = session.animal.legs
     fps = session.recording.fps
     truth = _truth(session)
@@ -173,7 +173,7 @@ def draw_figures(
         true_joints = None if truth is None else truth.get("joints")
         if true_joints is not None and true_joints.shape[1:] != joints.shape[1:]:
             true_joints = None
-        cover = (report.get("evaluation", {}).get("coverage") or {}).get("all")
+        cover = ((report.evaluation or {}).get("coverage") or {}).get("all")
         figures["uncertainty"] = _plot_uncertainty(joints, cov, true_joints, t, legs, cover)
     return Figures(figures, gait_out)
 

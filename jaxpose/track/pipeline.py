@@ -34,11 +34,11 @@ from jaxpose.record.chunks import (
     read_chunk,
 )
 from jaxpose.record.poses import Names, write_body_points_csv, write_poses, write_poses_csv
+from jaxpose.record.report import report_path, write_report
 from jaxpose.track import adapters
 from jaxpose.track import sequence as seq
 from jaxpose.track.chunk_tracking import MAIN_METHODS, track_chunks
 from jaxpose.track.config import TrackingSettings, tracking_config
-from jaxpose.track.output import write_report
 from jaxpose.track.reprojection import SkeletonReprojection
 from jaxpose.track.store import file_digest, prepare_run, run_lock
 
@@ -456,26 +456,27 @@ def _finish(
     poses = assemble(chunks, n_total, names, main_methods, variant_names)
     report = run_report(chunks, poses, session, cfg, rig_meta, info)
     if anatomy is not None:
-        report["sequence"] = seq.anatomy_report(anatomy, session.animal.legs)
+        report = report.replace(sequence=seq.anatomy_report(anatomy, session.animal.legs))
     causes = degradation(report, poses)
-    report["degraded"] = causes
+    report = report.replace(degraded=causes)
     if causes and not allow_degraded:
         # the diagnosis is kept (report.json), the poses that look fine but are not are not
         write_report(run_dir, report)
         raise JaxposeError(
             "the run could not do its job: " + " ".join(causes),
-            file=run_dir / "report.json",
+            file=report_path(run_dir),
             fix="Fix the leading cause (`jaxpose check` on the session; the flagged frames "
             "are listed in report.json), or rerun with --allow-degraded to write the poses "
             "anyway (the finished chunks are reused).",
         )
     if body is not None:
-        points, point_names, report["body_points"] = adapters.body_outputs(body, poses.joints)
+        points, point_names, body_report = adapters.body_outputs(body, poses.joints)
+        report = report.replace(body_points=body_report)
         poses = dataclasses.replace(poses, body_points=points, body_point_names=point_names)
         write_body_points_csv(run_dir, poses)
     write_poses(run_dir, poses)
     write_poses_csv(run_dir, poses)
-    report["timings_s"]["write"] = time.perf_counter() - t0
+    report.timings_s["write"] = time.perf_counter() - t0
     write_report(run_dir, report)
 
 

@@ -22,6 +22,7 @@ from jaxpose.errors import JaxposeError
 from jaxpose.io.atomic import write_text
 from jaxpose.record.chunks import chunk_files
 from jaxpose.record.poses import BODY_CSV, POSES_CSV, POSES_FILE
+from jaxpose.record.report import REPORT_FILE
 
 MANIFEST_VERSION = 1
 # Files of a run that a fresh (--force) start removes; nothing else in the folder is touched.
@@ -30,7 +31,7 @@ RUN_OUTPUTS = (
     POSES_CSV,
     BODY_CSV,
     "config.toml",
-    "report.json",
+    REPORT_FILE,
     "report.md",
 )
 # what is made from a run's poses (jaxpose plot, jaxpose export): gone with them on a fresh start

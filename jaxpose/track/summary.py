@@ -8,6 +8,7 @@ import numpy as np
 
 from jaxpose.record.chunks import FINAL, MAIN, SKELETON, Chunk
 from jaxpose.record.poses import Names, Poses
+from jaxpose.record.report import RunReport
 
 
 def assemble(
@@ -87,7 +88,7 @@ def calibration_rms(metadata: dict[str, Any], cameras: tuple[str, ...]) -> dict[
     return out
 
 
-def run_report(chunks: list[Chunk], poses: Poses, session, cfg, rig_meta, info) -> dict[str, Any]:
+def run_report(chunks: list[Chunk], poses: Poses, session, cfg, rig_meta, info) -> RunReport:
     """report.json of a run: timings, reprojection RMS, convergence, flagged frames."""
     cams = session.cameras
     frames = _joined(chunks, lambda c: c.frames)
@@ -181,23 +182,23 @@ def run_report(chunks: list[Chunk], poses: Poses, session, cfg, rig_meta, info) 
     timings["total_tracking"] = float(
         sum(v for k, v in timings.items() if k != "setup" and not k.endswith("_only"))
     )
-    return {
-        "session": session.root.name,
-        "frames": [int(frames.min()), int(frames.max()) + 1],
-        "n_frames": int(frames.size),
-        "frames_lost": int(lost.sum()),
-        "resumed": bool(info["resumed"]),
-        "chunks_finished_before_this_call": int(info["chunks_before"]),
-        "timings_s": timings,
-        "per_frame": per_frame,
-        "ms_per_frame": ms_per_frame,
-        "reprojection_rms_px": rms,
-        "convergence": convergence,
-        "flagged_frames": [{"frame": t, "flags": fl} for t, fl in sorted(flagged.items())],
-    }
+    return RunReport(
+        session=session.root.name,
+        frames=[int(frames.min()), int(frames.max()) + 1],
+        n_frames=int(frames.size),
+        frames_lost=int(lost.sum()),
+        resumed=bool(info["resumed"]),
+        chunks_finished_before_this_call=int(info["chunks_before"]),
+        timings_s=timings,
+        per_frame=per_frame,
+        ms_per_frame=ms_per_frame,
+        reprojection_rms_px=rms,
+        convergence=convergence,
+        flagged_frames=[{"frame": t, "flags": fl} for t, fl in sorted(flagged.items())],
+    )
 
 
-def degradation(report: dict[str, Any], poses: Poses) -> list[str]:
+def degradation(report: RunReport, poses: Poses) -> list[str]:
     """Why a finished run cannot be trusted, one cause a line (empty: it did its job).
 
     A run is degraded when more than half of its leg-frames have no pose or a failed solve,
@@ -207,22 +208,22 @@ def degradation(report: dict[str, Any], poses: Poses) -> list[str]:
     import re
     from collections import Counter
 
-    frames = np.arange(*report["frames"])
+    frames = np.arange(*report.frames)
     joints = poses.joints[frames]
     status = poses.status[frames]
     lost = ~np.all(np.isfinite(joints), axis=(-1, -2))
     failed = lost | ((status != 0) & (status != _max_steps_code()))
-    n_flagged = len(report["flagged_frames"])
+    n_flagged = len(report.flagged_frames)
     bad_legs = failed.mean() > 0.5 if failed.size else True
-    every_frame = n_flagged >= report["n_frames"] > 0
+    every_frame = n_flagged >= report.n_frames > 0
     if not (bad_legs or every_frame):
         return []
     causes = [
         f"{int(failed.sum())} of {failed.size} leg-frames have no pose or a failed solve; "
-        f"{n_flagged} of {report['n_frames']} frames are flagged."
+        f"{n_flagged} of {report.n_frames} frames are flagged."
     ]
     counter: Counter[str] = Counter()
-    for item in report["flagged_frames"]:
+    for item in report.flagged_frames:
         for flag in set(item["flags"]):
             counter[re.sub(r"\d+(\.\d+)?", "#", re.sub(r"\b[LR]\d\b", "<leg>", flag))] += 1
     for flag, count in counter.most_common(3):
