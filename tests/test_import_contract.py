@@ -20,4 +20,5 @@ def test_the_layers_hold():
         [exe, "--no-cache"], cwd=REPO, capture_output=True, text=True, timeout=300
     )
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "2 kept, 0 broken" in result.stdout, result.stdout
+    n = (REPO / "pyproject.toml").read_text().count("[[tool.importlinter.contracts]]")
+    assert f"{n} kept, 0 broken" in result.stdout, result.stdout
