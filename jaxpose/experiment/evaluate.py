@@ -9,7 +9,6 @@ reports its coverage: how often the true joint lies inside the joint's 90% ellip
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +17,10 @@ from scipy import stats
 
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import Similarity, align_rig
-from jaxpose.io.atomic import write_text
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
+from jaxpose.record.poses import Names, Poses, poses_path, read_poses
+from jaxpose.record.report import read_report, write_report
 
 
 def apply_similarity(points: np.ndarray, sim: Similarity) -> np.ndarray:
@@ -104,11 +104,9 @@ def coverage(
     }
 
 
-def methods_in(poses: dict[str, np.ndarray]) -> list[str]:
-    """The methods of a poses.npz: every ``joints_<method>`` key, then ``joints`` as 'final'."""
-    # joints_cov holds the final joints' covariances, not a method's joints
-    names = [k[len("joints_") :] for k in poses if k.startswith("joints_") and k != "joints_cov"]
-    return names
+def methods_in(poses: Poses) -> list[str]:
+    """The methods of a run, in poses.npz's order."""
+    return list(poses.methods)
 
 
 def alignment_to_truth(session_rig, true_rig) -> dict[str, Any]:
@@ -132,12 +130,12 @@ def alignment_to_truth(session_rig, true_rig) -> dict[str, Any]:
 
 
 def evaluate_poses(
-    poses: dict[str, np.ndarray], truth_joints: np.ndarray, legs: tuple[str, ...], alignment: dict
+    poses: Poses, truth_joints: np.ndarray, legs: tuple[str, ...], alignment: dict
 ) -> dict[str, Any]:
-    """Error summaries of every method in a poses.npz mapping against the true joints."""
+    """Error summaries of every method of a run against the true joints."""
     out: dict[str, Any] = {}
-    for method in methods_in(poses):
-        pred = apply_similarity(poses[f"joints_{method}"], alignment["similarity"])
+    for method, joints in poses.methods.items():
+        pred = apply_similarity(joints, alignment["similarity"])
         out[method] = error_summary(joint_errors(pred, truth_joints), legs)
     return out
 
@@ -179,13 +177,8 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
     """
     session = load_session(session_dir)
     run_dir = session.run_dir(run_name)
-    poses_file = run_dir / "poses.npz"
-    if not poses_file.is_file():
-        raise JaxposeError(
-            "the run has no poses.npz.",
-            file=run_dir,
-            fix=f"Run `jaxpose track {session.root} --run {run_name}` first.",
-        )
+    if not poses_path(run_dir).is_file():
+        read_poses(run_dir)  # its missing-file error
     truth_file = session.truth_dir / "joints.npz"
     true_rig_file = session.truth_dir / "calibration.toml"
     for f in (truth_file, true_rig_file):
@@ -201,27 +194,24 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
             file=session.calibration_toml,
             fix="Run `jaxpose calibrate` first.",
         )
-    with np.load(poses_file, allow_pickle=False) as z:
-        poses = {k: z[k] for k in z.files}
+    poses = read_poses(run_dir, Names.of(session.animal.legs, 0, session.cameras))
     with np.load(truth_file, allow_pickle=False) as z:
         truth_joints = np.asarray(z["joints"], float)
-    if truth_joints.shape[1:] != poses["joints"].shape[1:]:
+    if truth_joints.shape[1:] != poses.joints.shape[1:]:
         raise JaxposeError(
-            f"truth joints have shape {truth_joints.shape[1:]}, "
-            f"the run {poses['joints'].shape[1:]}.",
+            f"truth joints have shape {truth_joints.shape[1:]}, the run {poses.joints.shape[1:]}.",
             file=truth_file,
         )
     rig = read_rig(session.calibration_toml)[0]
     alignment = alignment_to_truth(rig, read_rig(true_rig_file)[0])
     methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
     clicks = clicks_floor(session, rig, truth_joints, alignment["similarity"])
-    cov = poses.get("joints_cov")
+    cov = poses.cov
     cover = None
     if cov is not None and np.isfinite(cov).any():
-        cover = coverage(poses["joints"], cov, truth_joints, alignment["similarity"])
-    status = poses.get("status")
-    report_file = run_dir / "report.json"
-    report = json.loads(report_file.read_text()) if report_file.is_file() else {}
+        cover = coverage(poses.joints, cov, truth_joints, alignment["similarity"])
+    status = poses.status
+    report = read_report(run_dir)
     evaluation = {
         "methods": methods,
         "frames": int(len(truth_joints)),
@@ -232,33 +222,17 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
             "center_error_mm": alignment["center_error_mm"],
             "rotation_error_deg": alignment["rotation_error_deg"],
         },
-        "reprojection_rms_px": report.get("reprojection_rms_px"),
-        "ms_per_frame": report.get("ms_per_frame"),
+        "reprojection_rms_px": report.reprojection_rms_px,
+        "ms_per_frame": report.ms_per_frame,
         "coverage": cover,
         "clicks": clicks,
     }
-    report["evaluation"] = evaluation
-    write_text(report_file, json.dumps(_finite(report), indent=1))
+    write_report(run_dir, report.replace(evaluation=evaluation))
     if not quiet:
         print_table(
             evaluation, title=f"{session.root.name} / {run_name}: joint error vs truth (mm)"
         )
     return evaluation
-
-
-def _finite(value: Any) -> Any:
-    """JSON has no NaN: write it as null."""
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    if isinstance(value, np.generic):
-        return _finite(value.item())
-    if isinstance(value, np.ndarray):
-        return _finite(value.tolist())
-    return value
 
 
 def print_table(evaluation: dict, title: str = "joint error vs truth (mm)") -> None:

@@ -10,6 +10,7 @@ import numpy as np
 
 from jaxpose.errors import JaxposeError
 from jaxpose.io.session import load_session
+from jaxpose.record.poses import poses_path
 
 # format -> (module, file name, the packages it needs)
 FORMATS: dict[str, tuple[str, str, tuple[str, ...]]] = {
@@ -99,17 +100,18 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
 
     session = load_session(session_dir)
     poses = load_run(session, run_name)
-    source = session.run_dir(run_name) / "poses.npz"
+    source = poses_path(session.run_dir(run_name))
     legs = session.animal.legs
-    joints = pose_array(poses, method, len(legs), source)
-    cov = poses.get("joints_cov") if method == "joints" else None
+    arrays = {key: poses.joints_of(key) for key in poses.keys()}
+    joints = pose_array(arrays, method, len(legs), source)
+    cov = poses.cov if method == "joints" else None
     if cov is not None and (cov.shape != joints.shape + (3,) or not np.isfinite(cov).any()):
         cov = None
     # the body points ride with the run's final pose (their body pose comes from its roots)
-    body = poses.get("body_points") if method == "joints" else None
+    body = poses.body_points if method == "joints" else None
     if body is not None and (body.ndim != 3 or body.shape[0] != len(joints)):
         body = None
-    names = () if body is None else tuple(str(n) for n in poses["body_point_names"])
+    names = () if body is None else poses.body_point_names
     return ExportData(
         body=None if body is None else np.asarray(body, np.float64),
         body_names=names,
