@@ -27,8 +27,9 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from jaxpose.geometry.camera import Camera, project, project_rig
+from jaxpose.solvers.damping import damping_update, step_verdict
 from jaxpose.solvers.robust import Cauchy, safe_norm
-from jaxpose.solvers.status import DIVERGED, MAX_STEPS, SUCCESSFUL, SolveResult
+from jaxpose.solvers.status import MAX_STEPS, SolveResult
 
 
 class SkeletonProblem(eqx.Module):
@@ -246,21 +247,14 @@ class SkeletonLM(eqx.Module):
             cost, a, g, _ = jax.lax.cond(
                 ok, lambda: _normal_equations(problem, cand), lambda: (st.cost, st.a, st.g, s2)
             )
-            lam = jnp.where(
-                ok,
-                jnp.maximum(st.lam * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12),
-                st.lam * st.nu,
-            )
+            lam, nu = damping_update(st.lam, st.nu, rho, ok, 1e-12)
             small_f = ok & (actual <= self.ftol * st.cost)
             small_x = jnp.sqrt(jnp.sum(flat**2)) <= self.xtol * (
                 jnp.sqrt(jnp.sum(st.xs**2)) + self.xtol
             )
-            converged = small_f | small_x
-            blown = lam > 1e16
-            status = jnp.where(converged, SUCCESSFUL, jnp.where(blown, DIVERGED, MAX_STEPS))
+            status, done = step_verdict(small_f | small_x, lam)
             return _State(
-                jnp.where(ok, cand, st.xs), cost, a, g, lam,
-                jnp.where(ok, 2.0, st.nu * 2.0), converged | blown, st.steps + 1,
+                jnp.where(ok, cand, st.xs), cost, a, g, lam, nu, done, st.steps + 1,
                 st.accepted + ok.astype(int), status,
             )  # fmt: skip
 

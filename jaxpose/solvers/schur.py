@@ -24,8 +24,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
+from jaxpose.solvers.damping import damping_update, step_verdict
 from jaxpose.solvers.robust import AbstractRobustLoss, Linear
-from jaxpose.solvers.status import DIVERGED, MAX_STEPS, SUCCESSFUL, SolveResult
+from jaxpose.solvers.status import MAX_STEPS, SolveResult
 
 Globals = Float[Array, "groups P"]
 Locals = Float[Array, "locals Q"]
@@ -306,18 +307,14 @@ class StructuredLM(eqx.Module):
             ok = jnp.isfinite(cost_new) & (actual > 0) & (pred > 0)
             g_new = jnp.where(ok, cand_g, st.g)
             l_new = jnp.where(ok, cand_l, st.loc)
-            lam_ok = st.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-            lam = jnp.where(ok, jnp.maximum(lam_ok, 1e-15), st.lam * st.nu)
-            nu = jnp.where(ok, 2.0, st.nu * 2.0)
+            lam, nu = damping_update(st.lam, st.nu, rho, ok, 1e-15)
             x_norm = jnp.sqrt(jnp.sum(st.g**2) + jnp.sum(st.loc**2))
             step_norm = jnp.sqrt(jnp.sum(dg**2) + jnp.sum(dl**2))
             g_max = jnp.maximum(jnp.max(jnp.abs(ne.gg)), jnp.max(jnp.abs(ne.gl)))
             small_f = ok & (actual <= self.ftol * st.cost)
             small_x = step_norm <= self.xtol * (x_norm + self.xtol)
             small_g = g_max <= self.gtol
-            converged = small_f | small_x | small_g
-            blown = lam > 1e16
-            status = jnp.where(converged, SUCCESSFUL, jnp.where(blown, DIVERGED, MAX_STEPS))
+            status, done = step_verdict(small_f | small_x | small_g, lam)
             return _State(
                 g_new,
                 l_new,
@@ -328,7 +325,7 @@ class StructuredLM(eqx.Module):
                 nu,
                 st.steps + 1,
                 st.accepted + ok.astype(int),
-                converged | blown,
+                done,
                 status,
             )
 
