@@ -102,7 +102,9 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
     poses = load_run(session, run_name)
     source = poses_path(session.run_dir(run_name))
     legs = session.animal.legs
-    arrays = {key: poses.joints_of(key) for key in poses.keys()}
+    # poses.npz's order: the run's answer first, then each method's
+    order = ("joints", *(k for k in poses.keys() if k != "joints"))
+    arrays = {key: poses.joints_of(key) for key in order}
     joints = pose_array(arrays, method, len(legs), source)
     cov = poses.cov if method == "joints" else None
     if cov is not None and (cov.shape != joints.shape + (3,) or not np.isfinite(cov).any()):
