@@ -89,13 +89,11 @@ def _frame_terms(problem: SkeletonProblem, x, uv, w):
     along their direction (``±s u``). Equal to the dense ``jacfwd`` blocks (a test holds them).
     """
     n = x.shape[0]
-    cost = _frame_cost(problem, _frame_residuals(problem, x, uv, w))
+    r = _frame_residuals(problem, x, uv, w)
+    rep, res = _split(problem, r)
+    err = rep.reshape(w.shape + (2,))  # (cams, N, 2), already scaled
     rig = problem.rig
     scale = jnp.sqrt(jnp.clip(w, 0.0, 1.0)) / problem.sigma_px  # (cams, N)
-    proj = project_rig(rig, x)
-    ok = w > 0
-    err = jnp.where(ok[..., None], proj - jnp.where(ok[..., None], uv, 0.0), 0.0)
-    err = err * scale[..., None]
     # d(projection)/d(point) per camera and node: (cams, N, 2, 3)
     jac = jax.vmap(lambda cam: jax.vmap(jax.jacfwd(lambda p: project(cam, p)))(x))(rig)
     jac = jac * scale[..., None, None]
@@ -107,7 +105,6 @@ def _frame_terms(problem: SkeletonProblem, x, uv, w):
     dist = safe_norm(d)
     u = d / jnp.where(dist > 0, dist, 1.0)[:, None]
     s = problem.inv_sigma_len
-    res = (dist - problem.lengths) * s
     uu = (s * s)[:, None, None] * u[:, :, None] * u[:, None, :]
     big = jnp.zeros((n, n, 3, 3), x.dtype)
     big = big.at[jnp.arange(n), jnp.arange(n)].add(a_node)
@@ -115,7 +112,7 @@ def _frame_terms(problem: SkeletonProblem, x, uv, w):
     gl = (res * s)[:, None] * u
     g = g_node.at[ia].add(gl).at[ib].add(-gl)
     a = jnp.transpose(big, (0, 2, 1, 3)).reshape(3 * n, 3 * n)
-    return cost, a, g.ravel()
+    return _frame_cost(problem, r), a, g.ravel()
 
 
 def _frame_terms_dense(problem: SkeletonProblem, x, uv, w):
