@@ -32,7 +32,6 @@ import numpy as np
 import jaxpose  # noqa: F401  (float64)
 from jaxpose.fit.skeleton_fit import fit_skeleton_run
 from jaxpose.fit.skeleton_init import skeleton_problem, skeleton_start
-from jaxpose.geometry.camera import make_camera
 from jaxpose.io.dannce import deskew, read_dannce_labels
 from jaxpose.io.skeleton_files import read_dannce_mat
 from jaxpose.skeleton import Skeleton
@@ -112,11 +111,7 @@ def main() -> None:
     args = parser.parse_args()
     labels = read_dannce_labels(args.data / "label3d_dannce.mat")
     skeleton = read_dannce_mat(args.data / "mouse22_skeleton.mat")
-    m = labels.matrix
-    rig = make_camera(
-        labels.rvec, labels.tvec, np.stack([m[:, 0, 0], m[:, 1, 1]], -1), m[:, :2, 2],
-        labels.dist, names=labels.cameras, sizes=[SIZE] * len(labels.cameras),
-    )  # fmt: skip
+    rig = labels.rig(SIZE, skew=False)  # the 2D are de-skewed below
     clean = deskew(labels, labels.points_2d)
     uv, bad = noisy_2d(clean, args.seed)
     truth = labels.points_3d

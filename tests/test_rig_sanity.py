@@ -191,24 +191,11 @@ def test_an_absurd_tangential_term_is_caught_by_the_round_trip():
 
 def _dannce_rig(shared_data):
     """DANNCE's six calibrated cameras converted as its README says (skew dropped)."""
-    scipy_io = pytest.importorskip("scipy.io")
-    mat = scipy_io.loadmat(shared_data / "dannce-mouse" / "label3d_dannce.mat")
-    names = tuple(str(n[0]) for n in mat["camnames"][0])
-    rvecs, tvecs, focals, centers, dists = [], [], [], [], []
-    for p in mat["params"][:, 0]:
-        K, r = p["K"][0, 0].T, p["r"][0, 0]
-        radial, tangential = p["RDistort"][0, 0].ravel(), p["TDistort"][0, 0].ravel()
-        rvecs.append(cv2.Rodrigues(r.T)[0].ravel())
-        tvecs.append(p["t"][0, 0].ravel())
-        focals.append([K[0, 0], K[1, 1]])
-        centers.append([K[0, 2], K[1, 2]])
-        dists.append([radial[0], radial[1], tangential[0], tangential[1], radial[2]])
-    rig = make_camera(
-        rvecs, tvecs, focals, centers, dists, names=names, sizes=((1152, 1024),) * len(names)
-    )
-    labels = mat["labelData"][:, 0]
-    pixels = np.stack([lab["data_2d"][0, 0].reshape(-1, 2) for lab in labels])
-    return rig, pixels
+    from jaxpose.io.dannce import read_dannce_labels
+
+    labels = read_dannce_labels(shared_data / "dannce-mouse" / "label3d_dannce.mat")
+    pixels = np.moveaxis(labels.points_2d, 1, 0).reshape(len(labels.cameras), -1, 2)
+    return labels.rig((1152, 1024), skew=False), pixels
 
 
 def test_the_dannce_rig_raises_no_alarm_and_a_turned_camera_is_named(shared_data):

@@ -102,25 +102,23 @@ def test_bad_lens_tables_are_named(tmp_path):
 
 def _dannce_tables(shared_data):
     """The DANNCE mouse's six cameras as calibration.toml tables, and its 2D/3D labels."""
-    scipy_io = pytest.importorskip("scipy.io")
-    mat = scipy_io.loadmat(shared_data / "dannce-mouse" / "label3d_dannce.mat")
-    tables, points_2d, points_3d = {}, [], None
-    for i in range(mat["params"].shape[0]):
-        p = mat["params"][i, 0][0, 0]
-        k1, k2, k3 = p["RDistort"].ravel()
-        p1, p2 = p["TDistort"].ravel()
-        tables[f"cam_{i}"] = {
-            "name": str(mat["camnames"][0, i][0]),
+    from jaxpose.io.dannce import read_dannce_labels
+
+    labels = read_dannce_labels(shared_data / "dannce-mouse" / "label3d_dannce.mat")
+    tables = {
+        f"cam_{i}": {
+            "name": name,
             "size": [1152, 1024],
-            "matrix": p["K"].T.tolist(),
-            "distortions": [k1, k2, p1, p2, k3],
-            "rotation": cv2.Rodrigues(p["r"].T)[0].ravel().tolist(),
-            "translation": p["t"].ravel().tolist(),
+            "matrix": labels.matrix[i].tolist(),
+            "distortions": labels.dist[i].tolist(),
+            "rotation": labels.rvec[i].tolist(),
+            "translation": labels.tvec[i].tolist(),
         }
-        labels = mat["labelData"][i, 0][0, 0]
-        points_2d.append(labels["data_2d"].reshape(-1, 2))
-        points_3d = labels["data_3d"].reshape(-1, 3)
-    return tables, np.stack(points_2d), points_3d
+        for i, name in enumerate(labels.cameras)
+    }
+    n_cams = len(labels.cameras)
+    points_2d = np.moveaxis(labels.points_2d, 1, 0).reshape(n_cams, -1, 2)
+    return tables, points_2d, labels.points_3d.reshape(-1, 3)
 
 
 def test_dannce_skew_is_read_kept_and_written(tmp_path, shared_data):

@@ -44,6 +44,18 @@ class DannceLabels:
     def skew(self) -> np.ndarray:
         return self.matrix[:, 0, 1]
 
+    def rig(self, size: tuple[int, int], *, skew: bool = True):
+        """The cameras as a rig (``size``: the images' width and height, which the file does
+        not hold); ``skew=False`` drops the matrices' skew term."""
+        from jaxpose.geometry.camera import make_camera
+
+        m = self.matrix
+        return make_camera(
+            self.rvec, self.tvec, np.stack([m[:, 0, 0], m[:, 1, 1]], -1), m[:, :2, 2],
+            self.dist, names=self.cameras, sizes=[size] * len(self.cameras),
+            skew=self.skew if skew else None,
+        )  # fmt: skip
+
 
 def _field(struct, name: str, path: Path, where: str) -> np.ndarray:
     try:
