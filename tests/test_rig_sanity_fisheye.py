@@ -22,6 +22,7 @@ def test_a_real_fisheye_lens_raises_no_alarm():
 
 
 def test_a_folding_fisheye_lens_is_named():
+    # theta (1 - theta^2) turns at theta = 1/sqrt(3), 33 deg from the axis
     found = [f for f in rig_findings(_rig([-1.0, 0.0, 0.0, 0.0, 0.0])) if f.kind == "lens"]
     assert {f.camera for f in found} == {"gopro0", "gopro1"}
     assert all(f.severity == "error" and "fisheye distortion" in f.message for f in found)
@@ -29,7 +30,7 @@ def test_a_folding_fisheye_lens_is_named():
 
 
 def test_the_same_numbers_on_a_pinhole_camera_are_judged_as_a_pinhole_lens():
-    # theta (1 - theta^2) turns at theta = 1/sqrt(3), 33 deg; k1 = -1 on a pinhole camera folds too, and is named as a radial polynomial
+    # k1 = -1 on a pinhole camera folds too, and is named as a radial polynomial
     found = [f for f in rig_findings(_rig([-1.0, 0.0, 0.0, 0.0, 0.0], fisheye=False))]
     assert found and all("radial distortion" in f.message for f in found if f.kind == "lens")
     assert np.all([f.camera in ("gopro0", "gopro1") for f in found])
