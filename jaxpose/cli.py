@@ -709,6 +709,37 @@ def annotate(
         serve(session, port=port, open_browser=browser)
 
 
+@app.command(name="import")
+def import_(
+    kind: str = typer.Argument(..., help="dannce, sleap-anipose or anipose."),
+    src: Path = typer.Argument(..., help="The lab's files (read only, never modified)."),
+    dest: Path = typer.Argument(..., help="The new session folder."),
+    size: tuple[int, int] | None = typer.Option(
+        None, help="dannce: the images' width and height (the .mat does not hold them)."
+    ),
+    skeleton: Path | None = typer.Option(None, help="dannce: the skeleton .mat to use."),
+    noise_seed: int | None = typer.Option(
+        None, help="dannce: add 1 px noise, 5% missing, 2% outliers to the 2D with this seed."
+    ),
+    trial: str | None = typer.Option(None, help="anipose: the trial (video name) to import."),
+    videos: bool = _switch(False, "videos", "Copy the recording's videos too."),
+    fps: float | None = typer.Option(None, help="The recording's frame rate."),
+    force: bool = _switch(False, "force", "Replace DEST if it holds files."),
+) -> None:
+    """Make a jaxpose session from a lab's layout (DANNCE, sleap-anipose, anipose).
+
+    Example: jaxpose import dannce dannce-mouse/label3d_dannce.mat mouse --size 1152 1024
+    """
+    from jaxpose.importers import import_session, print_import_summary
+
+    with _guard("import"):
+        notes = import_session(
+            kind, src, dest, force=force, size=size, skeleton_file=skeleton,
+            noise_seed=noise_seed, trial=trial, videos=videos, fps=fps,
+        )  # fmt: skip
+        print_import_summary(kind, dest, notes)
+
+
 def main() -> None:  # pragma: no cover
     app()
 

@@ -682,6 +682,10 @@ def _check_truth(session: Session, report: _Report) -> None:
             "Re-write it with numpy.savez.",
         )
         return
+    if "node_names" in arrays:  # a skeleton's truth: one node axis
+        from jaxpose.io.skeleton_truth import check_skeleton_truth
+
+        return check_skeleton_truth(session, report, joints_path, arrays)
     n_legs, n_joints = len(session.animal.legs), session.animal.joints_per_leg
     joints = arrays.get("joints")
     frames = max(report.frame_counts.values(), default=None)
@@ -745,7 +749,11 @@ def observation_sources(session: Session) -> list[str]:
     sources = []
     if (session.root / "videos").is_dir():
         sources.append("videos")
-    if session.keypoints is not None and keypoint_files(session):
+    from jaxpose.io.skeleton_check import is_skeleton_session
+
+    if keypoint_files(session) and (
+        session.keypoints is not None or is_skeleton_session(session)
+    ):
         sources.append("keypoints")
     return sources
 

@@ -6,6 +6,17 @@ from jaxpose.io.keypoints import keypoint_file, read_part_table
 from jaxpose.io.skeleton_files import node_coverage, session_skeleton, skeleton_sources
 
 
+def is_skeleton_session(session) -> bool:
+    """No ``[keypoints]`` table, and a skeleton from ``[skeleton]`` or from a file that may
+    carry one (.slp, analysis .h5, DeepLabCut config.yaml, DANNCE .mat)."""
+    if session.keypoints is not None:
+        return False
+    return session.skeleton is not None or any(
+        p.suffix in (".slp", ".yaml", ".yml", ".mat") or p.name.endswith(".analysis.h5")
+        for p in skeleton_sources(session)
+    )
+
+
 def check_skeleton(session, report) -> bool:
     """Add the skeleton's problems to ``report``; True where the session has a skeleton (from
     its files or ``[skeleton]``) and no ``[keypoints]`` table.
@@ -14,12 +25,7 @@ def check_skeleton(session, report) -> bool:
     that is no body part of a file, no node seen by two cameras in any frame. A warning for
     each node never seen by two cameras (it can be placed only by its edges), and one that
     ``track`` does not yet fit a skeleton read from files."""
-    if session.keypoints is not None:
-        return False
-    if session.skeleton is None and not any(
-        p.suffix in (".slp", ".yaml", ".yml", ".mat") or p.name.endswith(".analysis.h5")
-        for p in skeleton_sources(session)
-    ):
+    if not is_skeleton_session(session):
         return False
     skeleton = report.guard(session.toml_path, lambda: session_skeleton(session))
     if skeleton is None:
