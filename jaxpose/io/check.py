@@ -751,9 +751,7 @@ def observation_sources(session: Session) -> list[str]:
         sources.append("videos")
     from jaxpose.io.skeleton_check import is_skeleton_session
 
-    if keypoint_files(session) and (
-        session.keypoints is not None or is_skeleton_session(session)
-    ):
+    if keypoint_files(session) and (session.keypoints is not None or is_skeleton_session(session)):
         sources.append("keypoints")
     return sources
 
