@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from jaxpose.cli import app
 
-COMMANDS = ("synth", "check", "calibrate", "annotate", "track", "evaluate", "run", "plot")
+COMMANDS = ("synth", "check", "calibrate", "annotate", "track", "evaluate", "run", "plot", "import")
 
 
 @pytest.fixture()

@@ -144,3 +144,22 @@ def test_a_label_file_of_other_points_needs_its_skeleton(mouse, tmp_path):
     shutil.copy(mouse / "mouse22_skeleton.mat", src)
     with pytest.raises(JaxposeError, match="names 22 points but the labels have 20"):
         import_session("dannce", src, tmp_path / "b", size=SIZE)
+
+
+def test_the_import_command(mouse, tmp_path):
+    from typer.testing import CliRunner
+
+    from jaxpose.cli import app
+
+    dest = tmp_path / "cli"
+    result = CliRunner().invoke(
+        app, ["import", "dannce", str(mouse), str(dest), "--size", "1152", "1024"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "imported dannce" in result.output and (dest / "session.toml").is_file()
+    result = CliRunner().invoke(app, ["import", "dannce", str(mouse), str(tmp_path / "x")])
+    assert result.exit_code == 2 and "no image size" in result.output
+    result = CliRunner().invoke(
+        app, ["import", "anipose", str(mouse), str(tmp_path / "y"), "--size", "1", "2"]
+    )
+    assert result.exit_code == 2 and "--size does not apply to `import anipose`" in result.output
