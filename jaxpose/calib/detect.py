@@ -209,10 +209,26 @@ def _dictionary_families() -> dict[str, list[tuple[int, str]]]:
     for name in aruco_dictionaries():
         if name != name.upper():
             continue  # DICT_APRILTAG_16h5 is DICT_APRILTAG_16H5 under another name
-        head, _, tail = name.rpartition("_")
-        family = head if tail.isdigit() and head.count("_") == 1 else name
-        families.setdefault(family, []).append((dictionary_size(name), name))
+        families.setdefault(dictionary_family(name), []).append((dictionary_size(name), name))
     return {f: sorted(v) for f, v in families.items()}
+
+
+def dictionary_family(name: str) -> str:
+    """The marker family of a predefined dictionary (``DICT_4X4_1000`` -> ``DICT_4X4``)."""
+    head, _, tail = name.rpartition("_")
+    return head if tail.isdigit() and head.count("_") == 1 else name
+
+
+def holds_markers_of(dictionary: str, found: str) -> bool:
+    """Whether ``dictionary`` holds every marker of ``found``: the same family, at least as
+    large (a family's smaller dictionaries are the first markers of its larger ones)."""
+    from jaxpose.calib.boards import dictionary_size
+
+    if dictionary == found:
+        return True
+    return dictionary_family(dictionary) == dictionary_family(found) and dictionary_size(
+        dictionary
+    ) >= dictionary_size(found)
 
 
 def guess_dictionary(images: list[np.ndarray], min_markers: int = 4) -> tuple[str, int] | None:

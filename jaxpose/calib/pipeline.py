@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpose.calib import bundle
+from jaxpose.calib.board_advice import diagnose_charuco
 from jaxpose.calib.config import CalibrationConfig, load_calibration_config
 from jaxpose.calib.detect import Detections, detect_deferred, detect_session
 from jaxpose.calib.extrinsics import connection_table, init_extrinsics
@@ -117,40 +118,6 @@ def reference_index(session: Session, config: CalibrationConfig) -> int:
     return session.cameras.index(config.reference_camera)
 
 
-def _diagnose_charuco(det: Detections, session: Session, board_txt: str) -> None:
-    """No ChArUco board anywhere: name the dictionary (or pattern) whose markers are there."""
-    import dataclasses
-
-    import cv2
-
-    from jaxpose.calib.detect import detect_charuco, guess_dictionary
-
-    spec = session.board
-    files = [s for cam in det.sources for s in cam if s and "#" not in s]
-    files = files[:: max(1, len(files) // 3)][:3]  # a few images spread over the cameras
-    images = [g for g in (cv2.imread(f, cv2.IMREAD_GRAYSCALE) for f in files) if g is not None]
-    guess = guess_dictionary(images)
-    where = dict(file=session.toml_path, key="board.dictionary")
-    if guess is not None and guess[0] != spec.dictionary:
-        raise JaxposeError(
-            f"no {board_txt} with {spec.dictionary} markers was found in the calibration "
-            f"images, but {guess[0]} markers are there ({guess[1]} in one image).",
-            **where,
-            fix=f'Set [board] dictionary = "{guess[0]}" in session.toml.',
-        )
-    other = dataclasses.replace(spec, legacy_pattern=not spec.legacy_pattern)
-    if guess is not None and any(detect_charuco(g, other, 6) is not None for g in images):
-        raise JaxposeError(
-            f"no {board_txt} was found, but the board of the other ChArUco pattern is "
-            f"(legacy_pattern = {str(other.legacy_pattern).lower()}: boards printed by OpenCV "
-            "before 4.6 and by anipose start with a white square).",
-            file=session.toml_path,
-            key="board.legacy_pattern",
-            fix=f"Set [board] legacy_pattern = {str(other.legacy_pattern).lower()} in "
-            "session.toml.",
-        )
-
-
 def check_detections(det: Detections, session: Session, config: CalibrationConfig) -> None:
     """Every camera must see the board in enough images; say which and why not."""
     found = det.found
@@ -160,7 +127,7 @@ def check_detections(det: Detections, session: Session, config: CalibrationConfi
     if not found.any():
         n = int(det.present.sum())
         if spec.kind == "charuco":
-            _diagnose_charuco(det, session, board_txt)
+            diagnose_charuco(det, session, board_txt)
         raise JaxposeError(
             f"no {board_txt} was found in any of the {n} calibration images of cameras "
             f"{', '.join(det.cameras)}.",
