@@ -1,5 +1,6 @@
 """The advice of a ChArUco board found nowhere: a right dictionary is never called wrong (a
-board's squares given as its inner corners is named as such), a wrong one is named (test_calib_edges)."""
+board's squares given as its inner corners is named as such; a wrong dictionary's advice is
+tested in test_calib_edges)."""
 
 from __future__ import annotations
 
