@@ -73,6 +73,7 @@ def test_the_rig_keeps_skew_and_reprojects_the_labels(imported, mouse):
 
 def test_labels_and_truth_are_kept_with_their_nans(imported, mouse):
     from jaxpose.io.keypoints import read_part_table
+    from jaxpose.skeleton import preset
 
     dest, _ = imported
     uv, xyz = _raw(mouse)
@@ -83,7 +84,7 @@ def test_labels_and_truth_are_kept_with_their_nans(imported, mouse):
         np.testing.assert_allclose(table.values[..., :2], uv[:, c], atol=1e-4, equal_nan=True)
     with np.load(dest / "truth" / "joints.npz") as z:
         np.testing.assert_array_equal(z["joints"], xyz)
-        assert len(z["node_names"]) == 22 and z["video_frames"][0] == 27
+        assert tuple(z["nodes"]) == preset("rodent").nodes and z["video_frames"][0] == 27
     assert np.isnan(xyz).any()  # the file's unlabelled points stay NaN in the truth
 
 

@@ -13,7 +13,7 @@ samples are far apart in time, so they are not placed at their video frames (tha
 a session of ~18000 frames, 81 of them labelled).
 
 Skeleton truth layout: ``truth/joints.npz`` holds ``joints`` ``(frames, nodes, 3)`` mm (the
-legs x joints axes of a chain session are one node axis here) and ``node_names``.
+legs x joints axes of a chain session are one node axis here) and ``nodes`` (names).
 
 The file holds no image size: ``size`` (width, height) is required. The labels only bound it
 from below, and a guessed size moves the image centre that `check` holds the cameras to.
@@ -199,7 +199,7 @@ def import_dannce(
         save_npz(
             tmp / "truth" / "joints.npz",
             joints=labels.points_3d,
-            node_names=np.array(skeleton.nodes),
+            nodes=np.array(skeleton.nodes),
             video_frames=labels.frames,
         )
         write_record(
