@@ -120,3 +120,24 @@ def test_a_checkerboards_size_is_inner_corners(tmp_path):
     }
     with pytest.raises(JaxposeError, match="board_type 'aruco'"):
         anipose_board({**table, "board_type": "aruco"}, tmp_path)
+
+
+def test_without_a_scheme_the_deeplabcut_projects_skeleton_travels(tmp_path):
+    import yaml
+
+    from jaxpose.io.session import load_session
+    from jaxpose.io.skeleton_files import session_skeleton
+
+    src = _project(tmp_path / "p", trials=("trial1",))
+    dlc = tmp_path / "p" / "dlc-model"
+    dlc.mkdir()
+    (dlc / "config.yaml").write_text(
+        yaml.safe_dump({"bodyparts": list(NODES), "skeleton": [list(e) for e in EDGES]})
+    )
+    config = {k: v for k, v in CONFIG.items() if k != "labeling"} | {"model_folder": "dlc-model"}
+    (tmp_path / "p" / "config.toml").write_text(tomli_w.dumps(config))
+    notes = import_session("anipose", src, tmp_path / "jp")
+    session = load_session(tmp_path / "jp")
+    assert session.skeleton is None and (tmp_path / "jp" / "keypoints" / "config.yaml").is_file()
+    assert session_skeleton(session).nodes == NODES
+    assert any("DeepLabCut project" in n for n in notes)

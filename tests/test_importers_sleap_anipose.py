@@ -117,3 +117,16 @@ def test_odd_layouts_are_refused_naming_the_file(tmp_path):
         import_session("sleap-anipose", src, tmp_path / "c")
     assert e.value.file == src / "board.toml"
     assert not any((tmp_path / n).exists() for n in "abc")
+
+
+def test_a_view_with_an_analysis_file_only(tmp_path):
+    from jaxpose.importers.sleap_files import write_analysis_h5
+    from jaxpose.io.keypoints import read_part_table
+
+    src = _layout(tmp_path / "s")
+    (src / "side" / "side_tracks.slp").unlink()
+    points = toy_points(toy_rig())[:, 2]
+    write_analysis_h5(src / "side" / "side.proofread.analysis.h5", points, NODES, EDGES)
+    import_session("sleap-anipose", src, tmp_path / "jp")
+    got = read_part_table(tmp_path / "jp" / "keypoints" / "side.analysis.h5").values[..., :2]
+    np.testing.assert_allclose(got, points)
