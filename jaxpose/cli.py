@@ -525,17 +525,21 @@ def _track_summary(run_dir: Path) -> None:
 
 @app.command()
 def evaluate(
-    session: Path = typer.Argument(..., help="Session folder with truth/."),
+    session: Path = typer.Argument(..., help="Session folder."),
     run: str = typer.Option("default", help="Run name."),
+    leave_one_out: bool = _switch(
+        True, "leave-one-out", "Refit without each camera in turn and score it (truth-free)."
+    ),
 ) -> None:
-    """Compare a run with the session's ground truth; writes the errors into its report.json.
+    """Evaluate a run: against truth/ where the session has it, and, truth-free, each camera
+    left out of the fit and the edges' length spreads; into its report.json and report.md.
 
     Example: jaxpose evaluate demo --run first
     """
     from jaxpose.experiment.evaluate import evaluate_run
 
     with _guard("evaluate"):
-        evaluate_run(session, run)
+        evaluate_run(session, run, leave_one_out=leave_one_out)
 
 
 def _run_batch(config: Path, scheduler: str | None, workers: int | None, force: bool) -> None:

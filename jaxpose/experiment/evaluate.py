@@ -167,34 +167,9 @@ def clicks_floor(session, rig, truth_joints: np.ndarray, sim: Similarity) -> dic
     }
 
 
-def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False) -> dict:
-    """Compare ``runs/RUN`` with ``truth/``; writes the errors into the run's report.json.
-
-    Returns:
-        The evaluation: per method mean/median/p95/max joint error (mm) overall, per leg and
-        per joint, frames lost; the alignment's camera-centre residuals; reprojection RMS;
-        the covariances' coverage; the triangulated clicks' error (:func:`clicks_floor`).
-    """
-    session = load_session(session_dir)
-    run_dir = session.run_dir(run_name)
-    if not poses_path(run_dir).is_file():
-        read_poses(run_dir)  # its missing-file error
+def _truth_evaluation(session, run_dir, poses, rig, report) -> tuple[dict, dict, np.ndarray]:
+    """The run against ``truth/``: the evaluation, the alignment, the true joints."""
     truth_file = session.truth_dir / "joints.npz"
-    true_rig_file = session.truth_dir / "calibration.toml"
-    for f in (truth_file, true_rig_file):
-        if not f.is_file():
-            raise JaxposeError(
-                "ground truth is missing.",
-                file=f,
-                fix="Only sessions with truth/ (e.g. synthetic ones) can be evaluated.",
-            )
-    if not session.calibration_toml.is_file():
-        raise JaxposeError(
-            "calibration.toml is missing.",
-            file=session.calibration_toml,
-            fix="Run `jaxpose calibrate` first.",
-        )
-    poses = read_poses(run_dir, Names.of(session.animal.legs, 0, session.cameras))
     with np.load(truth_file, allow_pickle=False) as z:
         truth_joints = np.asarray(z["joints"], float)
     if truth_joints.shape[1:] != poses.joints.shape[1:]:
@@ -202,8 +177,7 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
             f"truth joints have shape {truth_joints.shape[1:]}, the run {poses.joints.shape[1:]}.",
             file=truth_file,
         )
-    rig = read_rig(session.calibration_toml)[0]
-    alignment = alignment_to_truth(rig, read_rig(true_rig_file)[0])
+    alignment = alignment_to_truth(rig, read_rig(session.truth_dir / "calibration.toml")[0])
     methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
     clicks = clicks_floor(session, rig, truth_joints, alignment["similarity"])
     cov = poses.cov
@@ -211,7 +185,6 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
     if cov is not None and np.isfinite(cov).any():
         cover = coverage(poses.joints, cov, truth_joints, alignment["similarity"])
     status = poses.status
-    report = read_report(run_dir)
     evaluation = {
         "methods": methods,
         "frames": int(len(truth_joints)),
@@ -227,12 +200,128 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
         "coverage": cover,
         "clicks": clicks,
     }
-    write_report(run_dir, report.replace(evaluation=evaluation))
-    if not quiet:
-        print_table(
-            evaluation, title=f"{session.root.name} / {run_name}: joint error vs truth (mm)"
+    return evaluation, alignment, truth_joints
+
+
+def _truth_free(session, kind, run_dir, poses, rig, report, truth) -> dict:
+    """The truth-free figures (:mod:`jaxpose.experiment.truth_free`), with the truth's errors
+    beside them where ``truth`` (``(alignment, true joints)``) is given."""
+    from jaxpose.experiment import truth_free as tf
+
+    if kind == tf.IMAGES:
+        return tf.image_evaluation(session, report, poses)
+    if kind == tf.KEYPOINTS:
+        out, result = tf.keypoint_evaluation(session, run_dir, report, poses, rig)
+        nodes = poses.names.nodes
+        run_points = poses.joints.reshape(poses.n_frames, -1, 3)
+    else:
+        out, result, nodes, run_points = tf.skeleton_evaluation(session, run_dir, rig)
+    if truth is not None:
+        alignment, truth_joints = truth
+        true_points = truth_joints.reshape(len(truth_joints), -1, 3)
+        if true_points.shape[1] == len(nodes):
+            out["beside_truth"] = tf.beside_truth(
+                out["leave_one_out"],
+                result,
+                run_points,
+                true_points,
+                alignment["similarity"],
+                session.cameras,
+                nodes,
+            )
+    return out
+
+
+def _has_truth(session) -> bool:
+    return all((session.truth_dir / f).is_file() for f in ("joints.npz", "calibration.toml"))
+
+
+def evaluate_run(
+    session_dir: str | Path,
+    run_name: str,
+    *,
+    quiet: bool = False,
+    leave_one_out: bool | None = None,
+) -> dict:
+    """Evaluate ``runs/RUN``: against ``truth/`` where the session has it, and from the
+    session's own data (each camera left out of the fit, the edges' length spreads:
+    :mod:`jaxpose.experiment.truth_free`); writes the evaluation into the run's report.json
+    and report.md.
+
+    Args:
+        leave_one_out: compute the truth-free figures; None: only where there is no truth
+            (``jaxpose evaluate`` computes them always unless ``--no-leave-one-out``).
+
+    Returns:
+        The evaluation: with truth, per method mean/median/p95/max joint error (mm) overall,
+        per leg and per joint, frames lost; the alignment's camera-centre residuals;
+        reprojection RMS; the covariances' coverage; the triangulated clicks' error
+        (:func:`clicks_floor`). ``truth_free``: the truth-free figures (with
+        ``beside_truth`` where there is truth).
+    """
+    from jaxpose.experiment import truth_free as tf
+
+    session = load_session(session_dir)
+    run_dir = session.run_dir(run_name)
+    has_truth = _has_truth(session)
+    do_loo = (not has_truth) if leave_one_out is None else bool(leave_one_out)
+    if not has_truth and not do_loo:
+        raise JaxposeError(
+            "ground truth is missing and the truth-free evaluation is turned off.",
+            file=session.truth_dir,
+            fix="Drop --no-leave-one-out: without truth/ the evaluation leaves each camera "
+            "out of the fit instead.",
         )
+    if not session.calibration_toml.is_file():
+        raise JaxposeError(
+            "calibration.toml is missing.",
+            file=session.calibration_toml,
+            fix="Run `jaxpose calibrate` first.",
+        )
+    kind = tf.session_kind(session)
+    # a skeleton session is refitted from its inputs: its run's poses are optional
+    skeleton = kind == tf.SKELETON
+    poses = None
+    if poses_path(run_dir).is_file() or not skeleton:
+        poses = read_poses(run_dir, Names.of(session.animal.legs, 0, session.cameras))
+    rig = read_rig(session.calibration_toml)[0]
+    report = read_report(run_dir)
+    evaluation: dict[str, Any] = {}
+    truth = None
+    if has_truth and not skeleton:
+        evaluation, alignment, truth_joints = _truth_evaluation(
+            session, run_dir, poses, rig, report
+        )
+        truth = (alignment, truth_joints)
+    elif has_truth:  # the nodes' truth: beside the truth-free figures only
+        alignment = alignment_to_truth(rig, read_rig(session.truth_dir / "calibration.toml")[0])
+        with np.load(session.truth_dir / "joints.npz", allow_pickle=False) as z:
+            truth = (alignment, np.asarray(z["joints"], float))
+        evaluation["alignment"] = {
+            k: alignment[k] for k in ("scale", "summary", "center_error_mm", "rotation_error_deg")
+        }
+    if do_loo:
+        evaluation["truth_free"] = _truth_free(session, kind, run_dir, poses, rig, report, truth)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    report = report.replace(evaluation=evaluation)
+    write_report(run_dir, report)
+    _write_markdown(run_dir, report, f"{session.root.name} / {run_name}: evaluation")
+    if not quiet:
+        title = f"{session.root.name} / {run_name}"
+        if has_truth and "methods" in evaluation:
+            print_table(evaluation, title=f"{title}: joint error vs truth (mm)")
+        if do_loo:
+            from jaxpose.experiment.truth_free_report import print_truth_free
+
+            print_truth_free(evaluation["truth_free"], f"{title}: truth-free evaluation")
     return evaluation
+
+
+def _write_markdown(run_dir: Path, report, title: str) -> None:
+    from jaxpose.experiment.report import markdown_report
+    from jaxpose.io.atomic import write_text
+
+    write_text(Path(run_dir) / "report.md", markdown_report(report.to_dict(), title=title))
 
 
 def print_table(evaluation: dict, title: str = "joint error vs truth (mm)") -> None:

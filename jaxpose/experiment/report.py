@@ -62,6 +62,13 @@ def _anatomy_lines(seq: dict) -> list[str]:
     return lines
 
 
+def truth_free_lines(truth_free: dict | None) -> list[str]:
+    """The truth-free evaluation's sections (:mod:`jaxpose.experiment.truth_free_report`)."""
+    from jaxpose.experiment.truth_free_report import markdown_lines
+
+    return markdown_lines(truth_free)
+
+
 def markdown_report(report: dict, title: str) -> str:
     """Markdown of a run's report: methods against truth, per leg, per joint, reprojection."""
     lines = [f"# {title}", ""]
@@ -74,7 +81,7 @@ def markdown_report(report: dict, title: str) -> str:
         ]
     ev = report.get("evaluation")
     ms = report.get("ms_per_frame") or {}
-    if ev:
+    if ev and ev.get("methods"):
         methods = ev["methods"]
         lines += ["## Joint error against truth (mm)", ""]
         rows = []
@@ -134,6 +141,7 @@ def markdown_report(report: dict, title: str) -> str:
                     ["rotation error (deg)", *(_f(al["rotation_error_deg"][c], 4) for c in cams)],
                 ],
             )
+    lines += truth_free_lines((ev or {}).get("truth_free"))
     lines += _anatomy_lines(report.get("sequence") or {})
     rms = report.get("reprojection_rms_px") or {}
     if rms:

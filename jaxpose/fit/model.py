@@ -288,6 +288,7 @@ def model_from_keypoints(
     threshold_px: float,
     min_frames: int = 3,
     file=None,
+    pad_to: int | None = None,
 ) -> tuple[AnimalModel, np.ndarray]:
     """The animal measured on 2D detections over the whole recording (no clicks needed).
 
@@ -306,6 +307,7 @@ def model_from_keypoints(
         threshold_px: reprojection error (px) above which a view disagrees.
         min_frames: a link measured in fewer frames is an error.
         file: what to name in messages (the keypoints folder).
+        pad_to: :func:`~jaxpose.geometry.triangulate.triangulate_robust_many`'s.
 
     Returns:
         The model and the triangulated joints ``(frames, legs, J, 3)`` (NaN where no two
@@ -315,7 +317,7 @@ def model_from_keypoints(
     n_frames, n_cams, n_legs, n_joints, _ = points_2d.shape
     uv = np.moveaxis(points_2d, 1, 0).reshape(n_cams, -1, 2)
     w = np.moveaxis(np.asarray(confidence, float), 1, 0).reshape(n_cams, -1)
-    tri = triangulate_robust_many(rig, uv, w, threshold_px=threshold_px)
+    tri = triangulate_robust_many(rig, uv, w, threshold_px=threshold_px, pad_to=pad_to)
     joints = np.asarray(tri.points).reshape(n_frames, n_legs, n_joints, 3)
     link = np.linalg.norm(np.diff(joints, axis=2), axis=-1)  # frames, legs, links
     counts = np.sum(np.isfinite(link), axis=0)

@@ -92,6 +92,7 @@ def skeleton_start(
     skeleton: Skeleton,
     *,
     threshold_px: float | None = None,
+    pad_to: int | None = None,
 ) -> SkeletonStart:
     """Triangulate every node of every frame robustly and measure the noise levels.
 
@@ -99,6 +100,7 @@ def skeleton_start(
         points_2d: ``(T, cams, N, 2)`` px, NaN where not detected.
         confidence: ``(T, cams, N)`` in [0, 1], 0 where not detected.
         threshold_px: the outlier gate; by default 1.5% of the largest image diagonal.
+        pad_to: :func:`~jaxpose.geometry.triangulate.triangulate_robust_many`'s.
     """
     uv = np.asarray(points_2d, float)
     w = np.where(np.all(np.isfinite(uv), axis=-1), np.asarray(confidence, float), 0.0)
@@ -108,7 +110,7 @@ def skeleton_start(
         threshold_px = 0.015 * float(diag)
     flat_uv = np.moveaxis(uv, 1, 0).reshape(n_cams, -1, 2)
     flat_w = np.moveaxis(w, 1, 0).reshape(n_cams, -1)
-    tri = triangulate_robust_many(rig, flat_uv, flat_w, threshold_px=threshold_px)
+    tri = triangulate_robust_many(rig, flat_uv, flat_w, threshold_px=threshold_px, pad_to=pad_to)
     pts = np.asarray(tri.points).reshape(n_frames, n_nodes, 3)
     found = np.all(np.isfinite(pts), axis=-1)
     errs = np.asarray(tri.errors)[np.asarray(tri.used)]

@@ -314,6 +314,7 @@ def triangulate_robust_many(
     threshold_px: float,
     min_views: int = 2,
     iterations: int = TRIANGULATE_ITERATIONS,
+    pad_to: int | None = None,
 ) -> RobustTriangulation:
     """:func:`triangulate_robust` of ``(cams, n, 2)`` points, the same result in two passes.
 
@@ -325,6 +326,11 @@ def triangulate_robust_many(
     compile). On 100 frames of 40 joints in 6 views with a network's errors, 16% of the
     points need the search (experiments/bench_keypoint_sessions.py). Not jittable (the second
     pass's size depends on the data); NumPy arrays out.
+
+    ``pad_to``: the second pass padded to at least this many points. A caller that
+    triangulates several versions of one data set (each camera left out in turn) passes the
+    point count, so that every version runs one compiled search instead of compiling again
+    whenever its number of searched points lands in another size.
     """
     uv = np.asarray(points_2d, float)
     n_cams = uv.shape[0]
@@ -338,6 +344,7 @@ def triangulate_robust_many(
     todo = np.flatnonzero(~settled)
     if todo.size:
         size = max(64, int(np.ceil(2 ** (np.ceil(4 * np.log2(todo.size)) / 4))))
+        size = max(size, pad_to or 0)
         pick = np.concatenate([todo, np.full(size - todo.size, todo[0])])
         again = _robust_jit(rig, uv[:, pick], w[:, pick], **opts)
         k = todo.size
