@@ -272,18 +272,18 @@ def evaluate_run(
             fix="Drop --no-leave-one-out: without truth/ the evaluation leaves each camera "
             "out of the fit instead.",
         )
-    if not session.calibration_toml.is_file():
-        raise JaxposeError(
-            "calibration.toml is missing.",
-            file=session.calibration_toml,
-            fix="Run `jaxpose calibrate` first.",
-        )
     kind = tf.session_kind(session)
     # a skeleton session is refitted from its inputs: its run's poses are optional
     skeleton = kind == tf.SKELETON
     poses = None
     if poses_path(run_dir).is_file() or not skeleton:
         poses = read_poses(run_dir, Names.of(session.animal.legs, 0, session.cameras))
+    if not session.calibration_toml.is_file():
+        raise JaxposeError(
+            "calibration.toml is missing.",
+            file=session.calibration_toml,
+            fix="Run `jaxpose calibrate` first.",
+        )
     rig = read_rig(session.calibration_toml)[0]
     report = read_report(run_dir)
     evaluation: dict[str, Any] = {}
