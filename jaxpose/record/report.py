@@ -58,7 +58,9 @@ class RunReport:
         sequence: the sequence method's anatomy (where it ran).
         degraded: why the run cannot be trusted (empty: it did its job).
         body_points: each body point's rest place, frames posed, reprojection error.
-        evaluation: the errors against the truth (``jaxpose evaluate``).
+        evaluation: the errors against the truth, and the truth-free figures under
+            ``truth_free`` (each camera left out of the fit, the edges' length spreads)
+            (``jaxpose evaluate``).
         experiment: the experiment that made the run (``jaxpose run``).
         other: entries this jaxpose does not know, kept as they are.
     """
