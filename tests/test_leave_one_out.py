@@ -95,6 +95,33 @@ def test_the_camera_with_noisier_detections_has_the_largest_left_out_error(track
     assert result.compiles_after_first == 0
 
 
+def test_a_camera_whose_refit_cannot_run_is_named_and_left_empty(tracked, monkeypatch):
+    from jaxpose.experiment.truth_free import keypoint_evaluation
+    from jaxpose.io.session import load_session
+    from jaxpose.record.poses import Names, read_poses
+    from jaxpose.track.pipeline import load_rig_for
+
+    _, bare = tracked
+    real, calls = loo.track_legs, []
+
+    def second_fails(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise JaxposeError("link L1 0-1 is measured in 2 frames.", file=bare)
+        return real(*args)
+
+    monkeypatch.setattr(loo, "track_legs", second_fails)
+    session = load_session(bare)
+    run = bare / "runs" / "k"
+    poses = read_poses(run, Names.of(session.animal.legs, 0, session.cameras))
+    report = read_report(run)
+    out, result = keypoint_evaluation(session, run, report, poses, load_rig_for(session)[0])
+    entry = out["leave_one_out"]
+    assert entry["failed"] == {"cam1": "link L1 0-1 is measured in 2 frames."}
+    assert entry["per_camera"]["cam1"]["n"] == 0 and entry["per_camera"]["cam0"]["n"] > 0
+    assert np.all(np.isnan(result.loo_px[1])) and np.isfinite(entry["overall"]["median"])
+
+
 def test_with_truth_the_truth_errors_stand_beside_the_left_out_figures(tracked):
     root, _ = tracked
     ev = evaluate_run(root, "k", quiet=True, leave_one_out=True)

@@ -20,7 +20,7 @@ import contextlib
 import dataclasses
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -172,12 +172,14 @@ class LeaveOneOut:
         seconds: wall time of each camera's refit (the first one compiles).
         compiles_after_first: XLA compilations during every refit after the first camera's
             (0: its compiled fit and triangulation served them all).
+        failed: camera index -> why its refit could not run (its figures are NaN).
     """
 
     points: np.ndarray
     loo_px: np.ndarray
     seconds: tuple[float, ...]
     compiles_after_first: int
+    failed: dict[int, str] = field(default_factory=dict)
 
 
 def without_camera(keypoints, camera: int):
@@ -250,18 +252,31 @@ def keypoint_leave_one_out(
     n_frames = keypoints.n_frames
     flat = keypoints.points.reshape(n_frames, n_cams, -1, 2)
     conf = keypoints.confidence.reshape(n_frames, n_cams, -1)
+    from jaxpose.errors import JaxposeError
+
     points, dists, seconds = [], [], []
+    failed: dict[int, str] = {}
     counter = CompileCounter()
     for c in range(n_cams):
         t0 = time.perf_counter()
         ctx = counter.counting() if c > 0 else contextlib.nullcontext()
-        with ctx:
-            joints = track_legs(session, rig, without_camera(keypoints, c), fit_config, bounds)
+        try:
+            with ctx:
+                kp = without_camera(keypoints, c)
+                joints = track_legs(session, rig, kp, fit_config, bounds)
+        except JaxposeError as err:  # the other cameras alone cannot measure the animal
+            failed[c] = err.problem
+            joints = np.full((n_frames, n_legs_joints(keypoints), 3), np.nan)
         seconds.append(time.perf_counter() - t0)
         nodes = joints.reshape(n_frames, -1, 3)
         points.append(nodes)
         dists.append(camera_distances(rig, nodes, flat, conf, c))
-    return LeaveOneOut(np.stack(points), np.stack(dists), tuple(seconds), counter.count)
+    return LeaveOneOut(np.stack(points), np.stack(dists), tuple(seconds), counter.count, failed)
+
+
+def n_legs_joints(keypoints) -> int:
+    """The number of leg points of each frame."""
+    return int(np.prod(keypoints.confidence.shape[2:]))
 
 
 def in_sample_distances(rig, points, detections, confidence) -> np.ndarray:

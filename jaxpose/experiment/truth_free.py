@@ -66,6 +66,7 @@ def _loo_entry(result: loo.LeaveOneOut, in_sample, cameras, nodes, threshold, fi
         "fit": fit,
         "seconds": dict(zip(cameras, result.seconds, strict=True)),
         "compiles_after_first": result.compiles_after_first,
+        "failed": {cameras[c]: why for c, why in result.failed.items()},
     }
 
 

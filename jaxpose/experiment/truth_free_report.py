@@ -90,6 +90,8 @@ def notes(truth_free: dict[str, Any]) -> list[str]:
             f"{len(secs)} cameras, {entry.get('compiles_after_first')} compilations after the "
             "first fit."
         )
+        for cam, why in (entry.get("failed") or {}).items():
+            lines.append(f"Camera {cam} could not be left out (its figures are empty): {why}")
     beside = truth_free.get("beside_truth")
     if beside:
         lines.append(
