@@ -325,3 +325,7 @@ def test_two_pass_robust_triangulation_equals_the_full_search():
     for a, b in zip(fast, full, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
     assert np.isnan(fast.points[1]).all() and np.isnan(fast.points[2]).all()
+    # the search padded to a fixed size (one compile for many versions of the data): the same
+    padded = triangulate_robust_many(rig, bad, weights, threshold_px=3.0, pad_to=100)
+    for a, b in zip(padded, full, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
