@@ -170,7 +170,7 @@ def test_an_image_session_says_why_there_is_no_leave_one_out():
     poses = Poses.empty(4, names, ["joint"])
     poses = dataclasses.replace(poses, joints=np.cumsum(np.ones((4, 1, 3, 3)), axis=2))
     rms = {"skeleton_final": {"cam0": 1.5, "cam1": 2.0}, "calibration": {"cam0": 0.3}}
-    out = image_evaluation(None, RunReport(reprojection_rms_px=rms), poses)
+    out = image_evaluation(RunReport(reprojection_rms_px=rms), poses)
     assert out["leave_one_out"] is None and "needs 2D detections" in out["leave_one_out_note"]
     assert out["camera_residuals_px"] == {"skeleton_final": rms["skeleton_final"]}
     assert out["edges"]["L1_0-L1_1"]["median_mm"] == pytest.approx(np.sqrt(3))

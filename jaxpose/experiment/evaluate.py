@@ -209,7 +209,7 @@ def _truth_free(session, kind, run_dir, poses, rig, report, truth) -> dict:
     from jaxpose.experiment import truth_free as tf
 
     if kind == tf.IMAGES:
-        return tf.image_evaluation(session, report, poses)
+        return tf.image_evaluation(report, poses)
     if kind == tf.KEYPOINTS:
         out, result = tf.keypoint_evaluation(session, run_dir, report, poses, rig)
         nodes = poses.names.nodes

@@ -154,7 +154,7 @@ def skeleton_evaluation(session, run_dir, rig):
     return out, result, nodes, points
 
 
-def image_evaluation(session, report, poses) -> dict:
+def image_evaluation(report, poses) -> dict:
     """An image session's truth-free figures: no leave-one-out (it needs detections)."""
     n = poses.n_frames
     rms = report.reprojection_rms_px or {}
