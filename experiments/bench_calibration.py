@@ -29,9 +29,9 @@ from jaxpose.calib.config import CalibrationConfig
 from jaxpose.calib.extrinsics import init_extrinsics
 from jaxpose.calib.intrinsics import calibrate_intrinsics
 from jaxpose.calib.observations import pack_views
-from jaxpose.calib.simulate import ring_rig, synthetic_boards
 from jaxpose.geometry.align import align_rig
 from jaxpose.geometry.camera import make_camera
+from jaxpose.synth.board_corners import ring_rig, synthetic_boards
 
 
 def initial_params(sb, rig, config):

@@ -257,7 +257,7 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
 
     Example: jaxpose check demo
     """
-    from jaxpose.io.check import blocking, check_session
+    from jaxpose.check import blocking, check_session
 
     with _guard("check"):
         problems = check_session(session)
@@ -289,7 +289,7 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
 
 def _sources_line(session: Path) -> str:
     """What `track` will observe: the videos (image front end), the keypoints, or both."""
-    from jaxpose.io.check import keypoint_files, observation_sources
+    from jaxpose.check import keypoint_files, observation_sources
     from jaxpose.io.session import load_session
 
     parsed = load_session(session)
@@ -313,7 +313,7 @@ def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, 
     Errors in ``areas`` stop the command, as do warnings about the files in ``need`` (not made
     yet); damaged frames are listed and the command goes on (those views are left out).
     """
-    from jaxpose.io.check import blocking, check_session
+    from jaxpose.check import blocking, check_session
 
     problems = check_session(session)
     bad = blocking(problems, areas) + [
@@ -474,7 +474,7 @@ def track(
 def _track_needs(session: Path) -> tuple[str, ...]:
     """The files whose absence stops `track`: a keypoints session without videos needs
     neither videos nor init.toml (the animal is measured on the detections)."""
-    from jaxpose.io.check import observation_sources
+    from jaxpose.check import observation_sources
     from jaxpose.io.session import load_session
 
     try:

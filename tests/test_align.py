@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from jaxpose.calib.simulate import ring_rig
 from jaxpose.geometry.align import align_rig, rig_centres, umeyama
 from jaxpose.geometry.camera import make_camera
 from jaxpose.geometry.rotation import kabsch
+from jaxpose.synth.board_corners import ring_rig
 
 
 def _moved(rig, scale, rot, t):

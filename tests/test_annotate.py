@@ -115,8 +115,8 @@ def _true_clicks(session: Path):
 
 def test_page_geometry_matches_the_jax_core(session):
     """The page's OpenCV/numpy geometry against jaxpose.geometry on the session's rig."""
-    from jaxpose.annotate.geometry import RigGeometry
     from jaxpose.geometry import stack_cameras
+    from jaxpose.geometry.numpy_twin import RigGeometry
 
     s = load_session(session)
     rig, _ = read_rig(session / "calibration.toml")

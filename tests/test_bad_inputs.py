@@ -14,8 +14,8 @@ import pytest
 from bad_inputs.build import CASES, Case, build_case, build_valid_session
 from typer.testing import CliRunner
 
+from jaxpose.check import check_session, errors
 from jaxpose.cli import app
-from jaxpose.io.check import check_session, errors
 
 
 def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
@@ -84,7 +84,7 @@ def test_every_check_problem_has_a_fix(case: Case, tmp_path: Path):
 
 def test_config_and_run_name_are_checked_before_the_session(template, tmp_path, monkeypatch):
     """A typo in the config or the run name is told at once, not after the session check."""
-    import jaxpose.io.check as check
+    import jaxpose.check as check
 
     pytest.importorskip("jaxpose.track.pipeline")
     session = tmp_path / "s"
@@ -105,7 +105,7 @@ def test_config_and_run_name_are_checked_before_the_session(template, tmp_path, 
 def test_a_folder_that_cannot_be_written_is_no_bug(template, monkeypatch):
     import errno
 
-    import jaxpose.io.check as check
+    import jaxpose.check as check
 
     def denied(*args, **kwargs):
         raise PermissionError(errno.EACCES, "Permission denied", "shared/runs/r")

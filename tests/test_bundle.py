@@ -15,10 +15,10 @@ from jaxpose.calib import bundle as B
 from jaxpose.calib.config import CalibrationConfig
 from jaxpose.calib.observations import pack_views
 from jaxpose.calib.pipeline import bundle_adjust_views
-from jaxpose.calib.simulate import ring_rig, synthetic_boards
 from jaxpose.geometry.align import align_rig
 from jaxpose.solvers import robust_loss
 from jaxpose.solvers.schur import damped_step, normal_equations
+from jaxpose.synth.board_corners import ring_rig, synthetic_boards
 
 
 @pytest.fixture(scope="module")

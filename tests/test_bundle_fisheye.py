@@ -10,10 +10,10 @@ import pytest
 
 from jaxpose.calib import bundle as B
 from jaxpose.calib.observations import pack_views, with_mask
-from jaxpose.calib.simulate import ring_rig, synthetic_boards
 from jaxpose.geometry import make_camera
 from jaxpose.geometry.align import align_rig
 from jaxpose.geometry.fisheye import fisheye_distort
+from jaxpose.synth.board_corners import ring_rig, synthetic_boards
 
 
 @pytest.fixture(scope="module")

@@ -16,13 +16,13 @@ from jaxpose.calib.config import CalibrationConfig, load_calibration_config
 from jaxpose.calib.detect import detect_chessboard
 from jaxpose.calib.extrinsics import init_extrinsics
 from jaxpose.calib.pipeline import calibrate_session, rig_rms_on
-from jaxpose.calib.simulate import ring_rig, synthetic_boards
 from jaxpose.calib.symmetry import board_symmetries
 from jaxpose.cli import app
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import align_rig
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import BoardSpec, load_session
+from jaxpose.synth.board_corners import ring_rig, synthetic_boards
 
 QUIET = CalibrationConfig(progress=False)
 
@@ -364,8 +364,8 @@ def test_synthetic_session_matches_truth(synth_copy):
 def charuco_session(tmp_path_factory) -> tuple[Path, object]:
     """Two undistorted cameras seeing a ChArUco board, rendered by homography."""
     from jaxpose.calib.boards import charuco_board
-    from jaxpose.calib.simulate import look_at
     from jaxpose.geometry.camera import make_camera
+    from jaxpose.synth.board_corners import look_at
 
     spec = BoardSpec(kind="charuco", inner_corners=(6, 4), square_mm=20.0, marker_mm=15.0)
     board = charuco_board(spec)

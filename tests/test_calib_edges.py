@@ -19,9 +19,9 @@ from jaxpose.calib.boards import board_points, charuco_board, validate_board
 from jaxpose.calib.config import CalibrationConfig
 from jaxpose.calib.detect import detect_image, detect_session
 from jaxpose.calib.pipeline import calibrate_session
+from jaxpose.check import check_session, errors
 from jaxpose.cli import app
 from jaxpose.errors import JaxposeError
-from jaxpose.io.check import check_session, errors
 from jaxpose.io.session import BoardSpec, load_session
 
 QUIET = CalibrationConfig(progress=False, report_png=False)

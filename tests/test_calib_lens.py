@@ -13,10 +13,10 @@ from jaxpose.calib import pipeline
 from jaxpose.calib.config import CalibrationConfig, load_calibration_config
 from jaxpose.calib.detect import Detections
 from jaxpose.calib.lens import LensModel, choose_lens_model
-from jaxpose.calib.simulate import ring_rig, synthetic_boards
 from jaxpose.geometry.align import align_rig, centre_errors_from_camera
 from jaxpose.geometry.camera import make_camera
 from jaxpose.io.session import load_session
+from jaxpose.synth.board_corners import ring_rig, synthetic_boards
 
 LENSES = {
     "k1": (("k1",), lambda rng: [rng.uniform(-0.25, -0.1), 0.0, 0.0, 0.0, 0.0]),

@@ -10,8 +10,8 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from jaxpose.calib.referee import adjacent_pairs, board_score
-from jaxpose.calib.simulate import ring_rig, synthetic_boards
 from jaxpose.geometry.camera import make_camera
+from jaxpose.synth.board_corners import ring_rig, synthetic_boards
 
 
 @pytest.fixture(scope="module")

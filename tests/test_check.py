@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from bad_inputs.build import build_valid_session
 
-from jaxpose.io.check import Problem, check_session, errors, image_header_size
+from jaxpose.check import Problem, check_session, errors
+from jaxpose.io.images import image_header_size
 from jaxpose.synth.config import LEGS
 
 
@@ -114,7 +115,7 @@ def test_keypoints_that_match_check_clean(valid):
 def clicked(request, tmp_path_factory):
     """The default synthetic session's clicks, its true rig and a session folder using both."""
     pytest.importorskip("jaxpose.synth.writer", reason="the synthetic generator is not there yet")
-    from jaxpose.annotate.geometry import RigGeometry
+    from jaxpose.geometry.numpy_twin import RigGeometry
     from jaxpose.io.init_file import read_init
     from jaxpose.io.rigfile import read_rig
     from jaxpose.io.session import load_session
@@ -128,7 +129,7 @@ def clicked(request, tmp_path_factory):
 
 
 def _findings(clicked, joints_2d):
-    from jaxpose.io.click_consistency import click_findings
+    from jaxpose.check.click_consistency import click_findings
 
     _, spec, _, geometry = clicked
     return click_findings(geometry, joints_2d, spec.cameras, tuple(spec.animal.legs))

@@ -46,7 +46,7 @@ def test_unexpected_error_is_one_paragraph_exit_1(valid, monkeypatch):
     def boom(path):
         raise RuntimeError("something\ninternal broke")
 
-    monkeypatch.setattr("jaxpose.io.check.check_session", boom)
+    monkeypatch.setattr("jaxpose.check.check_session", boom)
     monkeypatch.delenv("JAXPOSE_DEBUG", raising=False)
     result = CliRunner().invoke(app, ["check", str(valid)])
     assert result.exit_code == 1
@@ -61,7 +61,7 @@ def test_debug_shows_the_traceback(valid, monkeypatch, how):
     def boom(path):
         raise RuntimeError("internal")
 
-    monkeypatch.setattr("jaxpose.io.check.check_session", boom)
+    monkeypatch.setattr("jaxpose.check.check_session", boom)
     args = ["check", str(valid)]
     if how == "flag":
         args = ["--debug", *args]

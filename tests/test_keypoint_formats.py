@@ -414,8 +414,8 @@ def test_a_short_sleap_file_blames_itself(tmp_path, short):
 def test_check_names_the_individuals(tmp_path):
     from bad_inputs.build import build_valid_session
 
+    from jaxpose.check import check_session, errors
     from jaxpose.config import read_toml
-    from jaxpose.io.check import check_session, errors
 
     root = build_valid_session(tmp_path / "s")
     data = read_toml(root / "session.toml")

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from jaxpose.check import check_session, errors, observation_sources
 from jaxpose.cli import app
 from jaxpose.errors import JaxposeError
-from jaxpose.io.check import check_session, errors, observation_sources
 from jaxpose.io.session import load_session
 from jaxpose.synth.writer import write_synthetic_session
 

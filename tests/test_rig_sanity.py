@@ -12,12 +12,12 @@ import pytest
 import tomli_w
 
 from jaxpose.calib import sanity
+from jaxpose.check import blocking, check_session
+from jaxpose.check.rig_sanity import detection_findings
 from jaxpose.config import read_toml
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.camera import make_camera
-from jaxpose.io.check import blocking, check_session
 from jaxpose.io.init_file import read_init
-from jaxpose.io.rig_sanity import detection_findings
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
 from jaxpose.synth.writer import write_synthetic_session

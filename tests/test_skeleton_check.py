@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import tomli_w
 
-from jaxpose.io.check import check_session, errors
+from jaxpose.check import check_session, errors
 
 NODES = ["head", "neck", "tail"]
 EDGES = [("head", "neck"), ("neck", "tail")]

@@ -8,9 +8,9 @@ import pytest
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from jaxpose.synth.drawn_spider import add_hairs, boundary_noise, draw_spider, draw_tapered
 from jaxpose.vision import dce
 from jaxpose.vision.frontend import distance_maps
-from jaxpose.vision.shapes import add_hairs, boundary_noise, draw_spider, draw_tapered
 from jaxpose.vision.skeleton import (
     dce_skeleton,
     raw_skeleton,

@@ -9,14 +9,14 @@ import pytest
 from scipy.spatial import cKDTree
 
 from jaxpose.errors import JaxposeError
+from jaxpose.geometry.numpy_twin import RigArrays
 from jaxpose.io.init_file import read_init
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
-from jaxpose.vision.cameras import RigArrays
+from jaxpose.synth.drawn_spider import add_hairs, boundary_noise
 from jaxpose.vision.config import FrontendConfig, frontend_config, silhouette_config
 from jaxpose.vision.frames import FrameReader
 from jaxpose.vision.frontend import FrontEnd
-from jaxpose.vision.shapes import add_hairs, boundary_noise
 from jaxpose.vision.skeleton import dce_skeleton, raw_skeleton, skeleton_graph_points
 
 

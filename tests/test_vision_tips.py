@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxpose.geometry import make_camera, project_rig, triangulate, undistort_points
-from jaxpose.vision.cameras import RigArrays, triangulate_views
+from jaxpose.geometry.numpy_twin import RigArrays, triangulate_views
 from jaxpose.vision.tips import TipTracker, tip_candidates
 
 

@@ -133,7 +133,7 @@ class Annotation:
     # -- geometry ----------------------------------------------------------------------------
 
     def _build_geometry(self) -> None:
-        from jaxpose.annotate.geometry import RigGeometry
+        from jaxpose.geometry.numpy_twin import RigGeometry
 
         self.geometry = RigGeometry(self.rig)
 

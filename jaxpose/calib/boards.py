@@ -7,15 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpose.errors import JaxposeError
-from jaxpose.io.session import BoardSpec
-
-
-def chessboard_points(inner_corners: tuple[int, int], square_mm: float) -> np.ndarray:
-    """Inner corners in the board frame (mm, z = 0), in OpenCV's row-major detection order."""
-    cols, rows = inner_corners
-    jj, ii = np.mgrid[0:rows, 0:cols]
-    pts = np.stack([ii.ravel(), jj.ravel(), np.zeros(cols * rows)], axis=1)
-    return pts * float(square_mm)
+from jaxpose.io.session import BoardSpec, chessboard_points
 
 
 def aruco_dictionaries() -> tuple[str, ...]:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jaxpose.geometry.align import umeyama
 from jaxpose.io.session import BoardSpec
 
 
@@ -25,14 +26,6 @@ class Symmetry:
     perm: np.ndarray
     rotation: np.ndarray
     translation: np.ndarray
-
-
-def _rigid(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    ms, md = src.mean(0), dst.mean(0)
-    u, _, vt = np.linalg.svd((dst - md).T @ (src - ms))
-    d = np.sign(np.linalg.det(u @ vt))
-    rot = u @ np.diag([1.0, 1.0, d]) @ vt
-    return rot, md - rot @ ms
 
 
 def board_symmetries(spec: BoardSpec, points: np.ndarray) -> list[Symmetry]:
@@ -66,7 +59,8 @@ def board_symmetries(spec: BoardSpec, points: np.ndarray) -> list[Symmetry]:
         cands = [(name, j * cols + i) for name, (i, j) in maps.items()]
     out = []
     for name, perm in cands:
-        rot, t = _rigid(points, points[perm])
+        fit = umeyama(points, points[perm], with_scale=False)
+        rot, t = fit.rotation, fit.translation
         if np.allclose(points @ rot.T + t, points[perm], atol=1e-6 * (1 + np.abs(points).max())):
             out.append(Symmetry(name, np.asarray(perm), rot, t))
     return out

@@ -21,45 +21,12 @@ from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
 from jaxpose.record.poses import Names, Poses, poses_path, read_poses
 from jaxpose.record.report import read_report, write_report
+from jaxpose.report.errors import error_stats, error_summary, joint_errors
 
 
 def apply_similarity(points: np.ndarray, sim: Similarity) -> np.ndarray:
     """``s R X + t`` over the last axis (NaN stays NaN)."""
     return sim.apply(np.asarray(points, float))
-
-
-def _stats(values: np.ndarray) -> dict[str, float]:
-    v = values[np.isfinite(values)]
-    if v.size == 0:
-        return {
-            "mean": float("nan"),
-            "median": float("nan"),
-            "p95": float("nan"),
-            "max": float("nan"),
-            "n": 0,
-        }
-    return {
-        "mean": float(v.mean()),
-        "median": float(np.median(v)),
-        "p95": float(np.percentile(v, 95)),
-        "max": float(v.max()),
-        "n": int(v.size),
-    }
-
-
-def error_summary(errors: np.ndarray, legs: tuple[str, ...]) -> dict[str, Any]:
-    """Mean, median, p95, max of joint errors (frames, legs, J) overall, per leg, per joint."""
-    out = _stats(errors)
-    out["per_leg"] = {leg: _stats(errors[:, i]) for i, leg in enumerate(legs)}
-    out["per_joint"] = {str(j): _stats(errors[:, :, j]) for j in range(errors.shape[2])}
-    out["frames_lost"] = int(np.sum(~np.all(np.isfinite(errors), axis=(1, 2))))
-    return out
-
-
-def joint_errors(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Euclidean distance per frame, leg and joint (NaN where either side is unknown)."""
-    n = min(len(pred), len(truth))
-    return np.linalg.norm(pred[:n] - truth[:n], axis=-1)
 
 
 def coverage(
@@ -163,7 +130,7 @@ def clicks_floor(session, rig, truth_joints: np.ndarray, sim: Similarity) -> dic
     return {
         "frame": frame,
         "mean": float(np.nanmean(errors)),
-        "per_joint": {str(j): _stats(errors[:, :, j]) for j in range(errors.shape[2])},
+        "per_joint": {str(j): error_stats(errors[:, :, j]) for j in range(errors.shape[2])},
     }
 
 

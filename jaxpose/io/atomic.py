@@ -71,6 +71,22 @@ def atomic_paths(
                 tmp.unlink()
 
 
+def replace_folder(src: str | Path, dst: str | Path) -> list[Path]:
+    """Replace folder ``dst`` with the complete folder ``src`` (same file system); the old one
+    is removed only once the new one is in place. Returns ``dst``'s entries."""
+    src, dst = Path(src), Path(dst)
+    old = None
+    if dst.exists():
+        old = dst.with_name(f".{dst.name}.old")
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(dst, old)
+    os.replace(src, dst)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    return sorted(dst.iterdir())
+
+
 def _temporary(path: Path, suffix: str | None) -> Path:
     """A new empty file beside ``path`` (an OSError names ``path``, not the temporary)."""
     path.parent.mkdir(parents=True, exist_ok=True)

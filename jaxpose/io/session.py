@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from jaxpose.config import parse_section, read_toml, unknown_key_error
 from jaxpose.errors import JaxposeError
 
@@ -28,6 +30,14 @@ class RecordingSpec:
     cameras: tuple[str, ...]
     fps: float = 70.0
     root_cameras: tuple[str, ...] = ()
+
+
+def chessboard_points(inner_corners: tuple[int, int], square_mm: float) -> np.ndarray:
+    """Inner corners in the board frame (mm, z = 0), in OpenCV's row-major detection order."""
+    cols, rows = inner_corners
+    jj, ii = np.mgrid[0:rows, 0:cols]
+    pts = np.stack([ii.ravel(), jj.ravel(), np.zeros(cols * rows)], axis=1)
+    return pts * float(square_mm)
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import shutil
 import tempfile
 import warnings
 from collections.abc import Callable
@@ -24,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from jaxpose.errors import JaxposeError
-from jaxpose.io.atomic import write_bytes, write_text
+from jaxpose.io.atomic import replace_folder, write_bytes, write_text
 from jaxpose.io.session import Session, load_session
 from jaxpose.record.poses import Names, Poses, poses_path, read_poses
 from jaxpose.record.report import RunReport, read_report
@@ -104,7 +102,7 @@ def _errors(report: RunReport, poses_true: Poses, truth: dict, legs) -> dict[str
     evaluation = (report.evaluation or {}).get("methods")
     if evaluation:
         return evaluation
-    from jaxpose.experiment.evaluate import error_summary, joint_errors
+    from jaxpose.report.errors import error_summary, joint_errors
 
     out = {}
     for method, joints in poses_true.methods.items():
@@ -234,25 +232,11 @@ def plot_run(
                 progress=progress,
                 cov=poses.cov if ellipses else None,
             )
-        written += _move_into_place(plots, run_dir / "plots")
+        written += replace_folder(plots, run_dir / "plots")
         if out_overlays.is_dir():
-            written += _move_into_place(out_overlays, run_dir / "overlays")
+            written += replace_folder(out_overlays, run_dir / "overlays")
     _print_gait(drawn.gait)
     return written
-
-
-def _move_into_place(src: Path, dst: Path) -> list[Path]:
-    """Replace folder ``dst`` with ``src`` (old one removed only once the new one is complete)."""
-    old = None
-    if dst.exists():
-        old = dst.with_name(f".{dst.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(dst, old)
-    os.replace(src, dst)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    return sorted(dst.iterdir())
 
 
 def _gait(joints, tracked, fps, legs, thresholds) -> dict | None:

@@ -21,10 +21,10 @@ import numpy as np
 import tomli_w
 
 import jaxpose
+from jaxpose.check.rig_sanity import refuse_broken_rig
 from jaxpose.errors import JaxposeError
 from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.io.atomic import write_text
-from jaxpose.io.rig_sanity import refuse_broken_rig
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
 from jaxpose.record.chunks import (

@@ -33,9 +33,9 @@ import numpy as np
 
 from jaxpose.errors import JaxposeError
 from jaxpose.geometry.camera import Camera
+from jaxpose.geometry.numpy_twin import RigArrays, triangulate_views
 from jaxpose.io.init_file import InitClicks
 from jaxpose.io.session import Session
-from jaxpose.vision.cameras import RigArrays, triangulate_views
 from jaxpose.vision.config import FrontendConfig, SilhouetteConfig, silhouette_config
 from jaxpose.vision.roots import MarkTracker, MarkTrackerState, carry_points
 from jaxpose.vision.silhouette import median_background, silhouette_and_outline

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from jaxpose.geometry.align import Similarity, umeyama
-from jaxpose.vision.cameras import RigArrays, epipolar_distances, triangulate_views
+from jaxpose.geometry.numpy_twin import RigArrays, epipolar_distances, triangulate_views
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from jaxpose.calib.boards import chessboard_points
 from jaxpose.geometry.camera import Camera, make_camera
 from jaxpose.geometry.numpy_twin import RigArrays
+from jaxpose.io.session import chessboard_points
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from jaxpose.annotate.geometry import RigGeometry
+from jaxpose.geometry.numpy_twin import RigGeometry
 
 # A careful click is within 1-3 px of the joint and a calibrated rig reprojects within 1 px, so
 # an honest click lies a few px from where the other views put it (1.5 px median, 4.4 px at
