@@ -54,7 +54,7 @@ def imported(tmp_path_factory):
 
 
 def test_the_imported_trial_passes_check_with_the_schemes_skeleton(imported):
-    from jaxpose.io.check import blocking, check_session
+    from jaxpose.check import blocking, check_session
     from jaxpose.io.session import load_session
     from jaxpose.io.skeleton_files import session_skeleton
 

@@ -40,7 +40,7 @@ def _raw(mouse):
 
 
 def test_the_imported_mouse_passes_check(imported):
-    from jaxpose.io.check import blocking, check_session
+    from jaxpose.check import blocking, check_session
     from jaxpose.io.session import load_session
     from jaxpose.io.skeleton_files import session_skeleton
     from jaxpose.skeleton import preset
