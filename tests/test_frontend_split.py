@@ -25,7 +25,8 @@ from jaxpose.track.views import (
 )
 from jaxpose.vision.config import FrontendConfig
 from jaxpose.vision.frames import FrameReader
-from jaxpose.vision.frontend import FrameObservations, FrameViews, FrontEnd
+from jaxpose.vision.frontend import FrontEnd
+from jaxpose.vision.observations import FrameObservations, FrameViews
 
 CONFIG = FrontendConfig(workers=1)
 

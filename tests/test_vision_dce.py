@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from jaxpose.synth.drawn_spider import add_hairs, boundary_noise, draw_spider, draw_tapered
 from jaxpose.vision import dce
-from jaxpose.vision.frontend import distance_maps
+from jaxpose.vision.distance_maps import distance_maps
 from jaxpose.vision.skeleton import (
     dce_skeleton,
     raw_skeleton,

@@ -239,7 +239,7 @@ def _through_npz(state):
     """The state as the tracking loop stores it: flat arrays, through an npz file and back."""
     import io
 
-    from jaxpose.vision.frontend import FrontEndState
+    from jaxpose.vision.frontend_state import FrontEndState
 
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **state.to_arrays())
@@ -275,7 +275,7 @@ def test_frames_after_a_saved_state_equal_one_pass(run, split=4, until=9):
 
 
 def test_state_round_trip_keeps_missing_marks_and_backgrounds():
-    from jaxpose.vision.frontend import FrontEndState
+    from jaxpose.vision.frontend_state import FrontEndState
     from jaxpose.vision.roots import MarkTrackerState
     from jaxpose.vision.tips import TipTrackerState
 

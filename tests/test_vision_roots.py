@@ -5,10 +5,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from jaxpose.vision.frontend import level_rotation
 from jaxpose.vision.roots import (
     MarkTracker,
     carry_points,
+    level_rotation,
     match_template,
     refine_mark,
     similarity,

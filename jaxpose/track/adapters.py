@@ -97,7 +97,8 @@ def make_frontend(session, rig, clicks, config, frames: Frames, saved=None):
     run) is replayed from ``first_frame`` instead (the front end does not depend on the fits,
     so the replay is exact).
     """
-    from jaxpose.vision.frontend import FrontEnd, FrontEndState
+    from jaxpose.vision.frontend import FrontEnd
+    from jaxpose.vision.frontend_state import FrontEndState
 
     state, first_frame, last_frame, chunk_file = saved or ({}, 0, -1, None)
     if state:

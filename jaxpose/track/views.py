@@ -42,7 +42,8 @@ from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
 from jaxpose.vision.config import FrontendConfig, SilhouetteConfig
 from jaxpose.vision.frames import FrameReader, open_source
-from jaxpose.vision.frontend import FrameViews, FrontEnd
+from jaxpose.vision.frontend import FrontEnd
+from jaxpose.vision.observations import FrameViews
 
 Backgrounds = tuple[np.ndarray | None, ...] | None
 

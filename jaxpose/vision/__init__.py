@@ -10,8 +10,10 @@ from jaxpose.vision.config import (
     frontend_config,
     silhouette_config,
 )
+from jaxpose.vision.distance_maps import distance_maps
 from jaxpose.vision.frames import FrameReader, frame_counts
-from jaxpose.vision.frontend import FrameObservations, FrontEnd, distance_maps
+from jaxpose.vision.frontend import FrontEnd
+from jaxpose.vision.observations import FrameObservations
 
 __all__ = [
     "FrameObservations",

@@ -23,12 +23,9 @@ frame's) is the sequential rest and carries the state. ``process(t, images)`` is
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, fields
 from functools import partial
 
-import cv2
 import numpy as np
 
 from jaxpose.errors import JaxposeError
@@ -37,341 +34,16 @@ from jaxpose.geometry.numpy_twin import RigArrays, triangulate_views
 from jaxpose.io.init_file import InitClicks
 from jaxpose.io.session import Session
 from jaxpose.vision.config import FrontendConfig, SilhouetteConfig, silhouette_config
-from jaxpose.vision.roots import MarkTracker, MarkTrackerState, carry_points
-from jaxpose.vision.silhouette import median_background, silhouette_and_outline
-from jaxpose.vision.skeleton import dce_skeleton
+from jaxpose.vision.frontend_state import FrontEndState
+from jaxpose.vision.observations import FrameObservations, FrameViews
+from jaxpose.vision.roots import MarkTracker, carry_points, level_rotation
+from jaxpose.vision.silhouette import median_background
 from jaxpose.vision.tips import (
-    TipCandidates,
     TipTracker,
-    TipTrackerState,
     tip_candidates,
     up_axis,
 )
-
-
-@dataclass
-class FrameObservations:
-    """What the image side knows about one frame (see docs/ARCHITECTURE.md, "Contracts").
-
-    Attributes:
-        frame: the frame index.
-        skeleton_dt: float32 (cams, H, W) px to the nearest pruned-skeleton pixel (0 where the
-            view is not ok).
-        silhouette_dt: float32 (cams, H, W) px to the silhouette, 0 inside it.
-        skeleton_nearest: int16 (cams, H, W, 2) (x, y) of that nearest skeleton pixel (-1 where
-            the view is not ok); None unless ``[frontend] nearest_map`` is on.
-        view_ok: bool (cams,) False = view unusable this frame.
-        tips: (legs, 3) mm, matched tips (predicted where not found).
-        tip_found: bool (legs,).
-        tip_reacquired: bool (legs,), tips found again after ``reacquire_frames`` or more
-            frames unseen: the fit restarts those legs from the rest pose (their last pose
-            may be far off).
-        roots: (legs, 3) mm.
-        reference: (n_ref, 3) mm, the reference marks.
-        flags: what degraded the frame, one line each.
-        endpoints_2d: per view a (k, 2) array of pruned skeleton endpoints (px).
-        silhouettes: uint8 (cams, H, W), 255 on the animal.
-        roots_2d: (root cams, legs, 2) px, the carried 2D roots.
-        timings_ms: stage → milliseconds (wall) for this frame.
-    """
-
-    frame: int
-    skeleton_dt: np.ndarray
-    silhouette_dt: np.ndarray
-    skeleton_nearest: np.ndarray | None
-    view_ok: np.ndarray
-    tips: np.ndarray
-    tip_found: np.ndarray
-    roots: np.ndarray
-    reference: np.ndarray
-    flags: list[str]
-    endpoints_2d: list[np.ndarray]
-    silhouettes: np.ndarray | None = None
-    roots_2d: np.ndarray | None = None
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    tip_reacquired: np.ndarray | None = None
-
-
-@dataclass
-class ViewResult:
-    """The per-view part of a frame."""
-
-    ok: bool
-    reason: str | None
-    mask: np.ndarray | None = None
-    skeleton: np.ndarray | None = None
-    endpoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    timings_ms: dict[str, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True, eq=False)
-class FrameViews:
-    """What the images of one frame give on their own: per view the silhouette, the pruned
-    skeleton and its endpoints, across views the 3D tip candidates
-    (:meth:`FrontEnd.observe_views`).
-
-    Nothing in it depends on an earlier frame, so it may be computed on any worker;
-    :meth:`FrontEnd.associate` turns it into the frame's :class:`FrameObservations`. The
-    silhouettes and skeletons travel as bits (~0.5 MB a frame of six 659x494 views) and the
-    distance maps are computed again from them in :meth:`FrontEnd.associate`: the maps
-    themselves (float32, ~16 MB a frame) cost more to pickle across processes than to compute.
-
-    Attributes:
-        frame: the frame index.
-        view_ok: bool (cams,) False = view unusable this frame.
-        reasons: per view what degraded it (None = nothing); the frame's first flags.
-        endpoints: per view a (k, 2) float array of pruned skeleton endpoints (px) off the
-            image border (empty where the view is not ok).
-        view_shapes: int (cams, 2) (h, w) of each view's silhouette before padding ((0, 0)
-            where there is none).
-        silhouette_bits: uint8 (cams, H, ceil(W / 8)), :func:`numpy.packbits` along x of the
-            padded silhouettes (:meth:`silhouettes`).
-        skeleton_bits: the same of the pruned skeletons (none where the view is not ok).
-        width: W, the padded width.
-        candidates: the 3D tip candidates of the endpoints.
-        view_timings_ms: per view stage → ms (``silhouette`` and ``skeleton`` where the view
-            is ok, ``view_total``).
-        timings_ms: ``views`` (all views, wall) and ``candidates`` (ms).
-    """
-
-    frame: int
-    view_ok: np.ndarray
-    reasons: tuple[str | None, ...]
-    endpoints: tuple[np.ndarray, ...]
-    view_shapes: np.ndarray
-    silhouette_bits: np.ndarray
-    skeleton_bits: np.ndarray
-    width: int
-    candidates: TipCandidates
-    view_timings_ms: tuple[dict[str, float], ...]
-    timings_ms: dict[str, float]
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(H, W), the padded shape of every view's maps."""
-        return int(self.silhouette_bits.shape[1]), self.width
-
-    def silhouettes(self) -> np.ndarray:
-        """uint8 (cams, H, W), 255 on the animal."""
-        bits = np.unpackbits(self.silhouette_bits, axis=-1, count=self.width)
-        return bits * np.uint8(255)
-
-    def skeletons(self) -> np.ndarray:
-        """bool (cams, H, W), the pruned skeletons."""
-        return np.unpackbits(self.skeleton_bits, axis=-1, count=self.width).view(bool)
-
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        """Flat ``name -> array`` (for ``np.savez``, no pickles); :meth:`from_arrays` reads it
-        back exactly. The endpoints are concatenated (``endpoint_counts`` splits them), a
-        reason of None is ``""``, a stage a view did not reach is NaN."""
-        out = {
-            "frame": np.array(self.frame, np.int64),
-            "view_ok": np.asarray(self.view_ok, bool),
-            "reasons": np.array([r or "" for r in self.reasons], str),
-            "endpoint_counts": np.array([len(e) for e in self.endpoints], np.int64),
-            "endpoints": np.concatenate(
-                [np.asarray(e, float).reshape(-1, 2) for e in self.endpoints]
-            ),
-            "view_shapes": np.asarray(self.view_shapes, np.int64),
-            "silhouette_bits": self.silhouette_bits,
-            "skeleton_bits": self.skeleton_bits,
-            "width": np.array(self.width, np.int64),
-        }
-        for f in fields(TipCandidates):
-            out[f"candidates.{f.name}"] = np.asarray(getattr(self.candidates, f.name))
-        stages = dict.fromkeys(k for t in self.view_timings_ms for k in t)
-        for stage in stages:
-            out[f"view_timings_ms.{stage}"] = np.array(
-                [t.get(stage, np.nan) for t in self.view_timings_ms], float
-            )
-        for key, value in self.timings_ms.items():
-            out[f"timings_ms.{key}"] = np.array(value, float)
-        return out
-
-    @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> FrameViews:
-        """The views written by :meth:`to_arrays` (a dict or an opened .npz).
-
-        Raises:
-            KeyError: an array is missing (the views were cut or are of another version).
-        """
-        counts = np.asarray(arrays["endpoint_counts"], np.int64)
-        ends = np.asarray(arrays["endpoints"], float).reshape(-1, 2)
-        view_timings: list[dict[str, float]] = [{} for _ in counts]
-        timings: dict[str, float] = {}
-        for key in arrays:
-            if key.startswith("view_timings_ms."):
-                stage = key[len("view_timings_ms.") :]
-                for c, v in enumerate(np.asarray(arrays[key], float)):
-                    if not np.isnan(v):
-                        view_timings[c][stage] = float(v)
-            elif key.startswith("timings_ms."):
-                timings[key[len("timings_ms.") :]] = float(arrays[key])
-        return cls(
-            frame=int(arrays["frame"]),
-            view_ok=np.asarray(arrays["view_ok"], bool),
-            reasons=tuple(str(r) or None for r in np.asarray(arrays["reasons"]).tolist()),
-            endpoints=tuple(np.array(e) for e in np.split(ends, np.cumsum(counts)[:-1])),
-            view_shapes=np.asarray(arrays["view_shapes"], np.int64),
-            silhouette_bits=np.asarray(arrays["silhouette_bits"], np.uint8),
-            skeleton_bits=np.asarray(arrays["skeleton_bits"], np.uint8),
-            width=int(arrays["width"]),
-            candidates=TipCandidates(
-                **{
-                    f.name: np.asarray(arrays[f"candidates.{f.name}"])
-                    for f in fields(TipCandidates)
-                }
-            ),
-            view_timings_ms=tuple(view_timings),
-            timings_ms=timings,
-        )
-
-
-def distance_maps(
-    skeleton: np.ndarray, mask: np.ndarray, nearest: bool = True
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Exact L2 distance to the skeleton and to the silhouette, and the nearest skeleton pixel.
-
-    The distances are OpenCV's exact transform (``DIST_MASK_PRECISE``). The nearest pixel comes
-    from ``distanceTransformWithLabels`` (OpenCV has no exact labelled variant; its 5x5 mask
-    picks a pixel at most a fraction of a pixel farther than the nearest one); None when
-    ``nearest`` is False.
-    """
-    src = np.bitwise_xor(skeleton.view(np.uint8), 1)
-    skel_dt = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    outside = cv2.compare(mask, 0, cv2.CMP_EQ)
-    sil_dt = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    if not nearest:
-        return skel_dt, sil_dt, None
-    _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    ys, xs = np.nonzero(skeleton)
-    lut = np.full((int(labels.max()) + 1, 2), -1, np.int16)
-    lut[labels[ys, xs]] = np.stack([xs, ys], axis=1)
-    return skel_dt, sil_dt, np.take(lut, labels, axis=0)
-
-
-def level_rotation(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """The rotation that turns direction ``a`` into ``b`` and keeps ``up`` as upright as it can.
-
-    Two marks fix the body's heading and pitch but not its roll about the line through them;
-    an animal walking on a floor stays level, so the roll is taken as the one that keeps the
-    body's up axis closest to where it was. (The smallest rotation from ``a`` to ``b`` would
-    roll the body instead once it has turned far: at a half turn its axis is undefined.)
-    """
-
-    def frame(axis, hint):
-        x = axis / np.linalg.norm(axis)
-        z = hint - (hint @ x) * x
-        if np.linalg.norm(z) < 1e-9:  # up along the axis: any normal will do
-            z = np.cross(x, [1.0, 0.0, 0.0])
-            if np.linalg.norm(z) < 1e-6:
-                z = np.cross(x, [0.0, 1.0, 0.0])
-        z = z / np.linalg.norm(z)
-        return np.stack([x, np.cross(z, x), z], axis=1)
-
-    up = np.asarray(up, float)
-    return frame(np.asarray(b, float), up) @ frame(np.asarray(a, float), up).T
-
-
-@dataclass(frozen=True)
-class FrontEndState:
-    """Everything a :class:`FrontEnd` carries from one frame to the next.
-
-    The rest (the rig, the settings, the first frame's triangulated clicks) is given to the
-    constructor again; a front end made with the same arguments and this state continues
-    exactly as the one it was taken from.
-
-    Attributes:
-        last_frame: the frame processed last (-1: none yet).
-        frames_done: frames processed so far.
-        roots: (legs, 3) mm; reference: (n_ref, 3) mm; roots_2d: (root cams, legs, 2) px.
-        marks_init: (root cams, n_ref, 2) px, the first frame's marks (as refined).
-        tips: the tip tracker's state.
-        marks: per root camera the mark tracker's state (None: not started, its view was
-            unusable on the first frame).
-        backgrounds: per camera the background model (``background`` method), or None.
-    """
-
-    last_frame: int
-    frames_done: int
-    roots: np.ndarray
-    reference: np.ndarray
-    roots_2d: np.ndarray
-    marks_init: np.ndarray
-    tips: TipTrackerState
-    marks: tuple[MarkTrackerState | None, ...]
-    backgrounds: tuple[np.ndarray | None, ...] | None = None
-
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        """Flat ``name -> array`` (for ``np.savez``); :meth:`from_arrays` reads it back."""
-        out = {
-            "last_frame": np.array(self.last_frame, np.int64),
-            "frames_done": np.array(self.frames_done, np.int64),
-            "roots": np.asarray(self.roots, float),
-            "reference": np.asarray(self.reference, float),
-            "roots_2d": np.asarray(self.roots_2d, float),
-            "marks_init": np.asarray(self.marks_init, float),
-            "marks_started": np.array([m is not None for m in self.marks], bool),
-        }
-        for f in fields(TipTrackerState):
-            out[f"tips.{f.name}"] = np.asarray(getattr(self.tips, f.name))
-        for k, m in enumerate(self.marks):
-            for f in fields(MarkTrackerState) if m is not None else ():
-                out[f"marks.{k}.{f.name}"] = np.asarray(getattr(m, f.name))
-        if self.backgrounds is not None:
-            given = [b is not None for b in self.backgrounds]
-            out["backgrounds_given"] = np.array(given, bool)
-            for c, b in enumerate(self.backgrounds):
-                if b is not None:
-                    out[f"backgrounds.{c}"] = np.asarray(b)
-        return out
-
-    @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> FrontEndState:
-        """The state written by :meth:`to_arrays`.
-
-        Raises:
-            KeyError: an array is missing (the state was cut or is of another version).
-        """
-        tips = {f.name: np.asarray(arrays[f"tips.{f.name}"]) for f in fields(TipTrackerState)}
-        tips["body_scale"] = float(tips["body_scale"])
-        marks = tuple(
-            MarkTrackerState(
-                **{
-                    f.name: np.asarray(arrays[f"marks.{k}.{f.name}"])
-                    for f in fields(MarkTrackerState)
-                }
-            )
-            if started
-            else None
-            for k, started in enumerate(np.asarray(arrays["marks_started"], bool))
-        )
-        backgrounds = None
-        if "backgrounds_given" in arrays:
-            backgrounds = tuple(
-                np.asarray(arrays[f"backgrounds.{c}"]) if given else None
-                for c, given in enumerate(np.asarray(arrays["backgrounds_given"], bool))
-            )
-        return cls(
-            last_frame=int(arrays["last_frame"]),
-            frames_done=int(arrays["frames_done"]),
-            roots=np.asarray(arrays["roots"], float),
-            reference=np.asarray(arrays["reference"], float),
-            roots_2d=np.asarray(arrays["roots_2d"], float),
-            marks_init=np.asarray(arrays["marks_init"], float),
-            tips=TipTrackerState(**tips),
-            marks=marks,
-            backgrounds=backgrounds,
-        )
-
-
-def _pad(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    h, w = image.shape[:2]
-    if (h, w) == shape:
-        return image
-    out = np.zeros(shape + image.shape[2:], image.dtype)
-    out[:h, :w] = image
-    return out
+from jaxpose.vision.view_work import view_bitmaps, view_maps
 
 
 class FrontEnd:
@@ -568,82 +240,16 @@ class FrontEnd:
             )
 
     # ------------------------------------------------------------------ per view
-    def _view(self, c: int, image: np.ndarray | None) -> ViewResult:
-        cam = self.session.cameras[c]
-        if image is None:
-            return ViewResult(False, f"{cam}: no image")
-        t0 = time.perf_counter()
-        if image.size == 0 or float(image.max()) < 10.0:
-            return ViewResult(False, f"{cam}: black image")
-        bg = self.backgrounds[c] if self.backgrounds is not None else None
-        if self.sil_config.method == "background" and bg is None:
-            return ViewResult(False, f"{cam}: no background model")
-        mask, outline = silhouette_and_outline(image, self.sil_config, bg)
-        t1 = time.perf_counter()
-        area = np.count_nonzero(mask)
-        if area == 0:
-            return ViewResult(False, f"{cam}: no animal found", mask)
-        if area > 0.5 * mask.size:
-            return ViewResult(False, f"{cam}: silhouette covers {area / mask.size:.0%}", mask)
-        cfg = self.config
-        result = dce_skeleton(
-            mask,
-            cfg.dce_vertices,
-            cfg.dce_max_relevance,
-            retract=cfg.retract_tips,
-            max_hole_area=self.sil_config.max_hole_px,
-            vertex_open_px=cfg.vertex_open_px,
-            outline=outline,
-        )
-        t2 = time.perf_counter()
-        if result is None or not result.skeleton.any():
-            return ViewResult(False, f"{cam}: no skeleton", mask)
-        skel = np.zeros(mask.shape, bool)
-        x0, y0 = result.offset
-        h, w = result.skeleton.shape
-        skel[y0 : y0 + h, x0 : x0 + w] = result.skeleton
-        ends = result.endpoints
-        reason = None
-        H, W = mask.shape
-        # a branch cut by the image edge ends there: that end is not a tip
-        inner = (
-            (ends[:, 0] >= 2) & (ends[:, 0] <= W - 3) & (ends[:, 1] >= 2) & (ends[:, 1] <= H - 3)
-        )
-        touches = mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()
-        if touches or not inner.all():
-            reason = f"{cam}: animal touches the image border"
-        timings = {"silhouette": (t1 - t0) * 1e3, "skeleton": (t2 - t1) * 1e3}
-        return ViewResult(True, reason, mask, skel, ends[inner], timings)
-
     def _view_bitmaps(self, c: int, image: np.ndarray | None):
         """A view's result and its silhouette and skeleton padded to the frame's shape."""
-        t0 = time.perf_counter()
-        view = self._view(c, image)
-        shape = self.shape or (image.shape[:2] if image is not None else (1, 1))
-        mask = np.zeros(shape, np.uint8) if view.mask is None else _pad(view.mask, shape)
-        skel = _pad(view.skeleton, shape) if view.ok else np.zeros(shape, bool)
-        view.timings_ms["view_total"] = (time.perf_counter() - t0) * 1e3
-        return view, mask, skel
+        background = self.backgrounds[c] if self.backgrounds is not None else None
+        return view_bitmaps(
+            self.session.cameras[c], image, self.shape, self.config, self.sil_config, background
+        )
 
     def _view_maps(self, views: FrameViews, skeletons, silhouettes, c: int):
         """One view's distance maps (padded), and the milliseconds they took."""
-        t0 = time.perf_counter()
-        shape = views.shape
-        with_nearest = self.config.nearest_map
-        if views.view_ok[c]:
-            h, w = (int(v) for v in views.view_shapes[c])
-            skeleton = np.ascontiguousarray(skeletons[c, :h, :w])
-            mask = np.ascontiguousarray(silhouettes[c, :h, :w])
-            skel_dt, sil_dt, nearest = distance_maps(skeleton, mask, with_nearest)
-            near = None if nearest is None else _pad(nearest, shape)
-            maps = (_pad(skel_dt, shape), _pad(sil_dt, shape), near)
-        else:
-            maps = (
-                np.zeros(shape, np.float32),
-                np.zeros(shape, np.float32),
-                np.full(shape + (2,), -1, np.int16) if with_nearest else None,
-            )
-        return maps, (time.perf_counter() - t0) * 1e3
+        return view_maps(views, skeletons, silhouettes, c, self.config.nearest_map)
 
     # ------------------------------------------------------------------ per frame
     def _update_roots(self, images, view_ok, flags) -> np.ndarray:
@@ -856,4 +462,4 @@ class FrontEnd:
             self.pool.shutdown()
 
 
-__all__ = ["FrameObservations", "FrameViews", "FrontEnd", "FrontEndState", "distance_maps"]
+__all__ = ["FrontEnd"]

@@ -248,3 +248,26 @@ __all__ = [
     "refine_mark",
     "similarity",
 ]
+
+
+def level_rotation(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The rotation that turns direction ``a`` into ``b`` and keeps ``up`` as upright as it can.
+
+    Two marks fix the body's heading and pitch but not its roll about the line through them;
+    an animal walking on a floor stays level, so the roll is taken as the one that keeps the
+    body's up axis closest to where it was. (The smallest rotation from ``a`` to ``b`` would
+    roll the body instead once it has turned far: at a half turn its axis is undefined.)
+    """
+
+    def frame(axis, hint):
+        x = axis / np.linalg.norm(axis)
+        z = hint - (hint @ x) * x
+        if np.linalg.norm(z) < 1e-9:  # up along the axis: any normal will do
+            z = np.cross(x, [1.0, 0.0, 0.0])
+            if np.linalg.norm(z) < 1e-6:
+                z = np.cross(x, [0.0, 1.0, 0.0])
+        z = z / np.linalg.norm(z)
+        return np.stack([x, np.cross(z, x), z], axis=1)
+
+    up = np.asarray(up, float)
+    return frame(np.asarray(b, float), up) @ frame(np.asarray(a, float), up).T
