@@ -216,11 +216,15 @@ def synth(
         metavar="",
         help="Replace a synthetic session in OUT (only the files synth wrote are deleted).",
     ),
+    animal: str | None = typer.Option(
+        None, help="spider (the default) or rodent (DANNCE's 22-node mouse, keypoints only)."
+    ),
 ) -> None:
     """Write a complete synthetic session with ground truth.
 
     Example: jaxpose synth demo --frames 20
-    (keypoints only, fly-sized: jaxpose synth fly --keypoints --no-videos --no-boards --scale 0.05)
+    (keypoints only, fly-sized: jaxpose synth fly --keypoints --no-videos --no-boards --scale 0.05;
+    a mouse: jaxpose synth mouse --animal rodent [--scale 10])
     """
     from jaxpose.synth.writer import write_synthetic_session
 
@@ -229,6 +233,8 @@ def synth(
     overrides: dict = {"output": output} if output else {}
     if scale is not None:
         overrides["scale"] = scale
+    if animal is not None:
+        overrides["animal"] = {"kind": animal}
     with _guard("synth"):
         with _console().status(f"writing a {frames}-frame synthetic session to {out} ..."):
             path = write_synthetic_session(

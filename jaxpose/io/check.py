@@ -18,6 +18,7 @@ import numpy as np
 from jaxpose.errors import JaxposeError
 from jaxpose.io.images import image_header_size
 from jaxpose.io.session import IMAGE_SUFFIXES, Session, load_session
+from jaxpose.io.skeleton_check import check_skeleton, check_skeleton_truth, has_skeleton
 
 Severity = Literal["error", "defect", "warning", "advice"]
 
@@ -682,6 +683,9 @@ def _check_truth(session: Session, report: _Report) -> None:
             "Re-write it with numpy.savez.",
         )
         return
+    if has_skeleton(session):  # one point per node
+        check_skeleton_truth(session, arrays, joints_path, report)
+        return
     n_legs, n_joints = len(session.animal.legs), session.animal.joints_per_leg
     joints = arrays.get("joints")
     frames = max(report.frame_counts.values(), default=None)
@@ -745,7 +749,7 @@ def observation_sources(session: Session) -> list[str]:
     sources = []
     if (session.root / "videos").is_dir():
         sources.append("videos")
-    if session.keypoints is not None and keypoint_files(session):
+    if keypoint_files(session) and (session.keypoints is not None or has_skeleton(session)):
         sources.append("keypoints")
     return sources
 
@@ -767,8 +771,6 @@ def _check_keypoints(session: Session, report: _Report, rig=None) -> None:
     """The DeepLabCut/SLEAP files, read exactly as `track` reads them (one validation)."""
     folder = session.root / "keypoints"
     if session.keypoints is None:
-        from jaxpose.io.skeleton_check import check_skeleton
-
         if check_skeleton(session, report):
             return
         if folder.is_dir() and any(folder.iterdir()):

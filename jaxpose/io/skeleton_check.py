@@ -5,6 +5,49 @@ from __future__ import annotations
 from jaxpose.io.keypoints import keypoint_file, read_part_table
 from jaxpose.io.skeleton_files import node_coverage, session_skeleton, skeleton_sources
 
+__all__ = ["check_skeleton", "check_skeleton_truth", "has_skeleton"]
+
+
+def has_skeleton(session) -> bool:
+    """Whether the session is a skeleton session: no ``[keypoints]`` table, and ``[skeleton]``
+    or a pose file of a format that carries a skeleton (nothing is read)."""
+    if session.keypoints is not None:
+        return False
+    return session.skeleton is not None or any(
+        p.suffix in (".slp", ".yaml", ".yml", ".mat") or p.name.endswith(".analysis.h5")
+        for p in skeleton_sources(session)
+    )
+
+
+def check_skeleton_truth(session, arrays: dict, path, report) -> None:
+    """``truth/joints.npz`` of a skeleton session: ``joints`` ``(frames, N, 3)``, one point per
+    node, and ``nodes`` (where given) the skeleton's node names in its order."""
+    skeleton = report.guard(session.toml_path, lambda: session_skeleton(session))
+    if skeleton is None:
+        return
+    n = len(skeleton.nodes)
+    joints = arrays.get("joints")
+    fix = "Re-write the truth (the generator writes it) or remove truth/."
+    if joints is None:
+        report.add(path, "joints", "the array 'joints' is missing.", fix)
+    elif joints.ndim != 3 or joints.shape[1:] != (n, 3):
+        report.add(
+            path,
+            "joints",
+            f"has shape {list(joints.shape)}, expected [frames, {n}, 3] (one point per node "
+            "of the skeleton).",
+            fix,
+        )
+    names = arrays.get("nodes")
+    if names is not None and tuple(str(v) for v in names.ravel()) != skeleton.nodes:
+        report.add(
+            path,
+            "nodes",
+            f"names {', '.join(map(str, names.ravel()[:6]))}..., not the skeleton's nodes "
+            f"({', '.join(skeleton.nodes[:6])}...) in its order.",
+            fix,
+        )
+
 
 def check_skeleton(session, report) -> bool:
     """Add the skeleton's problems to ``report``; True where the session has a skeleton (from
@@ -14,12 +57,7 @@ def check_skeleton(session, report) -> bool:
     that is no body part of a file, no node seen by two cameras in any frame. A warning for
     each node never seen by two cameras (it can be placed only by its edges), and one that
     ``track`` does not yet fit a skeleton read from files."""
-    if session.keypoints is not None:
-        return False
-    if session.skeleton is None and not any(
-        p.suffix in (".slp", ".yaml", ".yml", ".mat") or p.name.endswith(".analysis.h5")
-        for p in skeleton_sources(session)
-    ):
+    if not has_skeleton(session):
         return False
     skeleton = report.guard(session.toml_path, lambda: session_skeleton(session))
     if skeleton is None:

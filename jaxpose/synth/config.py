@@ -43,8 +43,13 @@ class RigConfig:
 
 @dataclass(frozen=True)
 class AnimalConfig:
-    """Body and leg geometry (mm), in the body frame: x forward, y left, z up."""
+    """Body and leg geometry (mm), in the body frame: x forward, y left, z up.
 
+    ``kind``: the spider (these fields' geometry) or the ``rodent`` (DANNCE's 22-node mouse,
+    :mod:`jaxpose.synth.rodent`; its settings in ``rodent.toml``, the spider's fields unused).
+    """
+
+    kind: Literal["spider", "rodent"] = "spider"
     body_height_mm: float = 12.0
     cephalothorax_center_mm: tuple[float, float, float] = (9.0, 0.0, 0.0)
     cephalothorax_axes_mm: tuple[float, float, float] = (12.0, 10.5, 5.0)
@@ -210,9 +215,9 @@ class SynthConfig:
     output: OutputConfig = OutputConfig()
 
 
-def default_toml_text() -> str:
-    """The text of the packaged default config."""
-    return resources.files("jaxpose.synth").joinpath("default.toml").read_text(encoding="utf-8")
+def default_toml_text(name: str = "default.toml") -> str:
+    """The text of the packaged default config (or of ``rodent.toml``, the rodent's overlay)."""
+    return resources.files("jaxpose.synth").joinpath(name).read_text(encoding="utf-8")
 
 
 def load_config(
@@ -222,29 +227,70 @@ def load_config(
     """The generator config: packaged defaults, then ``config`` (file or dict), then overrides."""
     import tomllib
 
-    data = tomllib.loads(default_toml_text())
+    base = tomllib.loads(default_toml_text())
     file: Path | None = None
+    layers: list[dict[str, Any]] = []
     if isinstance(config, SynthConfig):
         if overrides:
             from jaxpose.config import to_dict
 
-            data = to_dict(config)
+            base = to_dict(config)
         else:
             return config
     elif isinstance(config, (str, Path)):
         file = Path(config)
-        data = deep_merge(data, read_toml(file))
+        layers.append(read_toml(file))
     elif isinstance(config, dict):
-        data = deep_merge(data, config)
+        layers.append(config)
     elif config is not None:
         raise JaxposeError(f"config must be a path, a dict or a SynthConfig, got {type(config)}.")
     if overrides:
         if not isinstance(overrides, dict):
             raise JaxposeError("overrides must be a nested dict, e.g. {'noise': {'hairs': 300}}.")
-        data = deep_merge(data, overrides)
+        layers.append(overrides)
+    data = base
+    for layer in layers:
+        data = deep_merge(data, layer)
+    if not isinstance(config, SynthConfig) and _kind(data) == "rodent":
+        # the rodent's settings under the user's: its rig, walk and keypoints-only output
+        data = deep_merge(base, tomllib.loads(default_toml_text("rodent.toml")))
+        for layer in layers:
+            data = deep_merge(data, layer)
     cfg = parse_section(SynthConfig, data, file=file, section="")
     _validate(cfg, file)
     return cfg
+
+
+def _kind(data: dict[str, Any]) -> Any:
+    animal = data.get("animal")
+    return animal.get("kind") if isinstance(animal, dict) else None
+
+
+def _validate_rodent(cfg: SynthConfig, file: Path | None) -> None:
+    out = cfg.output
+    drawn = [name for name in ("videos", "boards", "init") if getattr(out, name)]
+    if drawn:
+        raise JaxposeError(
+            f"the rodent is not rendered (it is a keypoint session: keypoints/, the true rig "
+            f"as calibration.toml, truth/), but {', '.join(drawn)} were asked for.",
+            file=file,
+            key=f"output.{drawn[0]}",
+            fix="Leave out --videos, --boards and --init (or set them false in [output]).",
+        )
+    if not out.keypoints:
+        raise JaxposeError(
+            "the rodent is a keypoint session: output.keypoints must be true.",
+            file=file,
+            key="output.keypoints",
+            fix="Leave out --no-keypoints.",
+        )
+    if cfg.gait.hide:
+        raise JaxposeError(
+            "gait.hide hides spider legs; the rodent has none.",
+            file=file,
+            key="gait.hide",
+            fix="Remove [[gait.hide]] from the config.",
+        )
 
 
 def _validate(cfg: SynthConfig, file: Path | None) -> None:
@@ -267,6 +313,8 @@ def _validate(cfg: SynthConfig, file: Path | None) -> None:
         raise bad("gait.duty_factor", "must lie strictly between 0 and 1.")
     if cfg.gait.fps <= 0 or cfg.gait.stride_period_s <= 0:
         raise bad("gait", "fps and stride_period_s must be positive.")
+    if cfg.animal.kind == "rodent":
+        _validate_rodent(cfg, file)
     for i, h in enumerate(cfg.gait.hide):
         if h.leg not in LEGS:
             raise bad(f"gait.hide[{i}].leg", f"'{h.leg}' is not one of {list(LEGS)}.")

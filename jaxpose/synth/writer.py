@@ -69,7 +69,7 @@ from jaxpose.io.atomic import save_npz, write_text
 from jaxpose.io.init_file import InitClicks, write_init
 from jaxpose.io.rigfile import write_rig
 from jaxpose.io.session import parse_session
-from jaxpose.synth import jobs
+from jaxpose.synth import jobs, rodent_session
 from jaxpose.synth.animal import hidden_legs, simulate_walk
 from jaxpose.synth.boards import (
     BoardPoses,
@@ -164,6 +164,8 @@ def _legacy_files(out: Path) -> set[str]:
 
 def _planned_texts(cfg: SynthConfig) -> list[str]:
     """The files besides images this config writes (to refuse a clash before rendering)."""
+    if cfg.animal.kind == "rodent":
+        return rodent_session.planned_files(cfg)
     names = ["session.toml", "truth/joints.npz", "truth/calibration.toml"]
     if cfg.output.init:
         names.append("init.toml")
@@ -409,14 +411,17 @@ def write_synthetic_session(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
     scratch = Path(tempfile.mkdtemp(prefix="jaxpose-synth-"))
     try:
-        scene, rig, motion, boards = _build(cfg, seed, frames, tmp, scratch)
-        results = _run_jobs(scene, cfg, frames)
-        vis = None
-        if cfg.output.videos:
-            vis = _gather(results, len(scene.cameras), frames)
-        elif cfg.output.init:
-            vis = _first_frame_visibility(scene)
-        _write_texts(tmp, cfg, rig, motion, boards, scene, vis, frames, seed)
+        if cfg.animal.kind == "rodent":  # a keypoint session: nothing is rendered
+            rodent_session.write_rodent_files(tmp, cfg, frames, seed, MARKER)
+        else:
+            scene, rig, motion, boards = _build(cfg, seed, frames, tmp, scratch)
+            results = _run_jobs(scene, cfg, frames)
+            vis = None
+            if cfg.output.videos:
+                vis = _gather(results, len(scene.cameras), frames)
+            elif cfg.output.init:
+                vis = _first_frame_visibility(scene)
+            _write_texts(tmp, cfg, rig, motion, boards, scene, vis, frames, seed)
         _move_into_place(tmp, out, written)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
