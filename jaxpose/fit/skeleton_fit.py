@@ -221,6 +221,10 @@ class SkeletonLM(eqx.Module):
     ftol: float = eqx.field(static=True, default=1e-4)
     xtol: float = eqx.field(static=True, default=1e-10)
     lam0: float = eqx.field(static=True, default=1e-3)
+    # the step's linear solve to a relative residual of 1e-5 (an inexact Gauss-Newton step;
+    # the damping's gain ratio judges the step it gets): ~5 CG sweeps instead of ~9 for 1e-8,
+    # each a batched triangular solve that XLA runs slowly on the CPU
+    cg_tol: float = eqx.field(static=True, default=1e-5)
 
     def solve(self, problem: SkeletonProblem, xs0: Float[Array, "T N 3"]) -> SolveResult:
         """Minimise :func:`total_cost` from ``xs0``; the result's params are ``(T, N, 3)``."""
@@ -231,7 +235,7 @@ class SkeletonLM(eqx.Module):
             d = jnp.diagonal(st.a, axis1=1, axis2=2)
             floor = 1e-9 * jnp.maximum(jnp.mean(d), 1e-12)
             damped = st.a + jax.vmap(jnp.diag)(st.lam * (d + floor) + floor)
-            flat = _block_tridiagonal_solve(damped, s2, -st.g)
+            flat = _block_tridiagonal_solve(damped, s2, -st.g, tol=self.cg_tol)
             cand = st.xs + flat.reshape(shape)
             cost_new = total_cost(problem, cand)
             quad = jnp.sum(flat * jnp.einsum("tij,tj->ti", st.a, flat)) - 2.0 * jnp.sum(
