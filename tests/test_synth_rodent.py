@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from jaxpose.check import check_session, errors, observation_sources
 from jaxpose.errors import JaxposeError
-from jaxpose.io.check import check_session, errors, observation_sources
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import load_session
 from jaxpose.io.skeleton_files import session_skeleton
