@@ -506,6 +506,11 @@ def _track_summary(run_dir: Path) -> None:
     if report.get("resumed"):
         rows.append(["resumed after chunks", report.get("chunks_finished_before_this_call")])
     rows.append(["flagged frames", len(report.get("flagged_frames") or [])])
+    evidence = report.get("evidence") or {}
+    if evidence.get("leg_frames"):
+        rows.append(
+            ["leg-frames from priors alone", f"{evidence['prior_only']}/{evidence['leg_frames']}"]
+        )
     seq = report.get("sequence") or {}
     shares = [v["frames_share"] for v in (seq.get("per_leg") or {}).values() if "frames_share" in v]
     if shares:

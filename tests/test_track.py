@@ -136,6 +136,7 @@ def test_outputs_follow_the_dataset_layout(fake_session):
         "status",
         "steps",
         "cost",
+        "evidence",
     }
     for k in ("joints", "joints_fabrik", "joints_paper", "joints_joint"):
         assert poses[k].shape == (N_FRAMES, len(LEGS), J, 3) and poses[k].dtype == np.float64

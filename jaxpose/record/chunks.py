@@ -79,6 +79,8 @@ class Chunk:
         times_s: the stage's own seconds per frame (:data:`STAGE_TIMES`).
         flags: frame -> what the front end or the reader flagged.
         frontend: the front end's state after the last frame (empty in a keypoint run).
+        evidence: ``(n, legs)`` what held each leg-frame (:mod:`jaxpose.record.evidence`:
+            0 observed, a reason code where the priors alone placed it; None: not kept).
         sequence: the same frames' chunk of the ``sequence`` stage, once folded in
             (:meth:`with_sequence`): then the run's answer.
     """
@@ -93,6 +95,7 @@ class Chunk:
     times_s: Mapping[str, np.ndarray] = field(default_factory=dict)
     flags: Mapping[int, list[str]] = field(default_factory=dict)
     frontend: Mapping[str, np.ndarray] = field(default_factory=dict)
+    evidence: np.ndarray | None = None
     sequence: Chunk | None = None
 
     @property
@@ -222,6 +225,8 @@ def chunk_arrays(chunk: Chunk) -> dict[str, np.ndarray]:
             out[f"carrycov_{name}"] = fit.carry_cov
     for k, v in chunk.frontend.items():
         out[_FRONTEND + k] = v
+    if chunk.evidence is not None:
+        out["evidence"] = np.asarray(chunk.evidence, np.int8)
     return out
 
 
@@ -282,6 +287,7 @@ def read_chunk(
         times_s={k: arrays[f"time_{k}"] for k in STAGE_TIMES if f"time_{k}" in arrays},
         flags={int(t): list(f) for t, f in meta.get("flags", {}).items()},
         frontend={k[len(_FRONTEND) :]: v for k, v in arrays.items() if k.startswith(_FRONTEND)},
+        evidence=arrays.get("evidence"),
     )
 
 

@@ -2,9 +2,9 @@
 
 poses.npz (per DATASET.md): ``joints_<method>`` for each method of the run (the main fit's,
 then each variant's), ``joints`` (the run's answer), ``joints_cov``, ``status``, ``steps``,
-``cost``, then ``body_points`` and ``body_point_names`` where the session declares body
-points. Every later stage (evaluate, plots, export, sequence) reads it through
-:func:`read_poses`; nothing else opens the file.
+``cost``, ``evidence`` (what held each leg-frame), then ``body_points`` and
+``body_point_names`` where the session declares body points. Every later stage (evaluate,
+plots, export, sequence) reads it through :func:`read_poses`; nothing else opens the file.
 """
 
 from __future__ import annotations
@@ -26,7 +26,16 @@ POSES_CSV = "poses.csv"
 BODY_CSV = "body_points.csv"
 NOT_TRACKED = -1  # status of a frame outside the tracked range
 _METHOD = "joints_"  # poses.npz's key of a method's joints: joints_<method>
-_FIXED = ("joints", "joints_cov", "status", "steps", "cost", "body_points", "body_point_names")
+_FIXED = (
+    "joints",
+    "joints_cov",
+    "status",
+    "steps",
+    "cost",
+    "evidence",
+    "body_points",
+    "body_point_names",
+)
 
 
 @dataclass(frozen=True)
@@ -62,6 +71,9 @@ class Poses:
         status: ``(frames, legs)`` the solver's status (0 = solved, -1 = not tracked).
         steps: ``(frames, legs)`` solver steps.
         cost: ``(frames, legs)`` the solve's final cost.
+        evidence: ``(frames, legs)`` int8, what held each leg-frame
+            (:mod:`jaxpose.record.evidence`: 0 observations, a reason code > 0 where the
+            priors alone placed it, -1 not tracked, -2 not assessed); None: an older run.
         body_points: ``(frames, B, 3)`` mm, the body points carried by the fitted roots, or
             None where the session declares none.
         body_point_names: their names.
@@ -74,6 +86,7 @@ class Poses:
     status: np.ndarray | None = None
     steps: np.ndarray | None = None
     cost: np.ndarray | None = None
+    evidence: np.ndarray | None = None
     body_points: np.ndarray | None = None
     body_point_names: tuple[str, ...] = ()
     names: Names = Names()
@@ -89,6 +102,7 @@ class Poses:
             status=np.full(shape[:2], NOT_TRACKED, dtype=np.int64),
             steps=np.zeros(shape[:2], dtype=np.int64),
             cost=np.full(shape[:2], np.nan),
+            evidence=np.full(shape[:2], NOT_TRACKED, dtype=np.int8),
             names=names,
         )
 
@@ -134,6 +148,7 @@ class Poses:
             ("status", self.status),
             ("steps", self.steps),
             ("cost", self.cost),
+            ("evidence", self.evidence),
         ):
             if value is not None:
                 out[key] = value
@@ -167,6 +182,7 @@ class Poses:
             status=arrays.get("status"),
             steps=arrays.get("steps"),
             cost=arrays.get("cost"),
+            evidence=arrays.get("evidence"),
             body_points=body,
             body_point_names=()
             if body is None

@@ -55,6 +55,9 @@ class RunReport:
             camera -> px.
         convergence: fit -> solved, at the step budget, total, steps, by status.
         flagged_frames: ``{"frame", "flags"}`` per flagged frame.
+        evidence: what held the leg-frames: the rule, how many the observations held and how
+            many the priors alone placed, per leg and reason, and those spans
+            (:func:`jaxpose.record.evidence.evidence_report`).
         sequence: the sequence method's anatomy (where it ran).
         degraded: why the run cannot be trusted (empty: it did its job).
         body_points: each body point's rest place, frames posed, reprojection error.
@@ -75,6 +78,7 @@ class RunReport:
     reprojection_rms_px: dict[str, dict[str, float]] | None = None
     convergence: dict[str, dict[str, Any]] | None = None
     flagged_frames: list[dict[str, Any]] | None = None
+    evidence: dict[str, Any] | None = None
     sequence: dict[str, Any] | None = None
     degraded: list[str] | None = None
     body_points: dict[str, dict[str, Any]] | None = None

@@ -28,6 +28,7 @@ from jaxpose.io.atomic import write_bytes, write_text
 from jaxpose.io.session import Session, load_session
 from jaxpose.record.poses import Names, Poses, poses_path, read_poses
 from jaxpose.record.report import RunReport, read_report
+from jaxpose.report import no_evidence
 from jaxpose.report.gait import (
     GaitThresholds,
     angle_names,
@@ -156,12 +157,19 @@ def draw_figures(
         figures["errors_over_time"] = _plot_error_time(poses_true, truth["joints"], t)
     figures["trajectories"] = _plot_trajectories(joints, truth, t, legs, aligned)
     segment = slice(tracked[0], tracked[-1] + 1)  # first to last tracked frame
-    gait = _gait(joints, tracked, fps, legs, thresholds)
+    # no gait from a pose the priors alone held (it stands still, like a tip in stance)
+    prior = no_evidence.prior_only_mask(poses_true)
+    gait_joints = no_evidence.without_prior_only(joints, prior)
+    gait = _gait(gait_joints, tracked, fps, legs, thresholds)
     gait_out = gait_json(gait) if gait else {"legs": {}}
+    seg_prior = None if prior is None else prior[segment]
+    gait_out = no_evidence.gait_json_evidence(gait_out, seg_prior, legs)
     contacts_true = None if truth is None else truth.get("contacts")
     if gait:
         figures["tip_heights"] = _plot_tip_heights(gait, t[segment], legs)
-        figures["gait"] = _plot_gait(gait["contacts"], contacts_true, t, tracked, legs)
+    if gait or (seg_prior is not None and seg_prior.any()):
+        contacts = gait["contacts"] if gait else np.zeros(seg_prior.shape, bool)
+        figures["gait"] = _plot_gait(contacts, contacts_true, t, tracked, legs, seg_prior)
     if gait and contacts_true is not None and contacts_true.shape == (len(joints), len(legs)):
         gait_out["truth"] = _truth_gait(contacts_true, truth["joints"], tracked, fps, legs)
         agree = np.mean(gait["contacts"] == contacts_true[segment].astype(bool))
@@ -428,7 +436,7 @@ def _plot_tip_heights(gait, t, legs):
     return fig
 
 
-def _plot_gait(contacts, contacts_true, t, tracked, legs):
+def _plot_gait(contacts, contacts_true, t, tracked, legs, prior=None):
     from matplotlib.patches import Patch
 
     with_truth = contacts_true is not None and contacts_true.shape[1] == len(legs)
@@ -437,7 +445,11 @@ def _plot_gait(contacts, contacts_true, t, tracked, legs):
     dt = tt[1] - tt[0] if len(tt) > 1 else 1.0
     tracked_colour, truth_colour = "#000000", "#999999"
     rows = []
+    hatched = False
     for i, leg in enumerate(legs):
+        if prior is not None:
+            y = (len(legs) * (2 if with_truth else 1)) - 1 - i * (2 if with_truth else 1)
+            hatched |= no_evidence.draw_spans(ax, prior[:, i], tt, dt, y)
         rows.append((leg, contacts[:, i], tracked_colour))
         if with_truth:
             truth = contacts_true[tracked[0] : tracked[-1] + 1, i].astype(bool)
@@ -454,6 +466,9 @@ def _plot_gait(contacts, contacts_true, t, tracked, legs):
     handles = [Patch(color=tracked_colour, label="stance, tracked")]
     if with_truth:
         handles.append(Patch(color=truth_colour, label="stance, truth"))
+    if hatched:
+        kw = {"edgecolor": no_evidence.COLOUR, "hatch": no_evidence.HATCH}
+        handles.append(Patch(facecolor="none", label=no_evidence.LABEL, **kw))
     _legend_below(fig, handles, [h.get_label() for h in handles])
     return fig
 

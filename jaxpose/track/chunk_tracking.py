@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from jaxpose.record import evidence as ev
 from jaxpose.record.chunks import (
     FINAL,
     KEYPOINTS,
@@ -94,6 +95,7 @@ def _keypoint_chunk(a, b, fits, keypoints, size) -> Chunk:
         joints=joints,
         cov=cov,
         times_s={k: np.zeros(n) for k in STAGE_TIMES},
+        evidence=ev.keypoint_evidence(ev.detection_views(keypoints.confidence[a:b])),
     )
 
 
@@ -108,6 +110,7 @@ class _ChunkFrames:
         self.times = {k: np.zeros(n) for k in STAGE_TIMES}
         self.fit_times = {f.tag: np.zeros(n) for f in fits}
         self.only_times = {f.tag: {m: np.zeros(n) for m in f.timers} for f in fits}
+        self.evidence: list[np.ndarray] = []
 
     def add(self, store: dict[str, list], key: str, value) -> None:
         store.setdefault(key, []).append(np.asarray(value))
@@ -140,6 +143,7 @@ class _ChunkFrames:
             times_s=self.times,
             flags=flags,
             frontend=adapters.frontend_state(frontend),
+            evidence=np.stack(self.evidence) if self.evidence else None,
         )
 
 
@@ -190,6 +194,7 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task) -> 
                 got.add(got.poses, m, joints)
             if not f.name:
                 scored[FINAL] = final
+                got.evidence.append(_frame_evidence(final, obs, kp, reproj))
             for m, joints in scored.items():
                 sq, cnt = reproj.residuals(joints, obs)
                 got.scores.setdefault(m, ([], []))
@@ -197,3 +202,18 @@ def _track_chunk(a, b, fits, frontend, reader, reproj, keypoints, bar, task) -> 
                 got.scores[m][1].append(np.asarray(cnt))
         bar.advance(task)
     return got.chunk(a, b, fits, flags, frontend)
+
+
+def _frame_evidence(joints, obs, keypoints, reproj) -> np.ndarray:
+    """What held each leg of one frame of the image front end (:mod:`jaxpose.record.evidence`):
+    its tip found or its joints on the skeletons, or, with keypoints too, their detections."""
+    legs = np.shape(joints)[0]
+    tip_found = getattr(obs, "tip_found", None)
+    if tip_found is None:  # a front end that tells no tips: nothing to judge the images by
+        images = np.full(legs, ev.NOT_ASSESSED, np.int8)
+    else:
+        support = reproj.support_views(joints, obs, ev.SUPPORT_PX)
+        images = ev.image_evidence(np.asarray(tip_found, bool), support)
+    if keypoints is None:
+        return images
+    return ev.either(images, ev.keypoint_evidence(ev.detection_views(keypoints[1])))

@@ -41,6 +41,7 @@ class SkeletonReprojection:
         self._rig = rig
         self.n_cams = rig.n_cams
         self.shape = (n_legs * n_joints, 3)
+        self.legs_joints = (n_legs, n_joints)
 
     def residuals(self, joints: np.ndarray, obs) -> tuple[np.ndarray, np.ndarray]:
         """Per camera: sum of squared distances and the number of joints measured."""
@@ -59,3 +60,18 @@ class SkeletonReprojection:
             sq[c] = float(np.sum(d[ok] ** 2))
             cnt[c] = int(ok.sum())
         return sq, cnt
+
+    def support_views(self, joints: np.ndarray, obs, within_px: float) -> np.ndarray:
+        """``(legs, J)`` the usable views whose skeleton lies within ``within_px`` of each
+        projected joint (the evidence the images give of a pose)."""
+        pts = np.asarray(joints, float).reshape(self.shape)
+        finite = np.all(np.isfinite(pts), axis=-1)
+        xy = np.asarray(_project_rig(self._rig, jnp.asarray(np.where(finite[:, None], pts, 0.0))))
+        near = np.zeros(self.shape[0], dtype=np.int64)
+        view_ok = np.asarray(getattr(obs, "view_ok", np.ones(self.n_cams, bool)), bool)
+        for c in range(self.n_cams):
+            if view_ok[c]:
+                dt = np.asarray(obs.skeleton_dt[c], float)
+                d = bilinear(dt, np.where(finite[:, None], xy[c], np.nan))
+                near += np.nan_to_num(d, nan=np.inf) <= within_px
+        return near.reshape(self.legs_joints)

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxpose.record import evidence as ev
 from jaxpose.record.chunks import FINAL, MAIN, SKELETON, Chunk
 from jaxpose.record.poses import Names, Poses
 from jaxpose.record.report import RunReport
@@ -31,6 +32,8 @@ def assemble(
         poses.status[frames] = solve.status
         poses.steps[frames] = solve.steps
         poses.cost[frames] = solve.cost
+        # the data held the same leg-frames whichever fit ran on it (a sequence pass too)
+        poses.evidence[frames] = ev.NOT_ASSESSED if chunk.evidence is None else chunk.evidence
     return poses
 
 
@@ -179,6 +182,9 @@ def run_report(chunks: list[Chunk], poses: Poses, session, cfg, rig_meta, info) 
     lost = ~np.all(np.isfinite(poses.joints[frames]), axis=(1, 2, 3))
     for t in frames[lost]:
         flagged.setdefault(int(t), []).append("joints not estimated")
+    evidence = poses.evidence[frames]
+    for t, flag in ev.frame_flags(evidence, frames, session.animal.legs).items():
+        flagged.setdefault(t, []).append(flag)
     timings["total_tracking"] = float(
         sum(v for k, v in timings.items() if k != "setup" and not k.endswith("_only"))
     )
@@ -195,14 +201,16 @@ def run_report(chunks: list[Chunk], poses: Poses, session, cfg, rig_meta, info) 
         reprojection_rms_px=rms,
         convergence=convergence,
         flagged_frames=[{"frame": t, "flags": fl} for t, fl in sorted(flagged.items())],
+        evidence=ev.evidence_report(evidence, frames, session.animal.legs),
     )
 
 
 def degradation(report: RunReport, poses: Poses) -> list[str]:
     """Why a finished run cannot be trusted, one cause a line (empty: it did its job).
 
-    A run is degraded when more than half of its leg-frames have no pose or a failed solve,
-    or when every frame is flagged. The causes are the leading flags (as report.json counts
+    A run is degraded when more than half of its leg-frames have no pose, a failed solve or no
+    evidence (the priors alone placed them: :mod:`jaxpose.record.evidence`), or when every
+    frame is flagged. The causes are the leading flags (as report.json counts
     them, numbers and leg names folded) and the solver's failure statuses.
     """
     import re
@@ -213,13 +221,17 @@ def degradation(report: RunReport, poses: Poses) -> list[str]:
     status = poses.status[frames]
     lost = ~np.all(np.isfinite(joints), axis=(-1, -2))
     failed = lost | ((status != 0) & (status != _max_steps_code()))
+    evidence = poses.evidence
+    prior = np.zeros_like(failed) if evidence is None else ev.prior_only(evidence[frames])
+    failed = failed | prior
     n_flagged = len(report.flagged_frames)
     bad_legs = failed.mean() > 0.5 if failed.size else True
     every_frame = n_flagged >= report.n_frames > 0
     if not (bad_legs or every_frame):
         return []
     causes = [
-        f"{int(failed.sum())} of {failed.size} leg-frames have no pose or a failed solve; "
+        f"{int(failed.sum())} of {failed.size} leg-frames have no pose, a failed solve or no "
+        f"evidence ({int(prior.sum())} placed by the priors alone: no observation held them); "
         f"{n_flagged} of {report.n_frames} frames are flagged."
     ]
     counter: Counter[str] = Counter()
@@ -228,7 +240,8 @@ def degradation(report: RunReport, poses: Poses) -> list[str]:
             counter[re.sub(r"\d+(\.\d+)?", "#", re.sub(r"\b[LR]\d\b", "<leg>", flag))] += 1
     for flag, count in counter.most_common(3):
         causes.append(f"{count} frames: {flag}")
-    codes, counts = np.unique(status[failed & ~lost], return_counts=True)
+    solver_failed = (status != 0) & (status != _max_steps_code())
+    codes, counts = np.unique(status[solver_failed & ~lost], return_counts=True)
     for code, count in sorted(zip(codes, counts, strict=True), key=lambda x: -x[1])[:2]:
         causes.append(f"{count} leg-frames: solver {_status_name(int(code))}")
     return causes
