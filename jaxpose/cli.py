@@ -84,10 +84,17 @@ def _compile_notice(command: str) -> contextlib.AbstractContextManager:
 
 
 @contextlib.contextmanager
-def _guard(command: str) -> Iterator[None]:
-    """Turn errors into one paragraph and an exit code (see the module docstring)."""
+def _guard(command: str, resume: str | None = None) -> Iterator[None]:
+    """Turn errors into one paragraph and an exit code (see the module docstring).
+
+    ``resume``: the command line that resumes this one; with it SIGTERM stops the command as
+    Ctrl-C does, and both name that line.
+    """
+    from jaxpose.stopping import Terminated, sigterm_as_interrupt
+
     try:
-        yield
+        with sigterm_as_interrupt() if resume else contextlib.nullcontext():
+            yield
     except typer.Exit:
         raise
     except JaxposeError as e:
@@ -95,12 +102,15 @@ def _guard(command: str) -> Iterator[None]:
         if _debug():
             traceback.print_exc()
         raise typer.Exit(code=2) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        term = isinstance(e, Terminated)
+        again = f"`{resume}`" if resume else "the same command"
         _console(stderr=True).print(
-            f"[yellow]interrupted:[/] `jaxpose {command}` stopped. Finished work is kept; "
-            "run the same command again to continue where it stopped."
+            f"[yellow]interrupted:[/] `jaxpose {command}` {'got SIGTERM' if term else 'stopped'}. "
+            f"Finished work is kept: the run can be resumed; run {_escape(again)} again to "
+            "continue where it stopped."
         )
-        raise typer.Exit(code=130) from None
+        raise typer.Exit(code=Terminated.exit_code if term else 130) from None
     except Exception as e:  # noqa: BLE001 - the last line of defence: one paragraph, exit 1
         if isinstance(e, OSError) and e.errno in _SETUP_ERRNOS:
             # a folder the user cannot write (read-only session, full disk): not a bug
@@ -339,6 +349,12 @@ def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, 
             f"[yellow]{len(advice)} advice note(s) on the input ({advice[0].message.split(':')[0]}"
             f"{', ...' if len(advice) > 1 else ''}): `jaxpose check` lists them.[/]"
         )
+    warned = [p for p in problems if p.severity == "warning" and p.file.name not in need]
+    if warned:
+        console.print(
+            f"[yellow]{len(warned)} warning(s) from check (run `jaxpose check "
+            f"{_escape(str(session))}` to list them).[/]"
+        )
     if damaged:
         console.print(
             f"[yellow]{len(damaged)} damaged-frame problem(s): tracking goes on without "
@@ -451,9 +467,13 @@ def track(
     """
     from jaxpose.experiment.config import resolve_config
     from jaxpose.io.session import check_run_name
+    from jaxpose.stopping import command_line
     from jaxpose.track.pipeline import track_session
 
-    with _guard("track"):
+    again = command_line(
+        "jaxpose", "track", str(session), options=[("--config", config), ("--run", run)]
+    )
+    with _guard("track", resume=again):
         # the run name and the config first: a typo in them is told before the session check
         check_run_name(run)
         if config is not None:

@@ -197,3 +197,19 @@ def test_the_console_summary_counts_them(hidden, capsys):
     _track_summary(hidden)
     out = " ".join(capsys.readouterr().out.split())
     assert f"leg-frames from priors alone │ {len(HIDDEN)}/{N_FRAMES * N_LEGS}" in out
+
+
+def test_track_fails_loudly_from_the_cli_and_repeats_checks_warnings(blank):
+    from typer.testing import CliRunner
+
+    from jaxpose.cli import app
+    from jaxpose.io.check import check_session
+
+    warnings = [p for p in check_session(blank) if p.severity == "warning"]
+    assert warnings  # each camera's legs are never detected above min_likelihood
+    result = CliRunner().invoke(app, ["track", str(blank), "--run", "cli"])
+    out = " ".join(result.output.split())
+    assert result.exit_code == 2, out
+    assert f"{len(warnings)} warning(s) from check (run `jaxpose check" in out
+    assert "to list them)" in out
+    assert "placed by the priors alone" in out and "no confident detection" in out
