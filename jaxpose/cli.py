@@ -84,11 +84,12 @@ def _compile_notice(command: str) -> contextlib.AbstractContextManager:
 
 
 @contextlib.contextmanager
-def _guard(command: str, resume: str | None = None) -> Iterator[None]:
+def _guard(command: str, resume: str | None = None, writes: Path | None = None) -> Iterator[None]:
     """Turn errors into one paragraph and an exit code (see the module docstring).
 
     ``resume``: the command line that resumes this one; with it SIGTERM stops the command as
-    Ctrl-C does, and both name that line.
+    Ctrl-C does, and both name that line. ``writes``: the folder the command writes into,
+    named where a write fails and the system names no file.
     """
     from jaxpose.stopping import Terminated, sigterm_as_interrupt
 
@@ -104,17 +105,20 @@ def _guard(command: str, resume: str | None = None) -> Iterator[None]:
         raise typer.Exit(code=2) from None
     except KeyboardInterrupt as e:
         term = isinstance(e, Terminated)
-        again = f"`{resume}`" if resume else "the same command"
+        how = "run the same command again to continue where it stopped"
+        if resume:
+            how = f"the run can be resumed: `{_escape(resume)}` continues where it stopped"
         _console(stderr=True).print(
             f"[yellow]interrupted:[/] `jaxpose {command}` {'got SIGTERM' if term else 'stopped'}. "
-            f"Finished work is kept: the run can be resumed; run {_escape(again)} again to "
-            "continue where it stopped."
+            f"Finished work is kept; {how}."
         )
         raise typer.Exit(code=Terminated.exit_code if term else 130) from None
     except Exception as e:  # noqa: BLE001 - the last line of defence: one paragraph, exit 1
         if isinstance(e, OSError) and e.errno in _SETUP_ERRNOS:
             # a folder the user cannot write (read-only session, full disk): not a bug
             where = f"{e.filename}: " if e.filename else ""
+            if not e.filename:  # the system named no file: the folder the command writes
+                where = f"{writes}: a file in it " if writes else f"a file of `jaxpose {command}` "
             _console(stderr=True).print(
                 f"[bold red]error:[/] {_escape(where)}cannot be written ({_escape(e.strerror)}). "
                 "Make it writable (or free space), or work on a copy in a folder you can write."
@@ -239,7 +243,7 @@ def synth(
     overrides: dict = {"output": output} if output else {}
     if scale is not None:
         overrides["scale"] = scale
-    with _guard("synth"):
+    with _guard("synth", writes=out):
         with _console().status(f"writing a {frames}-frame synthetic session to {out} ..."):
             path = write_synthetic_session(
                 out, frames=frames, seed=seed, config=config, overrides=overrides, force=force
@@ -378,7 +382,7 @@ def calibrate(
     from jaxpose.calib.config import load_calibration_config
     from jaxpose.calib.pipeline import calibrate_session
 
-    with _guard("calibrate"):
+    with _guard("calibrate", writes=session):
         cfg = load_calibration_config(config)
         compile_cache.enable(cfg.compilation_cache_dir)
         with (
@@ -473,7 +477,7 @@ def track(
     again = command_line(
         "jaxpose", "track", str(session), options=[("--config", config), ("--run", run)]
     )
-    with _guard("track", resume=again):
+    with _guard("track", resume=again, writes=session / "runs" / run):
         # the run name and the config first: a typo in them is told before the session check
         check_run_name(run)
         if config is not None:
@@ -652,7 +656,7 @@ def plot(
     """
     from jaxpose.report.plots import plot_run
 
-    with _guard("plot"):
+    with _guard("plot", writes=session / "runs" / run):
         with _progress("drawing figures and overlays") as advance:
             paths = plot_run(session, run, overlays=overlays, ellipses=ellipses, progress=advance)
         _plot_summary(Path(session), run, paths)
@@ -699,7 +703,7 @@ def export(
     """
     from jaxpose.export import export_files
 
-    with _guard("export"):
+    with _guard("export", writes=out or session / "runs" / run / "export"):
         result = export_files(session, run, to, out_dir=out, method=method)
         _table(
             f"exported run {run}",
