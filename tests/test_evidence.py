@@ -51,6 +51,32 @@ def test_the_keypoint_rule_is_the_stated_one(views):
     assert not np.any((codes == ev.OBSERVED) & (more != ev.OBSERVED))
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, N_LEGS - 1),
+    st.integers(0, 19),
+    st.integers(1, 20),
+    st.integers(0, 6),
+)
+def test_a_leg_hidden_from_every_view_is_one_span_of_its_own(leg, first, length, cams_left):
+    """Detections of every joint in 6 views, then one leg's confidences zeroed in all views
+    but ``cams_left`` over frames ``first..first+length``: those leg-frames and no others are
+    prior-only exactly when fewer than 2 views are left, as one span with its reason."""
+    n = 40
+    conf = np.full((n, 6, N_LEGS, 5), 0.9)
+    stop = min(n, first + length)
+    conf[first:stop, cams_left:, leg] = 0.0
+    code = ev.keypoint_evidence(ev.detection_views(conf))
+    legs = tuple(f"leg{i}" for i in range(N_LEGS))
+    runs = ev.spans(code, np.arange(100, 100 + n), legs)
+    if cams_left >= 2:
+        assert runs == [] and not ev.prior_only(code).any()
+        return
+    reason = ev.REASONS[ev.NO_DETECTION if cams_left == 0 else ev.FEW_VIEWS]
+    assert runs == [{"leg": legs[leg], "frames": [100 + first, 100 + stop], "reason": reason}]
+    assert ev.prior_only(code).sum() == stop - first
+
+
 def test_detection_views_count_the_confident_detections():
     conf = np.zeros((2, 3, 1, 4))  # frames, cams, legs, J
     conf[0, :2, 0, 3] = 0.9  # frame 0: the tip in two views
