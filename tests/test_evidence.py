@@ -239,3 +239,40 @@ def test_track_fails_loudly_from_the_cli_and_repeats_checks_warnings(blank):
     assert f"{len(warnings)} warning(s) from check (run `jaxpose check" in out
     assert "to list them)" in out
     assert "placed by the priors alone" in out and "no confident detection" in out
+
+
+def test_an_image_frame_without_tip_or_skeleton_support_is_prior_only():
+    from types import SimpleNamespace
+
+    from jaxpose.geometry.camera import make_camera
+    from jaxpose.track.chunk_tracking import _frame_evidence
+    from jaxpose.track.reprojection import SkeletonReprojection
+
+    n_cams, legs, joints = 3, 2, 3
+    rig = make_camera(
+        np.zeros((n_cams, 3)),
+        [[0.0, 0.0, 100.0]] * n_cams,
+        [[500.0, 500.0]] * n_cams,
+        [[15.0, 10.0]] * n_cams,
+        names=tuple(f"c{i}" for i in range(n_cams)),
+        sizes=((30, 20),) * n_cams,
+    )
+    pose = np.zeros((legs, joints, 3))
+    pose[..., 0] = np.linspace(-0.1, 0.1, joints)  # every joint inside every image
+    reproj = SkeletonReprojection(rig, legs, joints)
+
+    def obs(distance_px, tip_found):
+        dt = np.full((n_cams, 20, 30), distance_px, np.float32)
+        return SimpleNamespace(
+            skeleton_dt=dt, view_ok=np.ones(n_cams, bool), tip_found=np.array(tip_found)
+        )
+
+    on, off = 0.5, 10.0  # px from the skeleton: within and beyond SUPPORT_PX
+    assert list(_frame_evidence(pose, obs(on, [False, False]), None, reproj)) == [0, 0]
+    none = ev.NO_IMAGE_SUPPORT
+    assert list(_frame_evidence(pose, obs(off, [False, False]), None, reproj)) == [none, none]
+    assert list(_frame_evidence(pose, obs(off, [True, False]), None, reproj)) == [0, none]
+    conf = np.zeros((n_cams, legs, joints))
+    conf[:2, 1] = 0.9  # leg 1 detected in two views: its keypoints hold it
+    kp = (np.zeros((n_cams, legs, joints, 2)), conf)
+    assert list(_frame_evidence(pose, obs(off, [False, False]), kp, reproj)) == [ev.NO_DETECTION, 0]
