@@ -84,10 +84,18 @@ def _compile_notice(command: str) -> contextlib.AbstractContextManager:
 
 
 @contextlib.contextmanager
-def _guard(command: str) -> Iterator[None]:
-    """Turn errors into one paragraph and an exit code (see the module docstring)."""
+def _guard(command: str, resume: str | None = None, writes: Path | None = None) -> Iterator[None]:
+    """Turn errors into one paragraph and an exit code (see the module docstring).
+
+    ``resume``: the command line that resumes this one; with it SIGTERM stops the command as
+    Ctrl-C does, and both name that line. ``writes``: the folder the command writes into,
+    named where a write fails and the system names no file.
+    """
+    from jaxpose.stopping import Terminated, sigterm_as_interrupt
+
     try:
-        yield
+        with sigterm_as_interrupt() if resume else contextlib.nullcontext():
+            yield
     except typer.Exit:
         raise
     except JaxposeError as e:
@@ -95,16 +103,22 @@ def _guard(command: str) -> Iterator[None]:
         if _debug():
             traceback.print_exc()
         raise typer.Exit(code=2) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        term = isinstance(e, Terminated)
+        how = "run the same command again to continue where it stopped"
+        if resume:
+            how = f"the run can be resumed: `{_escape(resume)}` continues where it stopped"
         _console(stderr=True).print(
-            f"[yellow]interrupted:[/] `jaxpose {command}` stopped. Finished work is kept; "
-            "run the same command again to continue where it stopped."
+            f"[yellow]interrupted:[/] `jaxpose {command}` {'got SIGTERM' if term else 'stopped'}. "
+            f"Finished work is kept; {how}."
         )
-        raise typer.Exit(code=130) from None
+        raise typer.Exit(code=Terminated.exit_code if term else 130) from None
     except Exception as e:  # noqa: BLE001 - the last line of defence: one paragraph, exit 1
         if isinstance(e, OSError) and e.errno in _SETUP_ERRNOS:
             # a folder the user cannot write (read-only session, full disk): not a bug
             where = f"{e.filename}: " if e.filename else ""
+            if not e.filename:  # the system named no file: the folder the command writes
+                where = f"{writes}: a file in it " if writes else f"a file of `jaxpose {command}` "
             _console(stderr=True).print(
                 f"[bold red]error:[/] {_escape(where)}cannot be written ({_escape(e.strerror)}). "
                 "Make it writable (or free space), or work on a copy in a folder you can write."
@@ -235,7 +249,7 @@ def synth(
         overrides["scale"] = scale
     if animal is not None:
         overrides["animal"] = {"kind": animal}
-    with _guard("synth"):
+    with _guard("synth", writes=out):
         with _console().status(f"writing a {frames}-frame synthetic session to {out} ..."):
             path = write_synthetic_session(
                 out, frames=frames, seed=seed, config=config, overrides=overrides, force=force
@@ -345,6 +359,12 @@ def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, 
             f"[yellow]{len(advice)} advice note(s) on the input ({advice[0].message.split(':')[0]}"
             f"{', ...' if len(advice) > 1 else ''}): `jaxpose check` lists them.[/]"
         )
+    warned = [p for p in problems if p.severity == "warning" and p.file.name not in need]
+    if warned:
+        console.print(
+            f"[yellow]{len(warned)} warning(s) from check (run `jaxpose check "
+            f"{_escape(str(session))}` to list them).[/]"
+        )
     if damaged:
         console.print(
             f"[yellow]{len(damaged)} damaged-frame problem(s): tracking goes on without "
@@ -368,7 +388,7 @@ def calibrate(
     from jaxpose.calib.config import load_calibration_config
     from jaxpose.calib.pipeline import calibrate_session
 
-    with _guard("calibrate"):
+    with _guard("calibrate", writes=session):
         cfg = load_calibration_config(config)
         compile_cache.enable(cfg.compilation_cache_dir)
         with (
@@ -457,9 +477,13 @@ def track(
     """
     from jaxpose.experiment.config import resolve_config
     from jaxpose.io.session import check_run_name
+    from jaxpose.stopping import command_line
     from jaxpose.track.pipeline import track_session
 
-    with _guard("track"):
+    again = command_line(
+        "jaxpose", "track", str(session), options=[("--config", config), ("--run", run)]
+    )
+    with _guard("track", resume=again, writes=session / "runs" / run):
         # the run name and the config first: a typo in them is told before the session check
         check_run_name(run)
         if config is not None:
@@ -512,6 +536,11 @@ def _track_summary(run_dir: Path) -> None:
     if report.get("resumed"):
         rows.append(["resumed after chunks", report.get("chunks_finished_before_this_call")])
     rows.append(["flagged frames", len(report.get("flagged_frames") or [])])
+    evidence = report.get("evidence") or {}
+    if evidence.get("leg_frames"):
+        rows.append(
+            ["leg-frames from priors alone", f"{evidence['prior_only']}/{evidence['leg_frames']}"]
+        )
     seq = report.get("sequence") or {}
     shares = [v["frames_share"] for v in (seq.get("per_leg") or {}).values() if "frames_share" in v]
     if shares:
@@ -637,7 +666,7 @@ def plot(
     """
     from jaxpose.report.plots import plot_run
 
-    with _guard("plot"):
+    with _guard("plot", writes=session / "runs" / run):
         with _progress("drawing figures and overlays") as advance:
             paths = plot_run(session, run, overlays=overlays, ellipses=ellipses, progress=advance)
         _plot_summary(Path(session), run, paths)
@@ -684,7 +713,7 @@ def export(
     """
     from jaxpose.export import export_files
 
-    with _guard("export"):
+    with _guard("export", writes=out or session / "runs" / run / "export"):
         result = export_files(session, run, to, out_dir=out, method=method)
         _table(
             f"exported run {run}",
