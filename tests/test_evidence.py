@@ -228,8 +228,8 @@ def test_the_console_summary_counts_them(hidden, capsys):
 def test_track_fails_loudly_from_the_cli_and_repeats_checks_warnings(blank):
     from typer.testing import CliRunner
 
+    from jaxpose.check import check_session
     from jaxpose.cli import app
-    from jaxpose.io.check import check_session
 
     warnings = [p for p in check_session(blank) if p.severity == "warning"]
     assert warnings  # each camera's legs are never detected above min_likelihood
