@@ -21,13 +21,16 @@ class CalibrationConfig:
         fallback: try the other chessboard detector where the first finds nothing.
         detector: which chessboard detector goes first: "classic" (findChessboardCorners +
             cornerSubPix) or "sb" (findChessboardCornersSB); the other is the fallback.
-        lens_model: "auto": each camera's distortion terms and principal point are chosen
-            by cross-validation over its board instants (:mod:`jaxpose.calib.lens`);
-            "config": ``distortion`` and ``fix_principal_point`` as given for every camera
-            (the default as soon as a config sets either of them).
+        lens_model: "auto": each camera's lens (pinhole or fisheye), distortion terms and
+            principal point are chosen by cross-validation over its board instants
+            (:mod:`jaxpose.calib.lens`); "config": ``distortion``, ``fix_principal_point`` and
+            ``fisheye`` as given for every camera (the default as soon as a config sets any
+            of them).
         distortion: the distortion terms left free (OpenCV names); the others are fixed at 0.
             ``p1`` and ``p2`` go together.
         fix_principal_point: keep (cx, cy) at the image centre.
+        fisheye: the lens is OpenCV's fisheye (Kannala-Brandt, k1..k4 all free; ``distortion``
+            is then ignored); with ``lens_model = "auto"`` it is one of the candidates.
         fix_aspect_ratio: keep fx = fy (as calibrateCamera's CALIB_FIX_ASPECT_RATIO).
         refine_intrinsics: let the bundle adjustment refine K and distortion (else extrinsics
             and board poses only).
@@ -59,6 +62,7 @@ class CalibrationConfig:
     lens_model: Literal["auto", "config"] = "auto"
     distortion: tuple[str, ...] = DISTORTION_TERMS
     fix_principal_point: bool = False
+    fisheye: bool = False
     fix_aspect_ratio: bool = False
     refine_intrinsics: bool = True
     solver: Literal["structured", "optimistix"] = "structured"
@@ -112,7 +116,8 @@ def load_calibration_config(config: str | Path | CalibrationConfig | None) -> Ca
         return check_config(config)
     path = Path(config)
     table = dict(read_toml(path).get("calibration", {}))
-    if "lens_model" not in table and ({"distortion", "fix_principal_point"} & set(table)):
+    lens_keys = {"distortion", "fix_principal_point", "fisheye"}
+    if "lens_model" not in table and (lens_keys & set(table)):
         table["lens_model"] = "config"  # a lens model written down is a lens model forced
     parsed = parse_section(CalibrationConfig, table, file=path, section="calibration")
     return check_config(parsed, path)

@@ -1,4 +1,5 @@
-"""Per-camera intrinsics with ``cv2.calibrateCamera`` (full K, the configured distortion terms)."""
+"""Per-camera intrinsics with ``cv2.calibrateCamera`` (full K, the configured distortion terms),
+or ``cv2.fisheye.calibrate`` for a fisheye lens."""
 
 from __future__ import annotations
 
@@ -6,7 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jaxpose.calib import fisheye_cv
 from jaxpose.calib.config import DISTORTION_TERMS, CalibrationConfig
+from jaxpose.calib.fisheye_cv import calibrate_fisheye
 
 
 @dataclass(frozen=True)
@@ -21,6 +24,7 @@ class Intrinsics:
         rvecs, tvecs: ``(len(views), 3)`` board→camera poses of those views.
         view_errors: ``(len(views),)`` RMS per view (px) under the final K and distortion.
         used: ``(len(views),)`` the view took part in the final calibrateCamera.
+        fisheye: the lens is ``cv2.fisheye``'s (``dist`` is then ``(k1, k2, k3, k4, 0)``).
     """
 
     matrix: np.ndarray
@@ -31,6 +35,7 @@ class Intrinsics:
     tvecs: np.ndarray
     view_errors: np.ndarray
     used: np.ndarray
+    fisheye: bool = False
 
 
 def calibration_flags(config: CalibrationConfig) -> int:
@@ -50,7 +55,9 @@ def calibration_flags(config: CalibrationConfig) -> int:
 
 
 def free_distortion_mask(config: CalibrationConfig) -> np.ndarray:
-    """``(5,)`` 1 where a distortion term is free."""
+    """``(5,)`` 1 where a distortion term is free (a fisheye lens: its four terms)."""
+    if config.fisheye:
+        return np.array([1.0, 1.0, 1.0, 1.0, 0.0])
     return np.array([t in config.distortion for t in DISTORTION_TERMS], dtype=float)
 
 
@@ -62,8 +69,14 @@ def free_distortion_mask(config: CalibrationConfig) -> np.ndarray:
 CRITERIA = (3, 30, 1e-10)  # cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS
 
 
-def _calibrate(obj, img, size, flags):
+def _calibrate(obj, img, size, flags, fisheye: bool = False, fix_principal_point: bool = False):
     import cv2
+
+    if fisheye:
+        rms, k, d, rv, tv = calibrate_fisheye(obj, img, size, fix_principal_point)
+        views = zip(obj, img, rv, tv, strict=True)
+        per_view = np.array([fisheye_cv.view_rms(o, i, r, t, k, d, True) for o, i, r, t in views])
+        return rms, k, d, rv, tv, per_view
 
     rms, k, d, rv, tv, _, _, per_view = cv2.calibrateCameraExtended(
         obj,
@@ -99,7 +112,8 @@ def calibrate_intrinsics(
     views = usable_views(corners, config.min_corners)
     obj, img = view_points(corners, board_points, views)
     flags = calibration_flags(config)
-    rms, k, d, rv, tv, per_view = _calibrate(obj, img, image_size, flags)
+    lens = (config.fisheye, config.fix_principal_point)
+    rms, k, d, rv, tv, per_view = _calibrate(obj, img, image_size, flags, *lens)
     used = np.ones(len(views), bool)
     if config.reject_view_factor > 0 and len(views) > 6:
         keep = per_view <= max(
@@ -109,12 +123,14 @@ def calibrate_intrinsics(
             used = keep
             sub = np.nonzero(keep)[0]
             rms, k, d, rv_k, tv_k, _ = _calibrate(
-                [obj[i] for i in sub], [img[i] for i in sub], image_size, flags
+                [obj[i] for i in sub], [img[i] for i in sub], image_size, flags, *lens
             )
     # every view's pose and error under the final intrinsics (dropped views stay candidates
     # for the bundle adjustment, which judges them again)
-    rvecs, tvecs, errors = view_poses(obj, img, k, d)
-    return Intrinsics(np.asarray(k, float), d, float(rms), views, rvecs, tvecs, errors, used)
+    rvecs, tvecs, errors = view_poses(obj, img, k, d, config.fisheye)
+    return Intrinsics(
+        np.asarray(k, float), d, float(rms), views, rvecs, tvecs, errors, used, config.fisheye
+    )
 
 
 def usable_views(corners: np.ndarray, min_corners: int) -> np.ndarray:
@@ -132,19 +148,15 @@ def view_points(corners: np.ndarray, board_points: np.ndarray, views) -> tuple[l
     return obj, img
 
 
-def view_poses(obj: list, img: list, k: np.ndarray, d: np.ndarray):
-    """Each view's board pose (``solvePnP``) and RMS error (px) under intrinsics ``k, d``:
-    ``rvecs, tvecs (views, 3), errors (views,)``."""
-    import cv2
-
+def view_poses(obj: list, img: list, k: np.ndarray, d: np.ndarray, fisheye: bool = False):
+    """Each view's board pose (``solvePnP``; a fisheye lens: ``cv2.fisheye.solvePnP``) and RMS
+    error (px) under intrinsics ``k, d``: ``rvecs, tvecs (views, 3), errors (views,)``."""
     rvecs = np.zeros((len(obj), 3))
     tvecs = np.zeros((len(obj), 3))
     errors = np.zeros(len(obj))
     for i in range(len(obj)):
-        _, r, t = cv2.solvePnP(obj[i], img[i], k, d)
-        rvecs[i], tvecs[i] = r.ravel(), t.ravel()
-        proj, _ = cv2.projectPoints(obj[i], r, t, k, d)
-        errors[i] = np.sqrt(np.mean(np.sum((proj - img[i]) ** 2, axis=-1)))
+        rvecs[i], tvecs[i] = fisheye_cv.view_pose(obj[i], img[i], k, d, fisheye)
+        errors[i] = fisheye_cv.view_rms(obj[i], img[i], rvecs[i], tvecs[i], k, d, fisheye)
     return rvecs, tvecs, errors
 
 
@@ -155,7 +167,7 @@ def with_views(
     each new view's board pose by ``solvePnP`` and its error under them, not used in the
     calibration itself (the bundle adjustment refines the lens on every view)."""
     obj, img = view_points(corners, board_points, instants)
-    rvecs, tvecs, errors = view_poses(obj, img, intr.matrix, intr.dist)
+    rvecs, tvecs, errors = view_poses(obj, img, intr.matrix, intr.dist, intr.fisheye)
     order = np.argsort(np.r_[intr.views, instants], kind="stable")
     return Intrinsics(
         intr.matrix,
@@ -166,4 +178,5 @@ def with_views(
         np.concatenate([intr.tvecs, tvecs])[order],
         np.r_[intr.view_errors, errors][order],
         np.r_[intr.used, np.zeros(len(instants), bool)][order],
+        intr.fisheye,
     )

@@ -1,8 +1,9 @@
 """The lens model of each camera, chosen by the data: cross-validation over board instants.
 
-A model is the set of free distortion terms (k1; k1 k2; k1 k2 p1 p2; k1 k2 p1 p2 k3) and
-whether the principal point is free. For each model, ``cv2.calibrateCamera`` is fitted on all
-instants but one fold and judged on the held-out views (each view's board pose fitted by
+A model is the lens (pinhole, or OpenCV's fisheye with k1..k4), the set of free distortion
+terms of a pinhole lens (k1; k1 k2; k1 k2 p1 p2; k1 k2 p1 p2 k3) and whether the principal
+point is free. For each model, ``cv2.calibrateCamera`` (``cv2.fisheye.calibrate``) is fitted on
+all instants but one fold and judged on the held-out views (each view's board pose fitted by
 ``solvePnP`` with the model's intrinsics: the pose is a nuisance, the lens is what is judged).
 A term the lens does not have only fits noise and gains nothing on held-out views; a term it
 has lowers their error. The simplest model whose held-out error is within one standard error
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jaxpose.calib import fisheye_cv
 from jaxpose.calib.config import CalibrationConfig
 from jaxpose.calib.intrinsics import CRITERIA, usable_views, view_points
 
@@ -25,19 +27,26 @@ DISTORTION_LADDER: tuple[tuple[str, ...], ...] = (
     ("k1", "k2", "p1", "p2"),
     ("k1", "k2", "p1", "p2", "k3"),
 )
+FISHEYE_TERMS = ("k1", "k2", "k3", "k4")
+# a model whose fit failed (OpenCV raised) loses to every one that ran: px² per view
+FAILED_ERROR = 1e12
 
 
 @dataclass(frozen=True)
 class LensModel:
-    """Free distortion terms and whether the principal point stays at the image centre."""
+    """The lens (``fisheye``: OpenCV's, with ``FISHEYE_TERMS``), its free distortion terms and
+    whether the principal point stays at the image centre."""
 
     distortion: tuple[str, ...]
     fix_principal_point: bool = False
+    fisheye: bool = False
 
     @property
     def name(self) -> str:
-        return " ".join(self.distortion) + (
-            ", centred principal point" if self.fix_principal_point else ""
+        return (
+            ("fisheye " if self.fisheye else "")
+            + " ".join(self.distortion)
+            + (", centred principal point" if self.fix_principal_point else "")
         )
 
     @property
@@ -50,7 +59,10 @@ class LensModel:
         import dataclasses
 
         return dataclasses.replace(
-            config, distortion=self.distortion, fix_principal_point=self.fix_principal_point
+            config,
+            distortion=self.distortion,
+            fix_principal_point=self.fix_principal_point,
+            fisheye=self.fisheye,
         )
 
 
@@ -66,6 +78,16 @@ class LensChoice:
         return {"model": self.model.name, "heldout_rms_px": self.heldout_rms_px}
 
 
+FISHEYE = LensModel(FISHEYE_TERMS, fisheye=True)
+
+
+def model_of_config(config: CalibrationConfig) -> LensModel:
+    """The lens model a config sets (a fisheye one frees all four of its terms)."""
+    if config.fisheye:
+        return LensModel(FISHEYE_TERMS, config.fix_principal_point, True)
+    return LensModel(tuple(config.distortion), config.fix_principal_point)
+
+
 def model_of_distortion(dist) -> LensModel:
     """The ladder's smallest model (free principal point) holding every nonzero term of
     ``dist`` (OpenCV's order k1 k2 p1 p2 k3): the true model of a known lens."""
@@ -78,9 +100,14 @@ def model_of_distortion(dist) -> LensModel:
 
 
 def candidates() -> list[LensModel]:
-    """The models compared: the distortion ladder with a free principal point, and each
-    with the principal point at the image centre."""
-    return [LensModel(d, fixed) for fixed in (False, True) for d in DISTORTION_LADDER]
+    """The models compared: the distortion ladder and the fisheye lens with a free principal
+    point, and each with the principal point at the image centre."""
+    return [
+        m
+        for fixed in (False, True)
+        for m in [LensModel(d, fixed) for d in DISTORTION_LADDER]
+        + [LensModel(FISHEYE_TERMS, fixed, True)]
+    ]
 
 
 def _flags(model: LensModel) -> int:
@@ -106,24 +133,30 @@ def heldout_errors(
     size: tuple[int, int],
     folds: np.ndarray,
 ) -> np.ndarray:
-    """``(views,)`` summed squared held-out corner error (px²) of each view under a model."""
+    """``(views,)`` summed squared held-out corner error (px²) of each view under a model
+    (``FAILED_ERROR`` everywhere where OpenCV cannot fit it)."""
     import cv2
 
+    if model.fisheye:
+        return _fisheye_heldout_errors(model, obj, img, size, folds)
     out = np.zeros(len(obj))
     flags = _flags(model)
     wh = (int(size[0]), int(size[1]))
     k0 = _initial_matrix(size, obj, img)
     for f in np.unique(folds):
         train = np.nonzero(folds != f)[0]
-        _, k, d, _, _ = cv2.calibrateCamera(
-            [obj[i] for i in train],
-            [img[i] for i in train],
-            wh,
-            k0.copy(),
-            np.zeros(5),
-            flags=flags,
-            criteria=CRITERIA,
-        )
+        try:
+            _, k, d, _, _ = cv2.calibrateCamera(
+                [obj[i] for i in train],
+                [img[i] for i in train],
+                wh,
+                k0.copy(),
+                np.zeros(5),
+                flags=flags,
+                criteria=CRITERIA,
+            )
+        except cv2.error:
+            return np.full(len(obj), FAILED_ERROR)
         for i in np.nonzero(folds == f)[0]:
             _, r, t = cv2.solvePnP(obj[i], img[i], k, d)
             # refine the held-out pose on its own corners (the lens stays as trained)
@@ -131,6 +164,24 @@ def heldout_errors(
             proj, _ = cv2.projectPoints(obj[i], r, t, k, d)
             out[i] = float(np.sum((proj.reshape(-1, 2) - img[i].reshape(-1, 2)) ** 2))
     return out
+
+
+def _fisheye_heldout_errors(model: LensModel, obj, img, size, folds) -> np.ndarray:
+    import cv2
+
+    out = np.zeros(len(obj))
+    for f in np.unique(folds):
+        train = np.nonzero(folds != f)[0]
+        try:
+            _, k, d, _, _ = fisheye_cv.calibrate_fisheye(
+                [obj[i] for i in train], [img[i] for i in train], size, model.fix_principal_point
+            )
+            for i in np.nonzero(folds == f)[0]:
+                r, t = fisheye_cv.view_pose(obj[i], img[i], k, d, True)
+                out[i] = len(obj[i]) * fisheye_cv.view_rms(obj[i], img[i], r, t, k, d, True) ** 2
+        except cv2.error:
+            return np.full(len(obj), FAILED_ERROR)
+    return np.where(np.isfinite(out), out, FAILED_ERROR)
 
 
 def choose_lens_model(
@@ -150,8 +201,8 @@ def choose_lens_model(
         image_size: ``(width, height)``.
         config: ``min_corners``.
         n_folds: folds over the views (interleaved in instant order).
-        models: the candidates (default: the distortion ladder with a free principal point,
-            then the chosen rung with a centred one).
+        models: the candidates (default: the distortion ladder and the fisheye lens with a
+            free principal point, then the chosen one with a centred one).
         pool: threads to fit the models on (OpenCV releases the GIL), else one by one.
     """
     config = config or CalibrationConfig()
@@ -173,12 +224,13 @@ def choose_lens_model(
         return cache[m]
 
     if models is None:
-        # the distortion ladder with a free principal point, then the chosen rung with the
-        # principal point at the centre (a centred point is a claim to test, not a default)
-        free = [LensModel(d) for d in DISTORTION_LADDER]
+        # the distortion ladder and the fisheye lens with a free principal point, then the
+        # chosen one with the principal point at the centre (a centred point is a claim to
+        # test, not a default)
+        free = [LensModel(d) for d in DISTORTION_LADDER] + [FISHEYE]
         fit(free)
         rung = _one_se_choice(free, [errors_of(m) for m in free])
-        models = free + [LensModel(rung.distortion, True)]
+        models = free + [LensModel(rung.distortion, True, rung.fisheye)]
     fit(models)
     errs = [errors_of(m) for m in models]
     chosen = _one_se_choice(models, errs)
@@ -195,3 +247,9 @@ def _one_se_choice(models: list[LensModel], errs: list[np.ndarray]) -> LensModel
     se = diff.std(axis=1, ddof=1) * np.sqrt(errs_a.shape[1])
     order = sorted(range(len(models)), key=lambda m: (models[m].n_free, errs_a[m].sum()))
     return models[next(m for m in order if diff[m].sum() <= se[m])]
+
+
+def lens_summary(metadata: dict) -> str:
+    """'cam0 fisheye k1 k2 k3 k4, cam1 k1 k2 (cross-validation over instants)' for the console."""
+    models = ", ".join(f"{cam} {m}" for cam, m in metadata.get("lens_model", {}).items())
+    return f"{models} ({metadata.get('lens_model_chosen_by', '')})"

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpose.calib import bundle
+from jaxpose.calib import bundle, fisheye_cv
 from jaxpose.calib.config import CalibrationConfig, load_calibration_config
 from jaxpose.calib.detect import Detections, detect_deferred, detect_session
 from jaxpose.calib.extrinsics import connection_table, init_extrinsics
@@ -32,7 +32,7 @@ from jaxpose.calib.intrinsics import (
     free_distortion_mask,
     with_views,
 )
-from jaxpose.calib.lens import LensChoice, LensModel, choose_lens_model
+from jaxpose.calib.lens import LensChoice, choose_lens_model, lens_summary, model_of_config
 from jaxpose.calib.observations import pack_views, with_mask
 from jaxpose.calib.precision import CameraPrecision, camera_precision
 from jaxpose.calib.referee import BoardScore, board_score
@@ -226,10 +226,11 @@ def _board_inside(det: Detections, intr: list[Intrinsics], ext) -> np.ndarray:
 
     n_cams, n_inst = det.found.shape
     out = np.ones((n_cams, n_inst), bool)
+    zero = np.zeros(3)
     placed = np.all(np.isfinite(ext.board_poses), axis=1)
     for c in range(n_cams):
         w, h = (int(v) for v in det.image_sizes[c])
-        k, dist = intr[c].matrix, intr[c].dist
+        k, dist, fish = intr[c].matrix, intr[c].dist, intr[c].fisheye
         # the field of view's radius in normalized coordinates (the image border undistorted):
         # a point beyond it is outside, however the distortion polynomial folds it back
         border = np.array(
@@ -237,8 +238,9 @@ def _board_inside(det: Detections, intr: list[Intrinsics], ext) -> np.ndarray:
             + [[x, y] for y in np.linspace(0, h - 1, 9) for x in (0, w - 1)],
             dtype=np.float64,
         )
-        norm = cv2.undistortPoints(border.reshape(-1, 1, 2), k, dist).reshape(-1, 2)
-        r_max = float(np.max(np.linalg.norm(norm, axis=1)))
+        norm = fisheye_cv.undistort(border, k, dist, fish)
+        # (a fisheye lens does not fold back, and its border may lie beyond 90 degrees)
+        r_max = np.inf if fish else float(np.max(np.linalg.norm(norm, axis=1)))
         r_cw = cv2.Rodrigues(ext.rvecs[c])[0]
         for b in np.nonzero(det.deferred[c] & placed)[0]:
             r_bw = cv2.Rodrigues(ext.board_poses[b, :3])[0]
@@ -247,8 +249,7 @@ def _board_inside(det: Detections, intr: list[Intrinsics], ext) -> np.ndarray:
                 out[c, b] = False
                 continue
             xy = cam[:, :2] / cam[:, 2:]
-            uv, _ = cv2.projectPoints(cam, np.zeros(3), np.zeros(3), k, dist)
-            uv = uv.reshape(-1, 2)
+            uv = fisheye_cv.project(cam, zero, zero, k, dist, fish)
             inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
             out[c, b] = bool(np.all(inside) and np.max(np.linalg.norm(xy, axis=1)) < r_max)
     return out
@@ -313,8 +314,6 @@ def rig_rms_on(rig: Camera, corners: np.ndarray, board_points: np.ndarray, min_c
 
     The yardstick for a calibration's RMS: the true cameras' RMS on the same corners.
     """
-    import cv2
-
     data, vcam, vinst = pack_views(corners, board_points, min_corners, fisheye=rig.fisheye)
     n_inst = corners.shape[1]
     boards = np.zeros((n_inst, 6))
@@ -331,7 +330,10 @@ def rig_rms_on(rig: Camera, corners: np.ndarray, board_points: np.ndarray, min_c
             [[cam.focal[0], 0, cam.center[0]], [0, cam.focal[1], cam.center[1]], [0, 0, 1.0]]
         )
         ok = np.all(np.isfinite(corners[c, b]), 1)
-        _, rv, tv = cv2.solvePnP(board_points[ok], corners[c, b][ok], k, np.array(cam.dist))
+        fish = bool(float(cam.fisheye) > 0.5)
+        rv, tv = fisheye_cv.view_pose(
+            board_points[ok], corners[c, b][ok], k, np.array(cam.dist), fish
+        )
         r_cb = Rotation.from_rotvec(rv.ravel()).as_matrix()
         r_wc = Rotation.from_rotvec(rvecs[c]).as_matrix().T
         boards[b] = np.r_[
@@ -390,6 +392,7 @@ def calibrate_session(session_dir, config=None) -> CalibrationResult:
             f"wrote {path}: RMS {result.rms_px:.3f} px over {result.boards_used} boards "
             f"(views: {views}; {len(result.rejected)} rejected); board as referee: "
             f"{result.board_score.rms_mm:.3f} mm RMS, {result.board_score.median_mm:.3f} median"
+            f"; lens models: {lens_summary(result.metadata)}"
         )
     return CalibrationResult(
         **{**result.__dict__, "path": path, "report_png": png, "report_json": report}
@@ -494,7 +497,10 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         )
 
     used_inst = np.nonzero(np.any(ext.correction >= 0, axis=0))[0]
-    data, vcam, vb = pack_views(corners[:, used_inst], det.board_points, cfg.min_corners)
+    fisheye = np.array([lc.fisheye for lc in lens_cfgs], float)
+    data, vcam, vb = pack_views(
+        corners[:, used_inst], det.board_points, cfg.min_corners, None, fisheye
+    )
     vinst = used_inst[vb]
     cams0 = np.concatenate(
         [
@@ -557,6 +563,7 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         c_arr[:, 10:15],
         names=names,
         sizes=tuple((int(w), int(h)) for w, h in det.image_sizes),
+        fisheye=fisheye,
     )
     used_corners = np.full_like(corners, np.nan)
     obs = np.asarray(data.corners)
@@ -590,8 +597,7 @@ def calibrate(session: Session, cfg: CalibrationConfig) -> CalibrationResult:
         "rejected": [f"{r.camera}/{r.instant}: {r.reason}" for r in rejected],
         "solver": figures,
         "lens_model": {
-            cam: LensModel(lc.distortion, lc.fix_principal_point).name
-            for cam, lc in zip(names, lens_cfgs, strict=True)
+            cam: model_of_config(lc).name for cam, lc in zip(names, lens_cfgs, strict=True)
         },
         "lens_model_chosen_by": "cross-validation over instants"
         if cfg.lens_model == "auto"

@@ -20,7 +20,11 @@ LEGS = ("L1", "L2", "L3", "L4", "R1", "R2", "R3", "R4")
 
 @dataclass(frozen=True)
 class RigConfig:
-    """The six cameras: two below the transparent floor, four around the box."""
+    """The six cameras: two below the transparent floor, four around the box.
+
+    ``lens = "fisheye"`` gives every camera OpenCV's fisheye lens with its four terms drawn
+    from ``fisheye_k`` (the pinhole terms ``k1``..``k3``, ``tangential`` then unused).
+    """
 
     image_size: tuple[int, int] = (659, 494)
     floor_cameras: int = 2
@@ -39,6 +43,10 @@ class RigConfig:
     k2: tuple[float, float] = (0.05, 0.15)
     tangential: float = 0.0005
     k3: tuple[float, float] = (0.0, 0.0)
+    lens: Literal["pinhole", "fisheye"] = "pinhole"
+    fisheye_k: tuple[
+        tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]
+    ] = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
 
 
 @dataclass(frozen=True)
@@ -261,6 +269,9 @@ def _validate(cfg: SynthConfig, file: Path | None) -> None:
         lo, hi = getattr(cfg.rig, key)
         if not lo <= hi:
             raise bad(f"rig.{key}", f"is a range [low, high]; got [{lo}, {hi}].")
+    for i, (lo, hi) in enumerate(cfg.rig.fisheye_k):
+        if not lo <= hi:
+            raise bad(f"rig.fisheye_k[{i}]", f"is a range [low, high]; got [{lo}, {hi}].")
     if cfg.rig.tangential < 0:
         raise bad("rig.tangential", "is a bound |p1|, |p2| <= tangential: needs >= 0.")
     if not 0.0 < cfg.gait.duty_factor < 1.0:

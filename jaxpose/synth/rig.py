@@ -2,7 +2,8 @@
 
 World frame: the floor is z = 0, z points up, the animal walks near the origin. Floor cameras
 sit below the (transparent) floor looking up; lateral cameras stand around the box looking
-down at the animal. Every camera gets its own focal length, principal point and distortion.
+down at the animal. Every camera gets its own focal length, principal point and distortion
+(a pinhole lens, or OpenCV's fisheye one: ``[rig] lens``).
 """
 
 from __future__ import annotations
@@ -72,6 +73,10 @@ def make_rig(cfg: SynthConfig, seed: int) -> Camera:
         # k3 drawn only where asked: the default rigs keep their random stream
         k3 = rng.uniform(*rc.k3) if rc.k3 != (0.0, 0.0) else 0.0
         dists.append([rng.uniform(*rc.k1), rng.uniform(*rc.k2), p[0], p[1], k3])
+    fisheye = rc.lens == "fisheye"
+    if fisheye:
+        # drawn after the pinhole terms: the pinhole rigs keep their random stream
+        dists = [[rng.uniform(lo, hi) for lo, hi in rc.fisheye_k] + [0.0] for _ in dists]
     names = camera_names(cfg)
     return make_camera(
         np.array(rvecs),
@@ -81,6 +86,7 @@ def make_rig(cfg: SynthConfig, seed: int) -> Camera:
         np.array(dists),
         names=names,
         sizes=tuple((width, height) for _ in names),
+        fisheye=fisheye,
     )
 
 
