@@ -238,8 +238,8 @@ def _board_inside(det: Detections, intr: list[Intrinsics], ext) -> np.ndarray:
             + [[x, y] for y in np.linspace(0, h - 1, 9) for x in (0, w - 1)],
             dtype=np.float64,
         )
-        norm = fisheye_cv.undistort(border, k, dist, fish)
         # (a fisheye lens does not fold back, and its border may lie beyond 90 degrees)
+        norm = None if fish else fisheye_cv.undistort(border, k, dist, False)
         r_max = np.inf if fish else float(np.max(np.linalg.norm(norm, axis=1)))
         r_cw = cv2.Rodrigues(ext.rvecs[c])[0]
         for b in np.nonzero(det.deferred[c] & placed)[0]:
