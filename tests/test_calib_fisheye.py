@@ -129,3 +129,26 @@ def test_a_config_forces_the_fisheye_lens(tmp_path):
     free = pipeline.free_mask(2, 0, cfg, [cfg, CalibrationConfig(distortion=("k1",))])
     # the fisheye camera frees k1..k4 and holds the unused fifth entry; the pinhole one k1
     np.testing.assert_array_equal(free[:, 10:], [[1, 1, 1, 1, 0], [1, 0, 0, 0, 0]])
+
+
+def test_the_opencv_fisheye_wrappers_agree_with_the_camera_core():
+    """``fisheye_cv``'s projection equals the core's for a fisheye camera, and a view's pose
+    from noise-free corners is the true one (the pixel refinement after
+    ``cv2.fisheye.solvePnP``)."""
+    import jax.numpy as jnp
+
+    from jaxpose.calib import fisheye_cv
+    from jaxpose.calib.boards import chessboard_points
+    from jaxpose.geometry import make_camera, project
+
+    k = np.array([[280.0, 0.0, 331.0], [0.0, 281.0, 245.0], [0.0, 0.0, 1.0]])
+    dist = np.array([0.02, -0.006, 0.002, -0.0005, 0.0])
+    rvec, tvec = np.array([0.3, -0.5, 0.2]), np.array([-60.0, 20.0, 300.0])
+    obj = chessboard_points((9, 6), 25.0)
+    cam = make_camera(rvec, tvec, k[[0, 1], [0, 1]], k[:2, 2], dist, fisheye=True)
+    core = np.asarray(project(cam, jnp.asarray(obj)))
+    px = fisheye_cv.project(obj, rvec, tvec, k, dist, True)
+    np.testing.assert_allclose(px, core, atol=1e-9)
+    r, t = fisheye_cv.view_pose(obj, px, k, dist, True)
+    np.testing.assert_allclose(np.r_[r, t], np.r_[rvec, tvec], atol=1e-7)
+    assert fisheye_cv.view_rms(obj, px, r, t, k, dist, True) < 1e-8
