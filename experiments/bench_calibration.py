@@ -31,7 +31,7 @@ from jaxpose.calib.intrinsics import calibrate_intrinsics
 from jaxpose.calib.observations import pack_views
 from jaxpose.geometry.align import align_rig
 from jaxpose.geometry.camera import make_camera
-from jaxpose.synth.board_corners import ring_rig, synthetic_boards
+from jaxpose.synth.ring_boards import ring_rig, synthetic_boards
 
 
 def initial_params(sb, rig, config):

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from jaxpose.geometry.align import align_rig, rig_centres, umeyama
 from jaxpose.geometry.camera import make_camera
 from jaxpose.geometry.rotation import kabsch
-from jaxpose.synth.board_corners import ring_rig
+from jaxpose.synth.ring_boards import ring_rig
 
 
 def _moved(rig, scale, rot, t):

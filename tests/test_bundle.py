@@ -18,7 +18,7 @@ from jaxpose.calib.pipeline import bundle_adjust_views
 from jaxpose.geometry.align import align_rig
 from jaxpose.solvers import robust_loss
 from jaxpose.solvers.schur import damped_step, normal_equations
-from jaxpose.synth.board_corners import ring_rig, synthetic_boards
+from jaxpose.synth.ring_boards import ring_rig, synthetic_boards
 
 
 @pytest.fixture(scope="module")

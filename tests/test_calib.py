@@ -22,7 +22,7 @@ from jaxpose.errors import JaxposeError
 from jaxpose.geometry.align import align_rig
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import BoardSpec, load_session
-from jaxpose.synth.board_corners import ring_rig, synthetic_boards
+from jaxpose.synth.ring_boards import ring_rig, synthetic_boards
 
 QUIET = CalibrationConfig(progress=False)
 
@@ -365,7 +365,7 @@ def charuco_session(tmp_path_factory) -> tuple[Path, object]:
     """Two undistorted cameras seeing a ChArUco board, rendered by homography."""
     from jaxpose.calib.boards import charuco_board
     from jaxpose.geometry.camera import make_camera
-    from jaxpose.synth.board_corners import look_at
+    from jaxpose.synth.ring_boards import look_at
 
     spec = BoardSpec(kind="charuco", inner_corners=(6, 4), square_mm=20.0, marker_mm=15.0)
     board = charuco_board(spec)

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxpose.calib.referee import adjacent_pairs, board_score
 from jaxpose.geometry.camera import make_camera
-from jaxpose.synth.board_corners import ring_rig, synthetic_boards
+from jaxpose.synth.ring_boards import ring_rig, synthetic_boards
 
 
 @pytest.fixture(scope="module")
