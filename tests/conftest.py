@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -22,6 +23,27 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def built_once(tmp_path_factory, name: str, build: Callable[[Path], Path]) -> Path:
+    """``build(folder)``'s result, built by the first of the run's xdist workers to ask and
+    reused by the others (a lock and a marker file in the run's shared temporary folder).
+
+    Read-only for the tests: a test that writes copies it first.
+    """
+    import tempfile
+
+    from filelock import FileLock
+
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:  # one process: nothing to share
+        return build(tmp_path_factory.mktemp(name))
+    root = tmp_path_factory.getbasetemp().parent / f"shared-{name}"
+    done = root.with_name(root.name + ".done")
+    with FileLock(str(root) + ".lock"):
+        if not done.is_file():  # a fresh folder: a worker's failed build leaves its own
+            root.mkdir(exist_ok=True)
+            done.write_text(str(build(Path(tempfile.mkdtemp(dir=root)))))
+    return Path(done.read_text())
+
+
 @pytest.fixture(scope="session")
 def synth_session(tmp_path_factory) -> Path:
     """A small synthetic session (12 frames, seed 0), written once and shared read-only.
@@ -31,9 +53,14 @@ def synth_session(tmp_path_factory) -> Path:
     """
     from jaxpose.synth.writer import write_synthetic_session
 
-    out = tmp_path_factory.mktemp("synth") / "session"
     floor_clicks = {"noise": {"hidden_click_px": 0.0}}
-    return write_synthetic_session(out, frames=12, seed=0, overrides=floor_clicks)
+
+    def build(folder: Path) -> Path:
+        return write_synthetic_session(
+            folder / "session", frames=12, seed=0, overrides=floor_clicks
+        )
+
+    return built_once(tmp_path_factory, "synth", build)
 
 
 os.environ.setdefault("JAXPOSE_TEST", "1")
