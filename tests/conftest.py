@@ -66,3 +66,14 @@ def synth_session(tmp_path_factory) -> Path:
 os.environ.setdefault("JAXPOSE_TEST", "1")
 # JAX's compilation cache of the tests goes beside pytest's own, never into the user's
 os.environ["JAXPOSE_CACHE_DIR"] = str(REPO / ".pytest_cache" / "jax")
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """The files with the most ``slow`` tests first, each file's tests in their order: xdist
+    hands out whole files in this order, so the long ones start early instead of ending the run.
+    """
+    from collections import Counter
+
+    slow = Counter(item.location[0] for item in items if item.get_closest_marker("slow"))
+    order = {path: i for i, path in enumerate(dict.fromkeys(item.location[0] for item in items))}
+    items.sort(key=lambda item: (-slow[item.location[0]], order[item.location[0]]))
