@@ -11,7 +11,7 @@ import pytest
 
 from jaxpose.errors import JaxposeError
 
-CHUNK, END = 2, 6  # three chunks
+CHUNK, END = 2, 4  # two chunks: the resume is cut after the first (the fewest that test it)
 EXPERIMENT = f"""
 [track]
 chunk_size = {CHUNK}
@@ -71,7 +71,7 @@ def test_sequence_method_row_and_resume(session, tmp_path, frontend_calls):
     assert np.all(np.isfinite(poses["joints_cov"][:END]))
     report = json.loads((whole / "report.json").read_text())
     entry = report["sequence"]
-    assert entry["frames"] == [0, 2, 5]
+    assert entry["frames"] == [0, 2, 3]  # spread over the run, its last frame included
     assert set(entry["per_leg"]) == set(report_legs(session))
     with np.load(anatomy_path(whole)) as z:
         off, lengths, clicked = z["root_offsets"], z["lengths"], z["clicked_lengths"]
