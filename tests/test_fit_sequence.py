@@ -52,11 +52,18 @@ def sequence():
     return rig, model, build_loss(FitConfig()), batch, jnp.asarray(start), joints[1:], delta
 
 
+@pytest.fixture(scope="module")
+def free_fit(sequence):
+    """The sequence solved with every component free (one compile for the tests that read it)."""
+    rig, model, loss, batch, start, _, _ = sequence
+    return eqx.filter_jit(fit_sequence)(model, rig, loss, batch, start, roots="all", lengths="all")
+
+
 @pytest.mark.slow
-def test_sequence_solve_finds_displaced_roots(sequence):
+def test_sequence_solve_finds_displaced_roots(sequence, free_fit):
     rig, model, loss, batch, start, truth, delta = sequence
     # clean renders: every component free (the default keeps the roots' height, see below)
-    seq = eqx.filter_jit(fit_sequence)(model, rig, loss, batch, start, roots="all", lengths="all")
+    seq = free_fit
     err_frame = np.linalg.norm(np.asarray(start) - truth, axis=-1)
     err_seq = np.linalg.norm(np.asarray(seq.joints) - truth, axis=-1)
     assert int(seq.solve.status) in (SUCCESSFUL, MAX_STEPS)  # the budget is a safeguard
@@ -175,7 +182,7 @@ def test_horizontal_sequence_keeps_the_roots_height_and_the_seen_links(sequence)
 
 
 @pytest.mark.slow
-def test_anatomy_covariance_is_the_inverse_of_the_dense_normal_matrix(sequence):
+def test_anatomy_covariance_is_the_inverse_of_the_dense_normal_matrix(sequence, free_fit):
     """Every entry free: each leg's anatomy covariance equals the anatomy block of the inverse
     of the whole problem's dense JᵀJ (all frames' Jacobians stacked, the prior once),
     mapped to world axes; the frames then know the roots better than the clicks."""
@@ -191,9 +198,7 @@ def test_anatomy_covariance_is_the_inverse_of_the_dense_normal_matrix(sequence):
     )
 
     rig, model, loss, batch, start, _, _ = sequence
-    seq = eqx.filter_jit(fit_sequence)(
-        model, rig, loss, batch, start, roots="all", lengths="all", max_steps=8
-    )
+    seq = free_fit  # the identity holds wherever the solve stopped
     n_frames = start.shape[0]
     basis = body_basis(model.rest_joints)
     info = anatomy_information(model, basis)
