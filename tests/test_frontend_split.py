@@ -216,12 +216,12 @@ def test_a_run_with_its_views_on_two_processes_equals_a_one_process_run(
         here.clear()
         exp = tmp_path / f"w{workers}.toml"
         exp.write_text(
-            "[track]\nchunk_size = 2\nend_frame = 4\nprogress = false\n"
+            "[track]\nchunk_size = 3\nend_frame = 6\nprogress = false\n"
             f"frontend_workers = {workers}\n"
         )
         runs[workers] = track_session(session, resolve_config(exp, session), f"w{workers}")
         calls[workers] = list(here)
-    assert calls == {1: list(range(4)), 2: []}
+    assert calls == {1: list(range(6)), 2: []}
     with np.load(runs[1] / "poses.npz") as a, np.load(runs[2] / "poses.npz") as b:
         assert set(a.files) == set(b.files)
         for key in a.files:
