@@ -64,8 +64,11 @@ def synth_session(tmp_path_factory) -> Path:
 
 
 os.environ.setdefault("JAXPOSE_TEST", "1")
-# JAX's compilation cache of the tests goes beside pytest's own, never into the user's
-os.environ["JAXPOSE_CACHE_DIR"] = str(REPO / ".pytest_cache" / "jax")
+# JAX's compilation cache of the tests goes beside pytest's own, never into the user's; one
+# folder per xdist worker (JAX writes a cache entry without a lock: a worker reading another's
+# entry mid-write would recompile with a warning, which tests that forbid warnings would fail)
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "main")
+os.environ["JAXPOSE_CACHE_DIR"] = str(REPO / ".pytest_cache" / f"jax-{_WORKER}")
 
 
 def pytest_collection_modifyitems(session, config, items) -> None:

@@ -112,13 +112,36 @@ def test_reprojection_rms_is_the_corners_noise(calibrated):
 
 def test_a_pinhole_rig_still_chooses_a_pinhole_model():
     """The generator's default rig (pinhole lenses with k1 k2 and a little tangential
-    distortion): the fisheye lens is a candidate and loses."""
+    distortion, 49-60 degrees across): the fisheye lens is not compared there (too narrow to
+    need it), and where it is made a candidate it loses."""
+    from jaxpose.calib.lens import DISTORTION_LADDER, FISHEYE_MIN_FOV_DEG, LensModel
+
     cfg = load_config(None, {"board": {"instants": INSTANTS}})
     bc = board_corners(cfg, seed=0, noise_px=NOISE_PX)
     for c in (0, 2):  # a floor camera and a lateral one
         choice = choose_lens_model(bc.corners[c], bc.board_points, bc.rig.sizes[c])
         assert not choice.model.fisheye, choice.heldout_rms_px
-        assert choice.heldout_rms_px[FISHEYE.name] > choice.heldout_rms_px[choice.model.name]
+        assert FISHEYE.name not in choice.heldout_rms_px, choice.heldout_rms_px
+        models = [LensModel(d) for d in DISTORTION_LADDER] + [FISHEYE]
+        forced = choose_lens_model(bc.corners[c], bc.board_points, bc.rig.sizes[c], models=models)
+        assert not forced.model.fisheye, forced.heldout_rms_px
+        assert forced.heldout_rms_px[FISHEYE.name] > forced.heldout_rms_px[forced.model.name]
+    assert FISHEYE_MIN_FOV_DEG > 60  # the widest camera of that rig reads 60 degrees
+
+
+def test_the_fisheye_rigs_read_wide_enough_to_compare_the_fisheye_lens():
+    """Every camera of both synthetic fisheye rigs (160-175 degree lenses) reads at least
+    FISHEYE_MIN_FOV_DEG from OpenCV's first estimate, so the fisheye lens is compared."""
+    from jaxpose.calib.intrinsics import usable_views, view_points
+    from jaxpose.calib.lens import FISHEYE_MIN_FOV_DEG, field_of_view_deg
+
+    for name in ("fisheye_field", "fisheye_arena"):
+        cfg = load_config(REPO / "configs" / "synth" / f"{name}.toml", {"board": {"instants": 30}})
+        bc = board_corners(cfg, seed=0, noise_px=NOISE_PX)
+        for c in range(len(bc.rig.names)):
+            obj, img = view_points(bc.corners[c], bc.board_points, usable_views(bc.corners[c], 20))
+            fov = field_of_view_deg(obj, img, bc.rig.sizes[c])
+            assert fov >= FISHEYE_MIN_FOV_DEG + 5, (name, c, fov)
 
 
 def test_a_config_forces_the_fisheye_lens(tmp_path):

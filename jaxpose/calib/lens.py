@@ -30,6 +30,11 @@ DISTORTION_LADDER: tuple[tuple[str, ...], ...] = (
 FISHEYE_TERMS = ("k1", "k2", "k3", "k4")
 # a model whose fit failed (OpenCV raised) loses to every one that ran: px² per view
 FAILED_ERROR = 1e12
+# the fisheye lens is compared with the pinhole ladder for cameras whose field of view, as
+# OpenCV's first estimate reads it, is at least this wide: ordinary lenses (the synthetic
+# rigs' 49-60 degrees) need no Kannala-Brandt model and skip its slow fits; 160-175 degree
+# fisheye lenses read 84-101 degrees here; `[calibration] fisheye = true` forces it anywhere
+FISHEYE_MIN_FOV_DEG = 70.0
 
 
 @dataclass(frozen=True)
@@ -224,10 +229,11 @@ def choose_lens_model(
         return cache[m]
 
     if models is None:
-        # the distortion ladder and the fisheye lens with a free principal point, then the
-        # chosen one with the principal point at the centre (a centred point is a claim to
-        # test, not a default)
-        free = [LensModel(d) for d in DISTORTION_LADDER] + [FISHEYE]
+        # the distortion ladder and (for a wide lens) the fisheye lens with a free principal
+        # point, then the chosen one with the principal point at the centre (a centred point
+        # is a claim to test, not a default)
+        wide = field_of_view_deg(obj, img, image_size) >= FISHEYE_MIN_FOV_DEG
+        free = [LensModel(d) for d in DISTORTION_LADDER] + ([FISHEYE] if wide else [])
         fit(free)
         rung = _one_se_choice(free, [errors_of(m) for m in free])
         models = free + [LensModel(rung.distortion, True, rung.fisheye)]
@@ -236,6 +242,15 @@ def choose_lens_model(
     chosen = _one_se_choice(models, errs)
     rms = {m.name: float(np.sqrt(e.sum() / n_points)) for m, e in zip(models, errs, strict=True)}
     return LensChoice(chosen, rms, n_folds)
+
+
+def field_of_view_deg(obj, img, size: tuple[int, int]) -> float:
+    """The diagonal field of view (degrees) of a pinhole camera with the focal length OpenCV
+    estimates from the board views' homographies (``initCameraMatrix2D``). For a fisheye lens
+    it reads narrower than the lens is (its centre's focal length), never wider."""
+    k = _initial_matrix(size, obj, img)
+    half_diagonal = float(np.hypot(size[0], size[1])) / 2
+    return float(np.degrees(2 * np.arctan(half_diagonal / max(k[0, 0], k[1, 1]))))
 
 
 def _one_se_choice(models: list[LensModel], errs: list[np.ndarray]) -> LensModel:
