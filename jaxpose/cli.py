@@ -2,25 +2,27 @@
 
 Exit codes: 0 success; 2 bad input (a :class:`~jaxpose.errors.JaxposeError`, or a session that
 ``check`` finds unusable); 1 an unexpected error (a bug: the traceback is shown with
-``--debug`` or ``JAXPOSE_DEBUG=1``); 130 interrupted.
+``--debug`` or ``JAXPOSE_DEBUG=1``); 130 interrupted; 143 SIGTERM (see jaxpose.command_guard).
 """
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import errno
-import json
-import os
 import sys
-import traceback
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import typer
 
+from jaxpose.command_guard import STATE, compiling, guard
+from jaxpose.console import console, escape, progress, table
 from jaxpose.errors import JaxposeError
+from jaxpose.summaries import (
+    calibration_summary,
+    plot_summary,
+    session_summary,
+    sources_line,
+    track_summary,
+)
 
 app = typer.Typer(
     name="jaxpose",
@@ -34,26 +36,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-_state: dict[str, Any] = {"debug": False, "command": "", "cache_dir": None}
-
 
 def _switch(default: bool, name: str, help: str) -> Any:
     """A boolean option read ``--name/--no-name`` (no value to type, none shown in --help)."""
     return typer.Option(default, f"--{name}/--no-{name}", help=help, metavar="")
-
-
-# OSErrors of the user's setup, not of jaxpose: no permission, read-only, disk or quota full
-_SETUP_ERRNOS = (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT)
-
-
-def _debug() -> bool:
-    return _state["debug"] or os.environ.get("JAXPOSE_DEBUG", "") not in ("", "0")
-
-
-def _console(stderr: bool = False):
-    from rich.console import Console
-
-    return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
 @app.callback()
@@ -71,123 +57,8 @@ def _main(
     """Multi-view 3D pose tracking of small articulated animals, differentiable, in JAX."""
     from jaxpose import compile_cache
 
-    _state["debug"] = debug
-    _state["cache_dir"] = compile_cache.enable() if cache else compile_cache.disable()
-
-
-def _compile_notice(command: str) -> contextlib.AbstractContextManager:
-    """Says once per machine (and JAX version) that `command` compiles, and for how long."""
-    from jaxpose.compile_cache import compile_notice
-
-    say = _console(stderr=True).print
-    return compile_notice(command, _state.get("cache_dir"), lambda m: say(f"[dim]{_escape(m)}[/]"))
-
-
-@contextlib.contextmanager
-def _guard(command: str, resume: str | None = None, writes: Path | None = None) -> Iterator[None]:
-    """Turn errors into one paragraph and an exit code (see the module docstring).
-
-    ``resume``: the command line that resumes this one; with it SIGTERM stops the command as
-    Ctrl-C does, and both name that line. ``writes``: the folder the command writes into,
-    named where a write fails and the system names no file.
-    """
-    from jaxpose.stopping import Terminated, sigterm_as_interrupt
-
-    try:
-        with sigterm_as_interrupt() if resume else contextlib.nullcontext():
-            yield
-    except typer.Exit:
-        raise
-    except JaxposeError as e:
-        _console(stderr=True).print(f"[bold red]error:[/] {_escape(e.message)}")
-        if _debug():
-            traceback.print_exc()
-        raise typer.Exit(code=2) from None
-    except KeyboardInterrupt as e:
-        term = isinstance(e, Terminated)
-        how = "run the same command again to continue where it stopped"
-        if resume:
-            how = f"the run can be resumed: `{_escape(resume)}` continues where it stopped"
-        _console(stderr=True).print(
-            f"[yellow]interrupted:[/] `jaxpose {command}` {'got SIGTERM' if term else 'stopped'}. "
-            f"Finished work is kept; {how}."
-        )
-        raise typer.Exit(code=Terminated.exit_code if term else 130) from None
-    except Exception as e:  # noqa: BLE001 - the last line of defence: one paragraph, exit 1
-        if isinstance(e, OSError) and e.errno in _SETUP_ERRNOS:
-            # a folder the user cannot write (read-only session, full disk): not a bug
-            where = f"{e.filename}: " if e.filename else ""
-            if not e.filename:  # the system named no file: the folder the command writes
-                where = f"{writes}: a file in it " if writes else f"a file of `jaxpose {command}` "
-            _console(stderr=True).print(
-                f"[bold red]error:[/] {_escape(where)}cannot be written ({_escape(e.strerror)}). "
-                "Make it writable (or free space), or work on a copy in a folder you can write."
-            )
-            raise typer.Exit(code=2) from None
-        if _debug():
-            traceback.print_exc()
-            advice = "please report it with the traceback above."
-        else:
-            advice = (
-                "run it again with --debug (or JAXPOSE_DEBUG=1) to see the traceback, "
-                "and please report it."
-            )
-        _console(stderr=True).print(
-            f"[bold red]unexpected error[/] in `jaxpose {command}`: {type(e).__name__}: "
-            f"{_escape(_one_line(str(e)))}. This is most likely a bug in jaxpose, not a "
-            f"problem with your data: {advice}"
-        )
-        raise typer.Exit(code=1) from None
-
-
-def _escape(text: str) -> str:
-    from rich.markup import escape
-
-    return escape(text)
-
-
-def _one_line(text: str, limit: int = 300) -> str:
-    text = " ".join(text.split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-@contextlib.contextmanager
-def _progress(label: str) -> Iterator[Any]:
-    """A rich progress bar; yields ``advance(done, total)`` for the library's callbacks."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-    columns = (
-        f"[progress.description]{label}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, console=_console(stderr=True), transient=True) as bar:
-        task = bar.add_task(label, total=None)
-
-        def advance(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
-        yield advance
-
-
-def _table(title: str, columns: list[str], rows: list[list[Any]]) -> None:
-    from rich.table import Table
-
-    table = Table(title=title, title_justify="left")
-    for i, col in enumerate(columns):
-        table.add_column(col, justify="left" if i == 0 else "right")
-    for row in rows:
-        table.add_row(*(_fmt(v) for v in row))
-    _console().print(table)
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.3g}" if abs(value) >= 1000 or abs(value) < 0.01 else f"{value:.3f}"
-    return _escape(str(value))
+    STATE["debug"] = debug
+    STATE["cache_dir"] = compile_cache.enable() if cache else compile_cache.disable()
 
 
 # -- commands -------------------------------------------------------------------------------
@@ -249,26 +120,12 @@ def synth(
         overrides["scale"] = scale
     if animal is not None:
         overrides["animal"] = {"kind": animal}
-    with _guard("synth", writes=out):
-        with _console().status(f"writing a {frames}-frame synthetic session to {out} ..."):
+    with guard("synth", writes=out):
+        with console().status(f"writing a {frames}-frame synthetic session to {out} ..."):
             path = write_synthetic_session(
                 out, frames=frames, seed=seed, config=config, overrides=overrides, force=force
             )
-        _session_summary(Path(path), "synthetic session written")
-
-
-def _session_summary(path: Path, title: str) -> None:
-    from jaxpose.io.session import load_session
-
-    session = load_session(path)
-    rows = []
-    for cam in session.cameras:
-        source = session.video_source(cam)
-        n = "-"
-        if source is not None and source.is_dir():
-            n = sum(1 for _ in source.iterdir())
-        rows.append([cam, "" if source is None else source.relative_to(path).as_posix(), n])
-    _table(f"{title}: {path}", ["camera", "video", "frames"], rows)
+        session_summary(Path(path), "synthetic session written")
 
 
 @app.command()
@@ -279,16 +136,16 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
     """
     from jaxpose.check import blocking, check_session
 
-    with _guard("check"):
+    with guard("check"):
         problems = check_session(session)
-        console = _console()
+        out = console()
         for p in problems:
             style = "red" if p.severity == "error" else "yellow"
-            console.print(f"[{style}]{_escape(str(p))}[/]")
+            out.print(f"[{style}]{escape(str(p))}[/]")
         bad = blocking(problems)  # the verdict `track` and the other commands follow too
         if bad:
-            _console(stderr=True).print(
-                f"[bold red]{len(bad)} problem(s):[/] {_escape(str(session))} is not usable; "
+            console(stderr=True).print(
+                f"[bold red]{len(bad)} problem(s):[/] {escape(str(session))} is not usable; "
                 "fix the files named above and run `jaxpose check` again."
             )
             raise typer.Exit(code=2)
@@ -303,73 +160,11 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
             if (n := sum(p.severity == kind for p in problems))
         ]
         notes = f" ({', '.join(counts)})" if counts else ""
-        console.print(f"observation sources: {_sources_line(session)}")
-        console.print(f"[green]{_escape(str(session))}: OK[/]{notes}")
-
-
-def _sources_line(session: Path) -> str:
-    """What `track` will observe: the videos (image front end), the keypoints, or both."""
-    from jaxpose.check import keypoint_files, observation_sources
-    from jaxpose.io.session import load_session
-
-    parsed = load_session(session)
-    sources = observation_sources(parsed)
-    parts = []
-    if "videos" in sources:
-        parts.append("videos (the image front end)")
-    if "keypoints" in sources:
-        cams = list(keypoint_files(parsed))
-        parts.append(f"keypoints ({len(cams)} of {parsed.n_cams} cameras: {', '.join(cams)})")
-    return " + ".join(parts) or "none"
+        out.print(f"observation sources: {sources_line(session)}")
+        out.print(f"[green]{escape(str(session))}: OK[/]{notes}")
 
 
 # what `jaxpose track` reads: board images and truth/ do not stop it
-_TRACK_AREAS = ("session", "videos", "rig", "init", "keypoints")
-
-
-def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, ...]) -> None:
-    """Check the session first, so that every problem is listed at once and nothing is written.
-
-    Errors in ``areas`` stop the command, as do warnings about the files in ``need`` (not made
-    yet); damaged frames are listed and the command goes on (those views are left out).
-    """
-    from jaxpose.check import blocking, check_session
-
-    problems = check_session(session)
-    bad = blocking(problems, areas) + [
-        dataclasses.replace(p, severity="error")
-        for p in problems
-        if p.severity == "warning" and p.file.name in need
-    ]
-    console = _console(stderr=True)
-    damaged = [p for p in problems if p.severity == "defect" and p.area in areas]
-    for p in damaged:
-        console.print(f"[yellow]{_escape(str(p))}[/]")
-    if bad:
-        for p in bad:
-            console.print(f"[red]{_escape(str(p))}[/]")
-        raise JaxposeError(
-            f"{len(bad)} problem(s) listed above; nothing was written.",
-            file=session,
-            fix="Fix them (`jaxpose check` lists them again) and rerun.",
-        )
-    advice = [p for p in problems if p.severity == "advice" and p.area in areas]
-    if advice:
-        console.print(
-            f"[yellow]{len(advice)} advice note(s) on the input ({advice[0].message.split(':')[0]}"
-            f"{', ...' if len(advice) > 1 else ''}): `jaxpose check` lists them.[/]"
-        )
-    warned = [p for p in problems if p.severity == "warning" and p.file.name not in need]
-    if warned:
-        console.print(
-            f"[yellow]{len(warned)} warning(s) from check (run `jaxpose check "
-            f"{_escape(str(session))}` to list them).[/]"
-        )
-    if damaged:
-        console.print(
-            f"[yellow]{len(damaged)} damaged-frame problem(s): tracking goes on without "
-            "those views in those frames (they are flagged in the report).[/]"
-        )
 
 
 @app.command()
@@ -388,66 +183,15 @@ def calibrate(
     from jaxpose.calib.config import load_calibration_config
     from jaxpose.calib.pipeline import calibrate_session
 
-    with _guard("calibrate", writes=session):
+    with guard("calibrate", writes=session):
         cfg = load_calibration_config(config)
         compile_cache.enable(cfg.compilation_cache_dir)
         with (
-            _compile_notice("calibrate"),
-            _console().status("calibrating (board detection, then bundle adjustment) ..."),
+            compiling("calibrate"),
+            console().status("calibrating (board detection, then bundle adjustment) ..."),
         ):
             result = calibrate_session(session, config=cfg)
-        _calibration_summary(Path(session), result)
-
-
-def _calibration_summary(session: Path, result: Any) -> None:
-    from jaxpose.io.rigfile import read_rig
-
-    path = session / "calibration.toml"
-    if not path.is_file():
-        return
-    rig, metadata = read_rig(path)
-    columns, per_camera = _per_camera_metadata(metadata, rig.names)
-    rows = [[cam] + [per_camera[c].get(cam) for c in columns] for cam in rig.names]
-    _table(f"calibration written: {path}", ["camera", *columns], rows)
-    scalars = {
-        k: v
-        for k, v in metadata.items()
-        if isinstance(v, (int, float)) and not isinstance(v, bool) or k == "reference_camera"
-    }
-    if scalars:
-        _console().print(", ".join(f"{k} = {_fmt(v)}" for k, v in scalars.items()))
-    worst = metadata.get("board_worst_instants")
-    if worst:
-        _console().print(f"worst board instants: {_escape('; '.join(worst))}")
-
-
-def _per_camera_metadata(metadata: dict, cameras: tuple[str, ...]):
-    """Metadata entries that hold one value per camera (a table keyed by camera, or a list)."""
-    columns: list[str] = []
-    values: dict[str, dict[str, Any]] = {}
-    for key, value in metadata.items():
-        if isinstance(value, dict) and set(value) & set(cameras):
-            flat = {c: v for c, v in value.items() if isinstance(v, (int, float, str))}
-            if flat:
-                columns.append(key)
-                values[key] = flat
-        elif (
-            isinstance(value, list)
-            and len(value) == len(cameras)
-            and all(isinstance(v, (int, float)) for v in value)
-        ):
-            columns.append(key)
-            values[key] = dict(zip(cameras, value, strict=True))
-    for cam in cameras:
-        table = metadata.get(cam)
-        if isinstance(table, dict):
-            for key, v in table.items():
-                if isinstance(v, (int, float, str)):
-                    if key not in values:
-                        columns.append(key)
-                        values[key] = {}
-                    values[key][cam] = v
-    return columns, values
+        calibration_summary(Path(session), result)
 
 
 @app.command()
@@ -483,13 +227,15 @@ def track(
     again = command_line(
         "jaxpose", "track", str(session), options=[("--config", config), ("--run", run)]
     )
-    with _guard("track", resume=again, writes=session / "runs" / run):
+    with guard("track", resume=again, writes=session / "runs" / run):
         # the run name and the config first: a typo in them is told before the session check
         check_run_name(run)
         if config is not None:
             config = resolve_config(config, session)
-        _refuse_unusable(session, areas=_TRACK_AREAS, need=_track_needs(session))
-        with _compile_notice("track"):
+        from jaxpose.check.before_command import TRACK_AREAS, refuse_unusable, track_needs
+
+        refuse_unusable(session, areas=TRACK_AREAS, need=track_needs(session))
+        with compiling("track"):
             run_dir = track_session(
                 session,
                 config=config,
@@ -498,64 +244,7 @@ def track(
                 restart=force,
                 allow_degraded=True if allow_degraded else None,
             )
-        _track_summary(Path(run_dir))
-
-
-def _track_needs(session: Path) -> tuple[str, ...]:
-    """The files whose absence stops `track`: a keypoints session without videos needs
-    neither videos nor init.toml (the animal is measured on the detections)."""
-    from jaxpose.check import observation_sources
-    from jaxpose.io.session import load_session
-
-    try:
-        sources = observation_sources(load_session(session))
-    except JaxposeError:
-        sources = []  # session.toml's own error is listed by the check
-    if sources == ["keypoints"]:
-        return ("calibration.toml",)
-    # the image front end starts from the clicked reference marks
-    return ("videos", "init.toml", "calibration.toml")
-
-
-def _track_summary(run_dir: Path) -> None:
-    report_file = run_dir / "report.json"
-    if not report_file.is_file():
-        _console().print(f"run folder: {_escape(str(run_dir))}")
-        return
-    report = json.loads(report_file.read_text())
-    ms = report.get("ms_per_frame") or {}
-    convergence = report.get("convergence") or {}
-    rows = [["frames", report.get("n_frames")], ["frames lost", report.get("frames_lost")]]
-    for name, value in ms.items():
-        rows.append([f"ms/frame ({name})", value])
-    for name, c in convergence.items():
-        if isinstance(c, dict) and c.get("total"):
-            rows.append([f"solved legs ({name})", f"{c.get('solved')}/{c.get('total')}"])
-            rows.append([f"mean solver steps ({name})", c.get("mean_steps")])
-            rows.append([f"leg-frames at the step budget ({name})", c.get("at_step_budget")])
-    if report.get("resumed"):
-        rows.append(["resumed after chunks", report.get("chunks_finished_before_this_call")])
-    rows.append(["flagged frames", len(report.get("flagged_frames") or [])])
-    evidence = report.get("evidence") or {}
-    if evidence.get("leg_frames"):
-        rows.append(
-            ["leg-frames from priors alone", f"{evidence['prior_only']}/{evidence['leg_frames']}"]
-        )
-    seq = report.get("sequence") or {}
-    shares = [v["frames_share"] for v in (seq.get("per_leg") or {}).values() if "frames_share" in v]
-    if shares:
-        import numpy as np
-
-        from jaxpose.track.sequence import span
-
-        # how much of the anatomy the frames placed (the rest is the clicks')
-        height = np.array([s["root_height"] for s in shares])
-        across = np.array([sum(s["root_horizontal"]) / 2 for s in shares])
-        rows.append(["roots' place from the frames, horizontal", span(across, ".0%")])
-        rows.append(["roots' height from the frames", span(height, ".0%")])
-    _table(f"run written: {run_dir}", ["", "value"], rows)
-    if seq.get("note"):
-        _console().print(f"note (sequence): {_escape(seq['note'])}")
+        track_summary(Path(run_dir))
 
 
 @app.command()
@@ -573,7 +262,7 @@ def evaluate(
     """
     from jaxpose.experiment.evaluate import evaluate_run
 
-    with _guard("evaluate"):
+    with guard("evaluate"):
         evaluate_run(session, run, leave_one_out=leave_one_out)
 
 
@@ -594,8 +283,8 @@ def _run_batch(config: Path, scheduler: str | None, workers: int | None, force: 
         for r in results
     ]
     columns = ["session", "result", "frames", "mean error (mm)", "s", "message"]
-    _table(f"batch: {sum(r.ok for r in results)} of {len(results)} sessions", columns, rows)
-    _console().print(f"summary: {_escape(str(out / 'batch.md'))}")
+    table(f"batch: {sum(r.ok for r in results)} of {len(results)} sessions", columns, rows)
+    console().print(f"summary: {escape(str(out / 'batch.md'))}")
     if not all(r.ok for r in results):
         raise typer.Exit(1)
 
@@ -634,19 +323,19 @@ def run_cmd(
     """
     from jaxpose.experiment.run import run_experiment
 
-    with _guard("run"):
+    with guard("run"):
         if not config.is_file():
             raise JaxposeError("config file not found.", file=config, fix="Check the path.")
         from jaxpose.experiment.batch import is_batch
 
         if is_batch(config):
             return _run_batch(config, scheduler, workers, force)
-        with _compile_notice("run"):
+        with compiling("run"):
             out = run_experiment(config, force=force, progress=progress, plots=plots)
-        _track_summary(Path(out))
+        track_summary(Path(out))
         report = Path(out) / "report.md"
         if report.is_file():
-            _console().print(f"report: {_escape(str(report))}")
+            console().print(f"report: {escape(str(report))}")
 
 
 @app.command()
@@ -666,31 +355,10 @@ def plot(
     """
     from jaxpose.report.plots import plot_run
 
-    with _guard("plot", writes=session / "runs" / run):
-        with _progress("drawing figures and overlays") as advance:
+    with guard("plot", writes=session / "runs" / run):
+        with progress("drawing figures and overlays") as advance:
             paths = plot_run(session, run, overlays=overlays, ellipses=ellipses, progress=advance)
-        _plot_summary(Path(session), run, paths)
-
-
-def _plot_summary(session: Path, run: str, paths: list[Path]) -> None:
-    gait_file = session / "runs" / run / "plots" / "gait.json"
-    if gait_file.is_file():
-        gait = json.loads(gait_file.read_text())
-        rows = [
-            [
-                leg,
-                g.get("steps"),
-                g.get("step_frequency_hz"),
-                g.get("stride_length_mm"),
-                g.get("duty_factor"),
-            ]
-            for leg, g in gait.get("legs", {}).items()
-        ]
-        _table(f"gait of {run}", ["leg", "steps", "step freq (Hz)", "stride (mm)", "duty"], rows)
-    folders = sorted({p.parent for p in paths})
-    _console().print(
-        f"wrote {len(paths)} file(s) in " + ", ".join(_escape(str(f)) for f in folders)
-    )
+        plot_summary(Path(session), run, paths)
 
 
 @app.command()
@@ -713,20 +381,20 @@ def export(
     """
     from jaxpose.export import export_files
 
-    with _guard("export", writes=out or session / "runs" / run / "export"):
+    with guard("export", writes=out or session / "runs" / run / "export"):
         result = export_files(session, run, to, out_dir=out, method=method)
-        _table(
+        table(
             f"exported run {run}",
             ["file", "bytes"],
-            [[_escape(str(p)), p.stat().st_size] for p in result.written],
+            [[escape(str(p)), p.stat().st_size] for p in result.written],
         )
-        folder = _escape(str(result.written[0].parent))
+        folder = escape(str(result.written[0].parent))
         if result.replaced:
             names = ", ".join(p.name for p in result.replaced)
-            _console().print(f"replaced the earlier export's {names} in {folder}")
+            console().print(f"replaced the earlier export's {names} in {folder}")
         if result.left:
             names = ", ".join(p.name for p in result.left)
-            _console().print(
+            console().print(
                 f"[yellow]note:[/] {folder} also holds {names} of an earlier export, "
                 "not rewritten now (it may be of another run or method)"
             )
@@ -744,7 +412,7 @@ def annotate(
     """
     from jaxpose.annotate.server import serve
 
-    with _guard("annotate"):
+    with guard("annotate"):
         serve(session, port=port, open_browser=browser)
 
 
@@ -771,7 +439,7 @@ def import_(
     """
     from jaxpose.importers import import_session, print_import_summary
 
-    with _guard("import"):
+    with guard("import"):
         notes = import_session(
             kind, src, dest, force=force, size=size, skeleton_file=skeleton,
             noise_seed=noise_seed, trial=trial, videos=videos, fps=fps,

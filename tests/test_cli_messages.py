@@ -8,7 +8,6 @@ import errno
 import pytest
 from typer.testing import CliRunner
 
-import jaxpose.cli as cli
 from jaxpose.cli import app
 
 
@@ -26,7 +25,9 @@ def test_a_full_disk_without_a_file_name_names_the_folder(tmp_path, monkeypatch,
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")  # no file named
 
-    monkeypatch.setattr(cli, "_refuse_unusable", lambda *a, **k: None)
+    import jaxpose.check.before_command as before_command
+
+    monkeypatch.setattr(before_command, "refuse_unusable", lambda *a, **k: None)
     monkeypatch.setattr(pipeline, "track_session", full)
     monkeypatch.setattr(export, "export_files", full)
     session = tmp_path / "session"
