@@ -519,6 +519,10 @@ def _track_summary(run_dir: Path) -> None:
         rows.append(["roots' place from the frames, horizontal", span(across, ".0%")])
         rows.append(["roots' height from the frames", span(height, ".0%")])
     _table(f"run written: {run_dir}", ["", "value"], rows)
+    from jaxpose.track.node_support import unplaced_lines
+
+    for line in unplaced_lines(report.get("nodes")):
+        _console().print(f"warning: {_escape(line)}")
     if seq.get("note"):
         _console().print(f"note (sequence): {_escape(seq['note'])}")
 

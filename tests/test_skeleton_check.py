@@ -39,14 +39,12 @@ def _messages(problems):
     return [p.message for p in problems]
 
 
-def test_a_good_skeleton_session_is_checked_and_says_track_cannot_fit_it_yet(tmp_path):
+def test_a_good_skeleton_session_is_checked_without_a_word_about_its_skeleton(tmp_path):
     root = _session(tmp_path)
     for cam in ("cam0", "cam1"):
         _slp(root / "keypoints" / f"{cam}.slp", NODES, EDGES)
     problems = check_session(root)
-    skel = [p for p in problems if "skeleton" in p.message]
-    assert not [p for p in errors(problems) if "skeleton" in p.message or "keypoints" in p.message]
-    assert any("3 nodes, 2 edges" in m and "does not fit" in m for m in _messages(skel))
+    assert not [p for p in problems if "skeleton" in p.message or "keypoints" in p.message]
 
 
 def test_files_that_disagree_are_an_error_naming_both(tmp_path):

@@ -197,6 +197,11 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
     poses = read_poses(run_dir, Names.of(session.animal.legs, 0, session.cameras))
     with np.load(truth_file, allow_pickle=False) as z:
         truth_joints = np.asarray(z["joints"], float)
+    legs = tuple(session.animal.legs)
+    if poses.skeleton is not None:  # per node: the truth (frames, N, 3) or (frames, N, 1, 3)
+        legs = poses.names.legs
+        if truth_joints.ndim == 3:
+            truth_joints = truth_joints[:, :, None]
     if truth_joints.shape[1:] != poses.joints.shape[1:]:
         raise JaxposeError(
             f"truth joints have shape {truth_joints.shape[1:]}, the run {poses.joints.shape[1:]}.",
@@ -204,7 +209,7 @@ def evaluate_run(session_dir: str | Path, run_name: str, *, quiet: bool = False)
         )
     rig = read_rig(session.calibration_toml)[0]
     alignment = alignment_to_truth(rig, read_rig(true_rig_file)[0])
-    methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
+    methods = evaluate_poses(poses, truth_joints, legs, alignment)
     clicks = clicks_floor(session, rig, truth_joints, alignment["similarity"])
     cov = poses.cov
     cover = None

@@ -33,6 +33,8 @@ def write(data: ExportData, path: str | Path) -> Path:
     c3d["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = [
         f"jaxpose {data.method}, body point {kp}"
         if kp in data.body_names
+        else f"jaxpose {data.method}, node {kp}"
+        if data.skeleton is not None
         else f"jaxpose {data.method}, leg {kp.rsplit('_', 1)[0]} joint {kp.rsplit('_', 1)[1]}"
         for kp in data.keypoints
     ]

@@ -11,6 +11,7 @@ import numpy as np
 from jaxpose.errors import JaxposeError
 from jaxpose.io.session import load_session
 from jaxpose.record.poses import poses_path
+from jaxpose.skeleton import Skeleton
 
 # format -> (module, file name, the packages it needs)
 FORMATS: dict[str, tuple[str, str, tuple[str, ...]]] = {
@@ -40,6 +41,8 @@ class ExportData:
             after the legs' joints as keypoints of their own names, on no edge, without a
             covariance; None without them.
         body_names: their names.
+        skeleton: a skeleton run's skeleton: then ``joints`` are ``(frames, N, 1, 3)``,
+            :attr:`keypoints` the node names and :attr:`edges` the animal's edges.
     """
 
     joints: np.ndarray
@@ -53,6 +56,7 @@ class ExportData:
     cov: np.ndarray | None = None
     body: np.ndarray | None = None
     body_names: tuple[str, ...] = ()
+    skeleton: Skeleton | None = None
 
     @property
     def n_joints(self) -> int:
@@ -60,12 +64,18 @@ class ExportData:
 
     @property
     def keypoints(self) -> list[str]:
+        if self.skeleton is not None:
+            return list(self.skeleton.nodes)
         legs = [f"{leg}_{j}" for leg in self.legs for j in range(self.n_joints)]
         return legs + list(self.body_names)
 
     @property
     def edges(self) -> np.ndarray:
         n = self.n_joints
+        if self.skeleton is not None:
+            idx = {k: i for i, k in enumerate(self.skeleton.nodes)}
+            pairs = [(idx[a], idx[b]) for a, b in self.skeleton.edges]
+            return np.array(pairs, dtype=np.uint8 if len(idx) < 256 else np.uint16)
         pairs = [(i * n + j, i * n + j + 1) for i in range(len(self.legs)) for j in range(n - 1)]
         return np.array(pairs, dtype=np.uint8 if len(self.keypoints) < 256 else np.uint16)
 
@@ -101,7 +111,7 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
     session = load_session(session_dir)
     poses = load_run(session, run_name)
     source = poses_path(session.run_dir(run_name))
-    legs = session.animal.legs
+    legs = poses.names.legs if poses.skeleton is not None else session.animal.legs
     # poses.npz's order: the run's answer first, then each method's
     order = ("joints", *(k for k in poses.keys() if k != "joints"))
     arrays = {key: poses.joints_of(key) for key in order}
@@ -126,6 +136,7 @@ def load_export_data(session_dir: str | Path, run_name: str, method: str = "join
         run_name=run_name,
         method=method,
         source=source,
+        skeleton=poses.skeleton,
     )
 
 

@@ -19,6 +19,18 @@ from pathlib import Path
 from jaxpose.export.common import ExportData
 
 
+def _what(data: ExportData) -> str:
+    if data.skeleton is not None:
+        return f"the {len(data.keypoints)} nodes of the animal's skeleton"
+    return f"{len(data.legs)} legs"
+
+
+def _describe(data: ExportData, kp: str) -> str:
+    if data.skeleton is not None:
+        return f"node {kp} of the skeleton"
+    return f"joint {kp.rsplit('_', 1)[1]} (0 = root) of leg {kp.rsplit('_', 1)[0]}"
+
+
 def write(data: ExportData, path: str | Path) -> Path:
     """Write ``data`` as an NWB file at ``path`` (as given: ``export_run`` moves it into place)."""
     import h5py
@@ -38,7 +50,7 @@ def write(data: ExportData, path: str | Path) -> Path:
     nwbfile = pynwb.NWBFile(
         session_description=(
             f"jaxpose run '{data.run_name}' of session '{data.session_name}' "
-            f"({data.method}): 3D joints of {len(data.legs)} legs"
+            f"({data.method}): 3D joints of {_what(data)}"
         ),
         identifier=f"{data.session_name}.{data.run_name}",
         session_start_time=start,
@@ -61,12 +73,14 @@ def write(data: ExportData, path: str | Path) -> Path:
             )
         )
         nwbfile.add_device(devices[-1])
-    skeleton = Skeleton(name="legs", nodes=data.keypoints, edges=data.edges)
+    # a skeleton run's NWB skeleton is the animal's (its nodes and edges); else the legs
+    named = "animal" if data.skeleton is not None else "legs"
+    skeleton = Skeleton(name=named, nodes=data.keypoints, edges=data.edges)
     flat = data.flat()
     series = [
         PoseEstimationSeries(
             name=kp,
-            description=f"joint {kp.rsplit('_', 1)[1]} (0 = root) of leg {kp.rsplit('_', 1)[0]}",
+            description=_describe(data, kp),
             data=flat[:, k],
             unit="mm",
             reference_frame="the world frame of the session's calibration.toml (mm)",

@@ -492,6 +492,10 @@ def _check_init(session: Session, report: _Report, rig) -> None:
     from jaxpose.io.init_file import read_init
 
     path = session.init_toml
+    from jaxpose.io.node_keypoints import is_skeleton_session
+
+    if not path.is_file() and is_skeleton_session(session):
+        return  # a skeleton's nodes are fitted from the detections alone: nothing to click
     if not path.is_file() and observation_sources(session) == ["keypoints"]:
         report.add(
             path,
@@ -747,6 +751,11 @@ def observation_sources(session: Session) -> list[str]:
         sources.append("videos")
     if session.keypoints is not None and keypoint_files(session):
         sources.append("keypoints")
+    elif session.keypoints is None and keypoint_files(session):
+        from jaxpose.io.node_keypoints import is_skeleton_session
+
+        if is_skeleton_session(session):
+            sources.append("keypoints")  # by node: the skeleton's
     return sources
 
 

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from jaxpose.io.keypoints import keypoint_file, read_part_table
-from jaxpose.io.skeleton_files import node_coverage, session_skeleton, skeleton_sources
+from jaxpose.io.node_keypoints import is_skeleton_session
+from jaxpose.io.skeleton_files import node_coverage, session_skeleton
 
 
 def check_skeleton(session, report) -> bool:
@@ -12,14 +13,8 @@ def check_skeleton(session, report) -> bool:
 
     Errors: files that disagree, a bad skeleton (unknown node, a node in no edge, ...), a node
     that is no body part of a file, no node seen by two cameras in any frame. A warning for
-    each node never seen by two cameras (it can be placed only by its edges), and one that
-    ``track`` does not yet fit a skeleton read from files."""
-    if session.keypoints is not None:
-        return False
-    if session.skeleton is None and not any(
-        p.suffix in (".slp", ".yaml", ".yml", ".mat") or p.name.endswith(".analysis.h5")
-        for p in skeleton_sources(session)
-    ):
+    each node never seen by two cameras (it can be placed only by its edges)."""
+    if not is_skeleton_session(session):
         return False
     skeleton = report.guard(session.toml_path, lambda: session_skeleton(session))
     if skeleton is None:
@@ -63,12 +58,4 @@ def check_skeleton(session, report) -> bool:
             None,
             "warning",
         )
-    report.add(
-        session.toml_path,
-        "skeleton",
-        f"the pose files' skeleton ({len(skeleton.nodes)} nodes, {len(skeleton.edges)} edges) "
-        "was read and checked, but `track` does not fit a skeleton from files yet.",
-        "For now name each chain's body parts in [keypoints] (root to tip per leg).",
-        "warning",
-    )
     return True

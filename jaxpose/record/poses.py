@@ -5,6 +5,14 @@ then each variant's), ``joints`` (the run's answer), ``joints_cov``, ``status``,
 ``cost``, then ``body_points`` and ``body_point_names`` where the session declares body
 points. Every later stage (evaluate, plots, export, sequence) reads it through
 :func:`read_poses`; nothing else opens the file.
+
+A run of a skeleton (:mod:`jaxpose.skeleton`: any animal's named nodes) stores its points by
+node instead: ``points`` ``(frames, N, 3)`` mm in the skeleton's node order, ``points_<method>``,
+``points_cov`` ``(frames, N, 3, 3)`` where kept, ``status``/``steps``/``cost`` ``(frames, N)``,
+``node_names`` ``(N,)`` and ``skeleton`` (the skeleton as JSON: nodes, edges, rigid groups,
+symmetry, limbs). In memory its :attr:`Poses.joints` are ``(frames, N, 1, 3)`` (each node a
+chain of one point), so every stage reads both kinds alike; :attr:`Poses.points` and
+:attr:`Poses.point_names` give ``(frames, N, 3)`` and the names of either kind.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +29,7 @@ import numpy as np
 
 from jaxpose.errors import JaxposeError
 from jaxpose.io.atomic import save_npz, write_text
+from jaxpose.skeleton import Skeleton, skeleton_from_dict
 
 POSES_FILE = "poses.npz"
 POSES_CSV = "poses.csv"
@@ -27,6 +37,8 @@ BODY_CSV = "body_points.csv"
 NOT_TRACKED = -1  # status of a frame outside the tracked range
 _METHOD = "joints_"  # poses.npz's key of a method's joints: joints_<method>
 _FIXED = ("joints", "joints_cov", "status", "steps", "cost", "body_points", "body_point_names")
+_POINT = "points_"  # a skeleton run's key of a method's points: points_<method>
+_SKELETON_KEYS = ("points", "points_cov", "node_names", "skeleton")
 
 
 @dataclass(frozen=True)
@@ -38,6 +50,12 @@ class Names:
     cameras: tuple[str, ...] = ()
     legs: tuple[str, ...] = ()
     joints: tuple[str, ...] = ()
+    node_names: tuple[str, ...] = ()
+
+    @classmethod
+    def of_skeleton(cls, skeleton: Skeleton, cameras=()) -> Names:
+        """A skeleton run's names: each node a chain (``legs``) of one point."""
+        return cls(tuple(cameras), skeleton.nodes, ("0",), skeleton.nodes)
 
     @classmethod
     def of(cls, legs, n_joints: int, cameras=()) -> Names:
@@ -46,6 +64,8 @@ class Names:
     @property
     def nodes(self) -> tuple[str, ...]:
         """Every point's name, in the order of the flattened ``(legs, joints)`` axes."""
+        if self.node_names:
+            return self.node_names
         return tuple(f"{leg}_{j}" for leg in self.legs for j in self.joints)
 
 
@@ -66,6 +86,8 @@ class Poses:
             None where the session declares none.
         body_point_names: their names.
         names: cameras, legs and joints (the session's; not stored in poses.npz).
+        skeleton: the skeleton of a skeleton run (its ``joints`` are ``(frames, N, 1, 3)``),
+            None in a run of legs.
     """
 
     joints: np.ndarray
@@ -77,6 +99,17 @@ class Poses:
     body_points: np.ndarray | None = None
     body_point_names: tuple[str, ...] = ()
     names: Names = Names()
+    skeleton: Skeleton | None = None
+
+    @property
+    def points(self) -> np.ndarray:
+        """Every point ``(frames, points, 3)`` mm, in :attr:`point_names`' order."""
+        return self.joints.reshape(self.joints.shape[0], -1, 3)
+
+    @property
+    def point_names(self) -> tuple[str, ...]:
+        """Every point's name: the skeleton's nodes, or ``<leg>_<joint>``."""
+        return self.skeleton.nodes if self.skeleton is not None else self.names.nodes
 
     @classmethod
     def empty(cls, n_frames: int, names: Names, methods) -> Poses:
@@ -127,6 +160,8 @@ class Poses:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """poses.npz's arrays, in the file's order."""
+        if self.skeleton is not None:
+            return self._skeleton_arrays()
         out = {_METHOD + m: v for m, v in self.methods.items()}
         out["joints"] = self.joints
         for key, value in (
@@ -142,6 +177,38 @@ class Poses:
             out["body_point_names"] = np.array(self.body_point_names)
         return out
 
+    def _skeleton_arrays(self) -> dict[str, np.ndarray]:
+        out = {_POINT + m: v[:, :, 0] for m, v in self.methods.items()}
+        out["points"] = self.joints[:, :, 0]
+        if self.cov is not None:
+            out["points_cov"] = self.cov[:, :, 0]
+        for key, value in (("status", self.status), ("steps", self.steps), ("cost", self.cost)):
+            if value is not None:
+                out[key] = value
+        out["node_names"] = np.array(self.skeleton.nodes)
+        out["skeleton"] = np.array(json.dumps(self.skeleton.to_dict()))
+        return out
+
+    @classmethod
+    def _from_skeleton_arrays(cls, arrays: Mapping[str, np.ndarray], names: Names | None):
+        skeleton = skeleton_from_dict(json.loads(str(arrays["skeleton"])))
+        cameras = () if names is None else names.cameras
+        cov = arrays.get("points_cov")
+        return cls(
+            joints=arrays["points"][:, :, None],
+            methods={
+                k[len(_POINT) :]: v[:, :, None]
+                for k, v in arrays.items()
+                if k.startswith(_POINT) and k != "points_cov"
+            },
+            cov=None if cov is None else cov[:, :, None],
+            status=arrays.get("status"),
+            steps=arrays.get("steps"),
+            cost=arrays.get("cost"),
+            names=Names.of_skeleton(skeleton, cameras),
+            skeleton=skeleton,
+        )
+
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], names: Names | None = None) -> Poses:
         """Poses from poses.npz's arrays (the inverse of :meth:`to_arrays`).
@@ -149,6 +216,12 @@ class Poses:
         Raises:
             KeyError: an array is missing (``joints``) or not one of poses.npz's.
         """
+        if "skeleton" in arrays:
+            fixed = (*_SKELETON_KEYS, "status", "steps", "cost")
+            unknown = [k for k in arrays if k not in fixed and not k.startswith(_POINT)]
+            if unknown:
+                raise KeyError(", ".join(unknown))
+            return cls._from_skeleton_arrays(arrays, names)
         unknown = [k for k in arrays if k not in _FIXED and not k.startswith(_METHOD)]
         if unknown:
             raise KeyError(", ".join(unknown))
@@ -205,6 +278,8 @@ def read_poses(run_dir: Path, names: Names | None = None) -> Poses:
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
+        if "skeleton" in arrays:
+            return Poses.from_arrays(arrays, names)
         joints = arrays["joints"]
         if names is not None and len(names.joints) != joints.shape[2]:
             names = Names.of(names.legs, joints.shape[2], names.cameras)
@@ -225,11 +300,14 @@ def _cell(v: float) -> str:
 def poses_csv_text(poses: Poses) -> str:
     """One row per frame and joint: frame, leg, joint, x, y, z, status, steps, cost, std_x,
     std_y, std_z (mm, the square roots of ``joints_cov``'s diagonal), then x_<method>,
-    y_<method>, z_<method> for each method (empty cell = NaN)."""
+    y_<method>, z_<method> for each method (empty cell = NaN). A skeleton run's rows are per
+    frame and node: frame, node (its name), then the same columns."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     methods = list(poses.methods)
-    header = ["frame", "leg", "joint", "x", "y", "z", "status", "steps", "cost"]
+    nodes = poses.skeleton is not None
+    where = ["frame", "node"] if nodes else ["frame", "leg", "joint"]
+    header = [*where, "x", "y", "z", "status", "steps", "cost"]
     header += ["std_x", "std_y", "std_z"]
     for m in methods:
         header += [f"x_{m}", f"y_{m}", f"z_{m}"]
@@ -248,8 +326,7 @@ def poses_csv_text(poses: Poses) -> str:
             for j in range(n_joints):
                 row = [
                     t,
-                    legs[li],
-                    j,
+                    *((legs[li],) if nodes else (legs[li], j)),
                     *(_cell(v) for v in joints[t, li, j]),
                     int(st),
                     int(sp),

@@ -58,6 +58,8 @@ class RunReport:
         sequence: the sequence method's anatomy (where it ran).
         degraded: why the run cannot be trusted (empty: it did its job).
         body_points: each body point's rest place, frames posed, reprojection error.
+        nodes: a skeleton run's node-frames measured, placed and not, and each node without a
+            3D point in some frames: its frame count and why.
         evaluation: the errors against the truth (``jaxpose evaluate``).
         experiment: the experiment that made the run (``jaxpose run``).
         other: entries this jaxpose does not know, kept as they are.
@@ -78,6 +80,7 @@ class RunReport:
     sequence: dict[str, Any] | None = None
     degraded: list[str] | None = None
     body_points: dict[str, dict[str, Any]] | None = None
+    nodes: dict[str, Any] | None = None
     evaluation: dict[str, Any] | None = None
     experiment: dict[str, Any] | None = None
     other: dict[str, Any] = field(default_factory=dict)

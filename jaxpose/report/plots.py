@@ -144,6 +144,10 @@ def draw_figures(
             file=poses_path(run_dir),
             fix="Look at its report.json (flagged frames) and re-run `jaxpose track`.",
         )
+    if poses.skeleton is not None:  # any animal's nodes: gait only for its limbs
+        from jaxpose.report.skeleton_plots import draw_skeleton_figures
+
+        return draw_skeleton_figures(poses, fps, thresholds)
     figures: dict[str, Any] = {}
     t = np.arange(len(joints)) / fps
     n_joints = joints.shape[2]

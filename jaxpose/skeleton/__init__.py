@@ -1,6 +1,14 @@
 """The animal's skeleton as data (pure): nodes, edges, rigid groups, symmetry, limbs, presets."""
 
-from jaxpose.skeleton.graph import ARTHROPOD_PRIORS, Chain, Layout, Skeleton, from_legs, layout
+from jaxpose.skeleton.graph import (
+    ARTHROPOD_PRIORS,
+    Chain,
+    Layout,
+    Skeleton,
+    from_legs,
+    layout,
+    skeleton_from_dict,
+)
 from jaxpose.skeleton.presets import PRESETS, fly, preset, rodent, spider
 
 __all__ = [
@@ -14,5 +22,6 @@ __all__ = [
     "layout",
     "preset",
     "rodent",
+    "skeleton_from_dict",
     "spider",
 ]

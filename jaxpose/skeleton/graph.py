@@ -43,6 +43,18 @@ class Skeleton:
     def __post_init__(self):
         validate(self)
 
+    def to_dict(self) -> dict:
+        """The skeleton as plain lists and dicts (JSON-able; :func:`skeleton_from_dict`)."""
+        return {
+            "nodes": list(self.nodes),
+            "edges": [list(e) for e in self.edges],
+            "rigid": {g: list(m) for g, m in self.rigid.items()},
+            "symmetry": [list(p) for p in self.symmetry],
+            "limbs": {k: list(v) for k, v in self.limbs.items()},
+            "priors": list(self.priors),
+            "source": self.source,
+        }
+
     def index(self, name: str) -> int:
         """The position of node ``name`` in the pose arrays."""
         try:
@@ -88,6 +100,19 @@ class Layout:
     chains: tuple[Chain, ...]
     parent: dict[str, str]
     loops: tuple[tuple[str, str], ...]
+
+
+def skeleton_from_dict(data: dict) -> Skeleton:
+    """The inverse of :meth:`Skeleton.to_dict` (validated like any skeleton)."""
+    return Skeleton(
+        tuple(data["nodes"]),
+        tuple(tuple(e) for e in data.get("edges", ())),
+        {g: tuple(m) for g, m in data.get("rigid", {}).items()},
+        tuple(tuple(p) for p in data.get("symmetry", ())),
+        {k: tuple(v) for k, v in data.get("limbs", {}).items()},
+        tuple(data.get("priors", ())),
+        str(data.get("source", "")),
+    )
 
 
 def _fail(skeleton: Skeleton, problem: str, fix: str) -> None:

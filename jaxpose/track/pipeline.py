@@ -181,6 +181,15 @@ def track_session(
     enable_compilation_cache(cfg.fit.compilation_cache_dir)
     # one run per run folder at a time: a second (--force or not) is refused, not interleaved
     with run_lock(session.run_dir(run_name)):
+        from jaxpose.io.node_keypoints import is_skeleton_session
+
+        if is_skeleton_session(session):  # any animal's named nodes, by SkeletonLM
+            from jaxpose.track.skeleton_tracking import track_skeleton
+
+            return track_skeleton(
+                session, cfg, run_name, force=force, max_chunks=max_chunks, progress=progress,
+                allow_degraded=allow_degraded, restart=restart,
+            )  # fmt: skip
         return _track(
             session_dir,
             cfg,

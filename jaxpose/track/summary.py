@@ -162,7 +162,7 @@ def run_report(chunks: list[Chunk], poses: Poses, session, cfg, rig_meta, info) 
     main = solves[MAIN]["status"]
     failed = (main != 0) & (main != _max_steps_code())
     for i in np.flatnonzero(np.any(failed, axis=1)):
-        legs = [session.animal.legs[li] for li in np.flatnonzero(failed[i])]
+        legs = [poses.names.legs[li] for li in np.flatnonzero(failed[i])]
         codes = sorted({_status_name(int(c)) for c in main[i][failed[i]]})
         flagged.setdefault(int(frames[i]), []).append(
             f"fit failed for legs {','.join(legs)} ({', '.join(codes)})"
