@@ -107,17 +107,23 @@ def _write_slp(path: Path, uv: np.ndarray) -> None:
 
 
 def write_session(
-    root: Path, n_frames: int = 24, *, noise_px: float = 0.3, blind=(), seed: int = 0
+    root: Path,
+    n_frames: int = 24,
+    *,
+    noise_px: float = 0.3,
+    blind=(),
+    blind_frames: slice = slice(None),
+    seed: int = 0,
 ) -> Path:
-    """A skeleton session of ``.slp`` files: ``blind`` = ``{node: cameras that miss it}``
-    (a node missed by all but one camera has no 3D point)."""
+    """A skeleton session of ``.slp`` files: ``blind`` = ``{node: cameras that miss it}`` in
+    the frames ``blind_frames``."""
     from jaxpose.io.rigfile import write_rig
 
     rng = np.random.default_rng(seed)
     uv = project(walk(n_frames)) + rng.normal(0.0, noise_px, (n_frames, 3, len(NODES), 2))
     for node, cams in dict(blind).items():
         for cam in cams:
-            uv[:, CAMERAS.index(cam), NODES.index(node)] = np.nan
+            uv[blind_frames, CAMERAS.index(cam), NODES.index(node)] = np.nan
     (root / "keypoints").mkdir(parents=True, exist_ok=True)
     data = {"recording": {"cameras": list(CAMERAS), "fps": 30.0}, "skeleton": TABLE}
     (root / "session.toml").write_text(tomli_w.dumps(data))

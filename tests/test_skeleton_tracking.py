@@ -131,6 +131,28 @@ def test_a_node_no_two_cameras_see_is_nan_and_named(tmp_path):
     assert np.isnan(points[:, tail]).all() and np.isfinite(np.delete(points, tail, 1)).all()
 
 
+def test_a_long_gap_is_nan_and_the_console_says_so(tmp_path):
+    from typer.testing import CliRunner
+
+    from jaxpose.cli import app
+    from jaxpose.record.poses import read_poses
+
+    pytest.importorskip("sleap_io")
+    gap = slice(2, 17)  # 15 frames unseen by every camera: longer than the step prior bridges
+    root = scene.write_session(
+        tmp_path / "gap", N_FRAMES, blind={"tail": scene.CAMERAS}, blind_frames=gap
+    )
+    config = tmp_path / "exp.toml"
+    config.write_text(f"[track]\nchunk_size = {CHUNK}\nprogress = false\n")
+    result = CliRunner().invoke(app, ["track", str(root), "--config", str(config)])
+    assert result.exit_code == 0, result.output
+    assert "node 'tail': no 3D point in 15 frame(s)" in " ".join(result.output.split())
+    points = read_poses(root / "runs" / "default").points
+    tail = scene.NODES.index("tail")
+    assert np.isnan(points[gap, tail]).all()
+    assert np.isfinite(np.delete(points, np.r_[gap], 0)).all()
+
+
 def test_exports_speak_the_nodes(session, run, tmp_path):
     pytest.importorskip("pynwb")
     pytest.importorskip("ezc3d")

@@ -53,8 +53,9 @@ def check_skeleton(session, report) -> bool:
         report.add(
             session.root / "keypoints",
             "skeleton",
-            f"node(s) {', '.join(map(repr, never))} are never detected by two cameras: they can "
-            "be placed by their edges only.",
+            f"node(s) {', '.join(map(repr, never))} are never detected by two cameras: `track` "
+            "places them by their rigid group or one view and a seen neighbour where it can, "
+            "else leaves them NaN (named in its report).",
             None,
             "warning",
         )
