@@ -223,3 +223,32 @@ def test_evaluate_against_truth_per_node(session, run, tmp_path):
         mean = np.linalg.norm(z["points"] - truth, axis=-1).mean()
     assert got["mean"] == pytest.approx(mean, rel=1e-4)
     assert set(got["per_leg"]) == set(scene.NODES)
+
+
+def test_overlays_draw_the_animals_edges(session, poses, tmp_path):
+    import cv2
+
+    from jaxpose.io.session import load_session
+    from jaxpose.report.overlays import write_overlays
+    from jaxpose.report.skeleton_plots import edge_chains
+
+    root = tmp_path / "videos"
+    shutil.copytree(session, root, ignore=shutil.ignore_patterns("runs"))
+    frames = root / "videos" / "cam0"
+    frames.mkdir(parents=True)
+    for t in range(3):
+        cv2.imwrite(str(frames / f"{t:04d}.png"), np.zeros((*scene.SIZE[::-1], 3), np.uint8))
+    chains = edge_chains(poses)
+    assert chains.shape == (N_FRAMES, len(scene.EDGES), 2, 3)
+    out = tmp_path / "overlays"
+    written = write_overlays(
+        load_session(root), scene.rig(), chains[:3], out, 1, video=False, legs=()
+    )
+    (still,) = written
+    image = cv2.imread(str(still))
+    t = int(still.stem.rsplit("_", 1)[1])
+    uv = scene.project(poses.points[t : t + 1])[0, 0]  # cam0
+    for a, b in (("neck", "spine"), ("elbow_L", "paw_L")):
+        mid = (uv[scene.NODES.index(a)] + uv[scene.NODES.index(b)]) / 2
+        x, y = np.round(mid).astype(int)
+        assert image[y - 1 : y + 2, x - 1 : x + 2].any(), (a, b)  # on the line between them

@@ -204,8 +204,10 @@ def write_overlays(
     fps: float | None = None,
     progress: Callable[[int, int], None] | None = None,
     cov: np.ndarray | None = None,
+    legs: tuple[str, ...] | None = None,
 ) -> list[Path]:
-    """Draw the run's joints on every camera's frames.
+    """Draw the run's joints on every camera's frames (``legs``: the colour key's names,
+    default the session's legs; empty: no key).
 
     ``progress(done, total)`` is called after each drawn frame (total = cameras x frames).
     With ``cov`` ``(frames, legs, J, 3, 3)`` mm² (the run's ``joints_cov``), each joint is
@@ -224,7 +226,7 @@ def write_overlays(
     else:
         stills = set()
     fps = fps or session.recording.fps
-    legs = tuple(session.animal.legs)
+    legs = tuple(session.animal.legs) if legs is None else tuple(legs)
     written: list[Path] = []
     names = list(rig.names)
     done, total = 0, len(session.cameras) * len(joints)

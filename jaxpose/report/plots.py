@@ -229,14 +229,20 @@ def plot_run(
             rig = read_rig(session.calibration_toml)[0]
             # overlays use the run's own frame (that of calibration.toml)
             poses = load_run(session, run_name)
+            joints, legs = poses.joints, None
+            if poses.skeleton is not None:  # each edge drawn as a chain of its two nodes
+                from jaxpose.report.skeleton_plots import edge_chains
+
+                joints, legs = edge_chains(poses), ()
             write_overlays(
                 session,
                 rig,
-                poses.joints,
+                joints,
                 out_overlays,
                 overlay_stills,
                 progress=progress,
-                cov=poses.cov if ellipses else None,
+                cov=poses.cov if ellipses and poses.skeleton is None else None,
+                legs=legs,
             )
         written += _move_into_place(plots, run_dir / "plots")
         if out_overlays.is_dir():

@@ -60,6 +60,14 @@ def limb_gait(
     }
 
 
+def edge_chains(poses: Poses) -> np.ndarray:
+    """A skeleton run's points as ``(frames, edges, 2, 3)``: each edge a chain of its two
+    nodes, as the overlays draw chains."""
+    idx = {n: i for i, n in enumerate(poses.skeleton.nodes)}
+    pairs = np.array([(idx[a], idx[b]) for a, b in poses.skeleton.edges], int).reshape(-1, 2)
+    return poses.points[:, pairs]
+
+
 def draw_skeleton_figures(poses: Poses, fps: float, thresholds: GaitThresholds):
     """The figures of a skeleton run and its gait.json (a :class:`~jaxpose.report.plots.
     Figures`)."""
