@@ -228,22 +228,13 @@ def plot_run(
 
             rig = read_rig(session.calibration_toml)[0]
             # overlays use the run's own frame (that of calibration.toml)
-            poses = load_run(session, run_name)
-            joints, legs = poses.joints, None
-            if poses.skeleton is not None:  # each edge drawn as a chain of its two nodes
-                from jaxpose.report.skeleton_plots import edge_chains
+            from jaxpose.report.skeleton_plots import overlay_chains
 
-                joints, legs = edge_chains(poses), ()
+            joints, legs, cov = overlay_chains(load_run(session, run_name), ellipses)
             write_overlays(
-                session,
-                rig,
-                joints,
-                out_overlays,
-                overlay_stills,
-                progress=progress,
-                cov=poses.cov if ellipses and poses.skeleton is None else None,
+                session, rig, joints, out_overlays, overlay_stills, progress=progress, cov=cov,
                 legs=legs,
-            )
+            )  # fmt: skip
         written += _move_into_place(plots, run_dir / "plots")
         if out_overlays.is_dir():
             written += _move_into_place(out_overlays, run_dir / "overlays")

@@ -68,6 +68,14 @@ def edge_chains(poses: Poses) -> np.ndarray:
     return poses.points[:, pairs]
 
 
+def overlay_chains(poses: Poses, ellipses: bool):
+    """What the overlays draw: a run of legs' joints, its covariances where ``ellipses``
+    and the session's leg key; a skeleton run's edges (:func:`edge_chains`), no key."""
+    if poses.skeleton is None:
+        return poses.joints, None, poses.cov if ellipses else None
+    return edge_chains(poses), (), None
+
+
 def draw_skeleton_figures(poses: Poses, fps: float, thresholds: GaitThresholds):
     """The figures of a skeleton run and its gait.json (a :class:`~jaxpose.report.plots.
     Figures`)."""

@@ -170,7 +170,7 @@ def track_skeleton(
             causes and the nodes without points; its poses are not).
     """
     from jaxpose.track.config import tracking_config
-    from jaxpose.track.pipeline import _frame_range, _toml_ready, load_rig_for
+    from jaxpose.track.pipeline import _config_manifest, _frame_range, _toml_ready, load_rig_for
 
     t_start = time.perf_counter()
     run_dir = session.run_dir(run_name)
@@ -183,7 +183,7 @@ def track_skeleton(
     chunk = cfg.track.chunk_size
     bounds = [(a, min(a + chunk, end)) for a in range(start, end, chunk)]
     manifest = _manifest(cfg, session, skeleton, (start, end), n_total)
-    defaults = {"config": _manifest(tracking_config(None), session, skeleton, (0, 1), 1)["config"]}
+    defaults = {"config": _config_manifest(tracking_config(None))}
     resumed = prepare_run(run_dir, manifest, force=force, defaults=defaults, restart=restart)
     write_text(run_dir / "config.toml", tomli_w.dumps(_toml_ready(cfg.to_dict())))
     done = finished_chunks(run_dir, len(bounds))
