@@ -9,7 +9,9 @@ so that both tools see the same skew-free cameras.
 
 - jaxpose: :func:`jaxpose.fit.skeleton_init.skeleton_start` (robust triangulation, the data's
   own noise levels and lengths) and one :func:`jaxpose.fit.skeleton_fit.fit_skeleton_run` over
-  every sample, the file's skeleton as read by ``jaxpose.io.skeleton_files``.
+  every sample, the file's skeleton as read by ``jaxpose.io.skeleton_files``; and again as
+  `jaxpose track` fits a skeleton session with defaults (chunks of 25 samples with the 8 before
+  each, the node-samples it would leave NaN counted).
 - aniposelib 0.8.0 ``triangulate_optim``, the skeleton's 24 edges as constraints, anipose's
   defaults (n_deriv_smooth=3, scale_smooth=2, scale_length=2, reproj_error_threshold=5), and
   again without the smoothness term (the labelled samples are not consecutive frames).
@@ -63,6 +65,29 @@ def jaxpose_fit(rig, uv, skeleton: Skeleton):
     xs = np.asarray(res.params)
     seconds = time.perf_counter() - t0
     return xs, seconds, start, int(res.steps), int(res.status)
+
+
+def jaxpose_track_road(rig, uv, skeleton: Skeleton):
+    """The same fit as `jaxpose track` runs it with defaults: chunks of ``[track] chunk_size``
+    samples, each with the overlap before it (:func:`jaxpose.track.skeleton_tracking.fit_chunk`),
+    and the node-frames it leaves NaN (:func:`jaxpose.track.node_support.node_support`)."""
+    from jaxpose.fit.skeleton_fit import SkeletonLM
+    from jaxpose.track.config import TrackConfig
+    from jaxpose.track.node_support import node_support
+    from jaxpose.track.skeleton_tracking import OVERLAP, fit_chunk
+
+    conf = np.where(np.all(np.isfinite(uv), axis=-1), 1.0, 0.0)
+    chunk, n = TrackConfig().chunk_size, uv.shape[0]
+    t0 = time.perf_counter()
+    start = skeleton_start(rig, uv, conf, skeleton)
+    parts = [
+        fit_chunk(rig, uv, conf, start, a, min(a + chunk, n), 0, chunk + OVERLAP, SkeletonLM())
+        for a in range(0, n, chunk)
+    ]
+    xs = np.concatenate([p.joints[:, :, 0] for p in parts])
+    seconds = time.perf_counter() - t0
+    placed = node_support(np.sum(conf > 0, axis=1), skeleton).placed
+    return np.where(placed[..., None], xs, np.nan), seconds, int((~placed).sum())
 
 
 def anipose_fit(labels, uv, skeleton: Skeleton, smooth: bool):
@@ -132,6 +157,14 @@ def main() -> None:
         f"  jaxpose skeleton fit: mean {e_jp[0]:.3f} median {e_jp[1]:.3f} p95 {e_jp[2]:.3f} mm, "
         f"{e_jp[3]} missing; {t_jp:.3f} s ({steps} LM steps, status {status}); sigma_px "
         f"{start.sigma_px:.2f}"
+    )
+    jaxpose_track_road(rig, uv, skeleton)  # compile
+    xs_road, t_road, unplaced = jaxpose_track_road(rig, uv, skeleton)
+    e_road = errors(xs_road, truth)
+    print(
+        f"  jaxpose track's road (chunks of 25 + overlap): mean {e_road[0]:.3f} median "
+        f"{e_road[1]:.3f} p95 {e_road[2]:.3f} mm, {e_road[3]} missing, {unplaced} node-samples "
+        f"left NaN; {t_road:.3f} s"
     )
     results = {}
     for smooth in (True, False):
