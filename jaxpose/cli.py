@@ -257,7 +257,7 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
 
     Example: jaxpose check demo
     """
-    from jaxpose.io.check import blocking, check_session
+    from jaxpose.check import blocking, check_session
 
     with _guard("check"):
         problems = check_session(session)
@@ -289,7 +289,7 @@ def check(session: Path = typer.Argument(..., help="Session folder.")) -> None:
 
 def _sources_line(session: Path) -> str:
     """What `track` will observe: the videos (image front end), the keypoints, or both."""
-    from jaxpose.io.check import keypoint_files, observation_sources
+    from jaxpose.check import keypoint_files, observation_sources
     from jaxpose.io.session import load_session
 
     parsed = load_session(session)
@@ -313,7 +313,7 @@ def _refuse_unusable(session: Path, *, areas: tuple[str, ...], need: tuple[str, 
     Errors in ``areas`` stop the command, as do warnings about the files in ``need`` (not made
     yet); damaged frames are listed and the command goes on (those views are left out).
     """
-    from jaxpose.io.check import blocking, check_session
+    from jaxpose.check import blocking, check_session
 
     problems = check_session(session)
     bad = blocking(problems, areas) + [
@@ -474,7 +474,7 @@ def track(
 def _track_needs(session: Path) -> tuple[str, ...]:
     """The files whose absence stops `track`: a keypoints session without videos needs
     neither videos nor init.toml (the animal is measured on the detections)."""
-    from jaxpose.io.check import observation_sources
+    from jaxpose.check import observation_sources
     from jaxpose.io.session import load_session
 
     try:
@@ -529,17 +529,21 @@ def _track_summary(run_dir: Path) -> None:
 
 @app.command()
 def evaluate(
-    session: Path = typer.Argument(..., help="Session folder with truth/."),
+    session: Path = typer.Argument(..., help="Session folder."),
     run: str = typer.Option("default", help="Run name."),
+    leave_one_out: bool = _switch(
+        True, "leave-one-out", "Refit without each camera in turn and score it (truth-free)."
+    ),
 ) -> None:
-    """Compare a run with the session's ground truth; writes the errors into its report.json.
+    """Evaluate a run: against truth/ where the session has it, and, truth-free, each camera
+    left out of the fit and the edges' length spreads; into its report.json and report.md.
 
     Example: jaxpose evaluate demo --run first
     """
     from jaxpose.experiment.evaluate import evaluate_run
 
     with _guard("evaluate"):
-        evaluate_run(session, run)
+        evaluate_run(session, run, leave_one_out=leave_one_out)
 
 
 def _run_batch(config: Path, scheduler: str | None, workers: int | None, force: bool) -> None:
@@ -711,6 +715,37 @@ def annotate(
 
     with _guard("annotate"):
         serve(session, port=port, open_browser=browser)
+
+
+@app.command(name="import")
+def import_(
+    kind: str = typer.Argument(..., help="dannce, sleap-anipose or anipose."),
+    src: Path = typer.Argument(..., help="The lab's files (read only, never modified)."),
+    dest: Path = typer.Argument(..., help="The new session folder."),
+    size: tuple[int, int] | None = typer.Option(
+        None, help="dannce: the images' width and height (the .mat does not hold them)."
+    ),
+    skeleton: Path | None = typer.Option(None, help="dannce: the skeleton .mat to use."),
+    noise_seed: int | None = typer.Option(
+        None, help="dannce: add 1 px noise, 5% missing, 2% outliers to the 2D with this seed."
+    ),
+    trial: str | None = typer.Option(None, help="anipose: the trial (video name) to import."),
+    videos: bool = _switch(False, "videos", "Copy the recording's videos too."),
+    fps: float | None = typer.Option(None, help="The recording's frame rate."),
+    force: bool = _switch(False, "force", "Replace DEST if it holds files."),
+) -> None:
+    """Make a jaxpose session from a lab's layout (DANNCE, sleap-anipose, anipose).
+
+    Example: jaxpose import dannce dannce-mouse/label3d_dannce.mat mouse --size 1152 1024
+    """
+    from jaxpose.importers import import_session, print_import_summary
+
+    with _guard("import"):
+        notes = import_session(
+            kind, src, dest, force=force, size=size, skeleton_file=skeleton,
+            noise_seed=noise_seed, trial=trial, videos=videos, fps=fps,
+        )  # fmt: skip
+        print_import_summary(kind, dest, notes)
 
 
 def main() -> None:  # pragma: no cover

@@ -22,24 +22,11 @@ from jaxpose.io.keypoints import (
     read_part_table,
 )
 from jaxpose.io.session import Session
-from jaxpose.io.skeleton_files import check_nodes_in_files, session_skeleton, skeleton_sources
+from jaxpose.io.skeleton_files import check_nodes_in_files, session_skeleton
 from jaxpose.skeleton import Skeleton
 
 MIN_LIKELIHOOD = 0.5
 """Below this likelihood a detection is taken as missing (as ``[keypoints] min_likelihood``)."""
-
-
-def is_skeleton_session(session: Session) -> bool:
-    """Whether the session's animal is a skeleton from its files or ``[skeleton]`` (no
-    ``[keypoints]`` table): what `check` checks and `track` fits by node."""
-    if session.keypoints is not None:
-        return False
-    if session.skeleton is not None:
-        return True
-    return any(
-        p.suffix in (".slp", ".yaml", ".yml", ".mat") or p.name.endswith(".analysis.h5")
-        for p in skeleton_sources(session)
-    )
 
 
 def read_node_keypoints(

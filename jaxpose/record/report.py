@@ -60,7 +60,9 @@ class RunReport:
         body_points: each body point's rest place, frames posed, reprojection error.
         nodes: a skeleton run's node-frames measured, placed and not, and each node without a
             3D point in some frames: its frame count and why.
-        evaluation: the errors against the truth (``jaxpose evaluate``).
+        evaluation: the errors against the truth, and the truth-free figures under
+            ``truth_free`` (each camera left out of the fit, the edges' length spreads)
+            (``jaxpose evaluate``).
         experiment: the experiment that made the run (``jaxpose run``).
         other: entries this jaxpose does not know, kept as they are.
     """

@@ -21,10 +21,10 @@ import numpy as np
 import tomli_w
 
 import jaxpose
+from jaxpose.check.rig_sanity import refuse_broken_rig
 from jaxpose.errors import JaxposeError
 from jaxpose.fit.solve import enable_compilation_cache
 from jaxpose.io.atomic import write_text
-from jaxpose.io.rig_sanity import refuse_broken_rig
 from jaxpose.io.rigfile import read_rig
 from jaxpose.io.session import Session, load_session
 from jaxpose.record.chunks import (
@@ -181,9 +181,9 @@ def track_session(
     enable_compilation_cache(cfg.fit.compilation_cache_dir)
     # one run per run folder at a time: a second (--force or not) is refused, not interleaved
     with run_lock(session.run_dir(run_name)):
-        from jaxpose.io.node_keypoints import is_skeleton_session
+        from jaxpose.check.skeleton import has_skeleton
 
-        if is_skeleton_session(session):  # any animal's named nodes, by SkeletonLM
+        if has_skeleton(session):  # any animal's named nodes, by SkeletonLM
             from jaxpose.track.skeleton_tracking import track_skeleton
 
             return track_skeleton(

@@ -27,13 +27,13 @@ import numpy as np
 import tomli_w
 
 import jaxpose
+from jaxpose.check.rig_sanity import refuse_broken_rig
 from jaxpose.errors import JaxposeError
 from jaxpose.fit.skeleton_fit import SkeletonLM, fit_skeleton_run, total_cost
 from jaxpose.fit.skeleton_init import skeleton_problem, skeleton_start
 from jaxpose.geometry.camera import project_rig
 from jaxpose.io.atomic import write_text
 from jaxpose.io.node_keypoints import read_node_keypoints
-from jaxpose.io.rig_sanity import refuse_broken_rig
 from jaxpose.io.session import Session
 from jaxpose.record.chunks import (
     FINAL,
