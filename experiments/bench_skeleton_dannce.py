@@ -71,17 +71,16 @@ def jaxpose_track_road(rig, uv, skeleton: Skeleton):
     """The same fit as `jaxpose track` runs it with defaults: chunks of ``[track] chunk_size``
     samples, each with the overlap before it (:func:`jaxpose.track.skeleton_tracking.fit_chunk`),
     and the node-frames it leaves NaN (:func:`jaxpose.track.node_support.node_support`)."""
-    from jaxpose.fit.skeleton_fit import SkeletonLM
     from jaxpose.track.config import TrackConfig
     from jaxpose.track.node_support import node_support
-    from jaxpose.track.skeleton_tracking import OVERLAP, fit_chunk
+    from jaxpose.track.skeleton_tracking import OVERLAP, SOLVER, fit_chunk
 
     conf = np.where(np.all(np.isfinite(uv), axis=-1), 1.0, 0.0)
     chunk, n = TrackConfig().chunk_size, uv.shape[0]
     t0 = time.perf_counter()
     start = skeleton_start(rig, uv, conf, skeleton)
     parts = [
-        fit_chunk(rig, uv, conf, start, a, min(a + chunk, n), 0, chunk + OVERLAP, SkeletonLM())
+        fit_chunk(rig, uv, conf, start, a, min(a + chunk, n), 0, chunk + OVERLAP, SOLVER)
         for a in range(0, n, chunk)
     ]
     xs = np.concatenate([p.joints[:, :, 0] for p in parts])

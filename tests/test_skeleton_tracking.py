@@ -50,16 +50,17 @@ def poses(run):
 
 
 def test_two_chunks_equal_one_solve_of_the_whole_run(session, poses):
-    from jaxpose.fit.skeleton_fit import SkeletonLM, fit_skeleton_run
+    from jaxpose.fit.skeleton_fit import fit_skeleton_run
     from jaxpose.fit.skeleton_init import skeleton_problem, skeleton_start
     from jaxpose.io.node_keypoints import read_node_keypoints
     from jaxpose.io.session import load_session
+    from jaxpose.track.skeleton_tracking import SOLVER
 
     skeleton, kp = read_node_keypoints(load_session(session))
     uv, conf = kp.points[:, :, :, 0], kp.confidence[..., 0]
     start = skeleton_start(scene.rig(), uv, conf, skeleton)
     problem = skeleton_problem(scene.rig(), uv, conf, start)
-    whole = np.asarray(fit_skeleton_run(problem, start.points, SkeletonLM()).params)
+    whole = np.asarray(fit_skeleton_run(problem, start.points, SOLVER).params)
     truth = scene.walk(N_FRAMES)
     err_whole = np.linalg.norm(whole - truth, axis=-1).mean()
     err_run = np.linalg.norm(poses.points - truth, axis=-1).mean()

@@ -58,6 +58,10 @@ METHOD = "skeleton"
 OVERLAP = 8
 """Frames before each chunk fitted with it (and dropped), so its first frame has a past."""
 
+SOLVER = SkeletonLM(max_steps=100)
+"""The chunks' solver: more steps than the fit's default (60), which a chunk of the DANNCE
+mouse's non-consecutive samples used up (the step prior barely couples them)."""
+
 
 def _manifest(cfg, session: Session, skeleton, frames, n_total: int) -> dict:
     from jaxpose.track.pipeline import _config_manifest
@@ -69,7 +73,12 @@ def _manifest(cfg, session: Session, skeleton, frames, n_total: int) -> dict:
         "jaxpose": jaxpose.__version__,
         "config": _config_manifest(cfg),
         "skeleton": skeleton.to_dict(),
-        "skeleton_fit": {"overlap": OVERLAP, "max_gap": MAX_GAP, "method": METHOD},
+        "skeleton_fit": {
+            "overlap": OVERLAP,
+            "max_gap": MAX_GAP,
+            "method": METHOD,
+            "max_steps": SOLVER.max_steps,
+        },
         "inputs": {
             name: file_digest(session.root / name)
             for name in ("session.toml", "calibration.toml", *files)
@@ -207,7 +216,7 @@ def track_skeleton(
 def _fit_chunks(run_dir, rig, uv, conf, measured, todo, first_index, first, chunk, show):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    solver = SkeletonLM()
+    solver = SOLVER
     size = chunk + OVERLAP
     columns = (TextColumn("tracking (skeleton)"), BarColumn(), MofNCompleteColumn())
     with Progress(*columns, disable=not show, transient=False) as bar:
@@ -253,4 +262,4 @@ def _finish(run_dir, session, cfg, skeleton, bounds, n_total, views, rig_meta, i
     write_report(run_dir, report)
 
 
-__all__ = ["METHOD", "OVERLAP", "fit_chunk", "track_skeleton"]
+__all__ = ["METHOD", "OVERLAP", "SOLVER", "fit_chunk", "track_skeleton"]
