@@ -128,6 +128,10 @@ def track_summary(run_dir: Path) -> None:
         rows.append(["roots' place from the frames, horizontal", span(across, ".0%")])
         rows.append(["roots' height from the frames", span(height, ".0%")])
     table(f"run written: {run_dir}", ["", "value"], rows)
+    from jaxpose.track.node_support import unplaced_lines
+
+    for line in unplaced_lines(report.get("nodes")):
+        console().print(f"warning: {escape(line)}")
     if seq.get("note"):
         console().print(f"note (sequence): {escape(seq['note'])}")
 

@@ -218,9 +218,9 @@ def test_one_leg_hidden_flags_those_leg_frames_only(hidden):
 
 
 def test_the_console_summary_counts_them(hidden, capsys):
-    from jaxpose.cli import _track_summary
+    from jaxpose.summaries import track_summary
 
-    _track_summary(hidden)
+    track_summary(hidden)
     out = " ".join(capsys.readouterr().out.split())
     assert f"leg-frames from priors alone │ {len(HIDDEN)}/{N_FRAMES * N_LEGS}" in out
 

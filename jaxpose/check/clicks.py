@@ -11,9 +11,12 @@ from jaxpose.io.session import Session
 
 
 def check_init(session: Session, report: Report, rig) -> None:
+    from jaxpose.check.skeleton import has_skeleton
     from jaxpose.io.init_file import read_init
 
     path = session.init_toml
+    if not path.is_file() and has_skeleton(session):
+        return  # a skeleton's nodes are fitted from the detections alone: nothing to click
     if not path.is_file() and observation_sources(session) == ["keypoints"]:
         report.add(
             path,

@@ -55,8 +55,7 @@ def check_skeleton(session, report) -> bool:
 
     Errors: files that disagree, a bad skeleton (unknown node, a node in no edge, ...), a node
     that is no body part of a file, no node seen by two cameras in any frame. A warning for
-    each node never seen by two cameras (it can be placed only by its edges), and one that
-    ``track`` does not yet fit a skeleton read from files."""
+    each node never seen by two cameras (it can be placed only by its edges)."""
     if not has_skeleton(session):
         return False
     skeleton = report.guard(session.toml_path, lambda: session_skeleton(session))
@@ -96,17 +95,10 @@ def check_skeleton(session, report) -> bool:
         report.add(
             session.root / "keypoints",
             "skeleton",
-            f"node(s) {', '.join(map(repr, never))} are never detected by two cameras: they can "
-            "be placed by their edges only.",
+            f"node(s) {', '.join(map(repr, never))} are never detected by two cameras: `track` "
+            "places them by their rigid group or one view and a seen neighbour where it can, "
+            "else leaves them NaN (named in its report).",
             None,
             "warning",
         )
-    report.add(
-        session.toml_path,
-        "skeleton",
-        f"the pose files' skeleton ({len(skeleton.nodes)} nodes, {len(skeleton.edges)} edges) "
-        "was read and checked, but `track` does not fit a skeleton from files yet.",
-        "For now name each chain's body parts in [keypoints] (root to tip per leg).",
-        "warning",
-    )
     return True

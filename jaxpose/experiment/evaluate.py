@@ -139,13 +139,18 @@ def _truth_evaluation(session, run_dir, poses, rig, report) -> tuple[dict, dict,
     truth_file = session.truth_dir / "joints.npz"
     with np.load(truth_file, allow_pickle=False) as z:
         truth_joints = np.asarray(z["joints"], float)
+    legs = tuple(session.animal.legs)
+    if poses.skeleton is not None:  # per node: the truth (frames, N, 3) or (frames, N, 1, 3)
+        legs = poses.names.legs
+        if truth_joints.ndim == 3:
+            truth_joints = truth_joints[:, :, None]
     if truth_joints.shape[1:] != poses.joints.shape[1:]:
         raise JaxposeError(
             f"truth joints have shape {truth_joints.shape[1:]}, the run {poses.joints.shape[1:]}.",
             file=truth_file,
         )
     alignment = alignment_to_truth(rig, read_rig(session.truth_dir / "calibration.toml")[0])
-    methods = evaluate_poses(poses, truth_joints, session.animal.legs, alignment)
+    methods = evaluate_poses(poses, truth_joints, legs, alignment)
     clicks = clicks_floor(session, rig, truth_joints, alignment["similarity"])
     cov = poses.cov
     cover = None
@@ -255,12 +260,12 @@ def evaluate_run(
     report = read_report(run_dir)
     evaluation: dict[str, Any] = {}
     truth = None
-    if has_truth and not skeleton:
+    if has_truth and poses is not None:  # a skeleton run's poses too: per node
         evaluation, alignment, truth_joints = _truth_evaluation(
             session, run_dir, poses, rig, report
         )
         truth = (alignment, truth_joints)
-    elif has_truth:  # the nodes' truth: beside the truth-free figures only
+    elif has_truth:  # the nodes' truth without a run: beside the truth-free figures only
         alignment = alignment_to_truth(rig, read_rig(session.truth_dir / "calibration.toml")[0])
         with np.load(session.truth_dir / "joints.npz", allow_pickle=False) as z:
             truth = (alignment, np.asarray(z["joints"], float))

@@ -61,6 +61,8 @@ class RunReport:
         sequence: the sequence method's anatomy (where it ran).
         degraded: why the run cannot be trusted (empty: it did its job).
         body_points: each body point's rest place, frames posed, reprojection error.
+        nodes: a skeleton run's node-frames measured, placed and not, and each node without a
+            3D point in some frames: its frame count and why.
         evaluation: the errors against the truth, and the truth-free figures under
             ``truth_free`` (each camera left out of the fit, the edges' length spreads)
             (``jaxpose evaluate``).
@@ -84,6 +86,7 @@ class RunReport:
     sequence: dict[str, Any] | None = None
     degraded: list[str] | None = None
     body_points: dict[str, dict[str, Any]] | None = None
+    nodes: dict[str, Any] | None = None
     evaluation: dict[str, Any] | None = None
     experiment: dict[str, Any] | None = None
     other: dict[str, Any] = field(default_factory=dict)

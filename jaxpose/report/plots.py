@@ -143,6 +143,10 @@ def draw_figures(
             file=poses_path(run_dir),
             fix="Look at its report.json (flagged frames) and re-run `jaxpose track`.",
         )
+    if poses.skeleton is not None:  # any animal's nodes: gait only for its limbs
+        from jaxpose.report.skeleton_plots import draw_skeleton_figures
+
+        return draw_skeleton_figures(poses, fps, thresholds)
     figures: dict[str, Any] = {}
     t = np.arange(len(joints)) / fps
     n_joints = joints.shape[2]
@@ -230,16 +234,13 @@ def plot_run(
 
             rig = read_rig(session.calibration_toml)[0]
             # overlays use the run's own frame (that of calibration.toml)
-            poses = load_run(session, run_name)
+            from jaxpose.report.skeleton_plots import overlay_chains
+
+            joints, legs, cov = overlay_chains(load_run(session, run_name), ellipses)
             write_overlays(
-                session,
-                rig,
-                poses.joints,
-                out_overlays,
-                overlay_stills,
-                progress=progress,
-                cov=poses.cov if ellipses else None,
-            )
+                session, rig, joints, out_overlays, overlay_stills, progress=progress, cov=cov,
+                legs=legs,
+            )  # fmt: skip
         written += replace_folder(plots, run_dir / "plots")
         if out_overlays.is_dir():
             written += replace_folder(out_overlays, run_dir / "overlays")
