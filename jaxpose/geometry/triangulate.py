@@ -306,6 +306,42 @@ _robust_jit = jax.jit(
 )
 
 
+ROBUST_BLOCK = 4096
+"""Points per compiled call of :func:`triangulate_robust_many`: its memory is that of one
+block whatever the number of points (a 10,000-frame session's 400,000 joints), and every
+count of points reuses the calls of a few block sizes."""
+
+
+def _padded_size(n: int) -> int:
+    """``n`` rounded up to one of four sizes per octave (at least 64, at most a block)."""
+    return min(ROBUST_BLOCK, max(64, int(np.ceil(2 ** (np.ceil(4 * np.log2(max(n, 1))) / 4)))))
+
+
+def _robust_blocks(rig, uv, w, index, opts, subsets=None):
+    """:func:`triangulate_robust` of the points ``index`` (``uv`` ``(cams, n, 2)``), a block
+    of :data:`ROBUST_BLOCK` at a time, padded with the block's first point to
+    :func:`_padded_size` (fewer points than a block) or to a whole block (each point is
+    triangulated on its own: the padding changes none)."""
+    parts = []
+    for lo in range(0, index.size, ROBUST_BLOCK):
+        block = index[lo : lo + ROBUST_BLOCK]
+        # many points: every block full, so that long sessions share one compiled call
+        size = ROBUST_BLOCK if index.size > ROBUST_BLOCK else _padded_size(block.size)
+        pick = np.concatenate([block, np.full(size - block.size, block[0])])
+        kw = {} if subsets is None else {"subsets": subsets}
+        got = _robust_jit(rig, uv[:, pick], w[:, pick], **kw, **opts)
+        k = block.size
+        parts.append(
+            (
+                np.asarray(got.points)[:k],
+                np.asarray(got.used)[:, :k],
+                np.asarray(got.errors)[:, :k],
+                np.asarray(got.error)[:k],
+            )
+        )
+    return [np.concatenate([p[i] for p in parts], axis=1 if i in (1, 2) else 0) for i in range(4)]
+
+
 def triangulate_robust_many(
     rig: Camera,
     points_2d,
@@ -321,28 +357,29 @@ def triangulate_robust_many(
     there are ``min_views``), that is already the subset search's answer (no set of views can
     have more inliers, and the final triangulation from the inliers is this one). Only the
     other points (a view that disagrees, too few views) go through the search over every
-    candidate set, padded to one of four sizes per octave (runs of similar sizes share a
-    compile). On 100 frames of 40 joints in 6 views with a network's errors, 16% of the
-    points need the search (experiments/bench_keypoint_sessions.py). Not jittable (the second
+    candidate set. On 100 frames of 40 joints in 6 views with a network's errors, 16% of the
+    points need the search (experiments/bench_keypoint_sessions.py). Both passes run in blocks
+    of :data:`ROBUST_BLOCK` points padded to one of four sizes per octave, so memory does not
+    grow with the points and runs of similar sizes share a compile. Not jittable (the second
     pass's size depends on the data); NumPy arrays out.
     """
     uv = np.asarray(points_2d, float)
-    n_cams = uv.shape[0]
+    n_cams, n = uv.shape[0], uv.shape[1]
     w = np.ones(uv.shape[:-1]) if weights is None else np.asarray(weights, float)
     opts = dict(threshold_px=float(threshold_px), min_views=min_views, iterations=iterations)
+    if n == 0:
+        return RobustTriangulation(
+            np.zeros((0, 3)), np.zeros((n_cams, 0), bool), np.zeros((n_cams, 0)), np.zeros(0)
+        )
     every = jnp.ones((1, n_cams), bool)
-    first = _robust_jit(rig, uv, w, subsets=every, **opts)
-    out = [np.array(x) for x in first]
+    out = _robust_blocks(rig, uv, w, np.arange(n), opts, subsets=every)
     seen = np.all(np.isfinite(uv), axis=-1) & (w > 0)
     settled = np.all(out[1] == seen, axis=0) & (seen.sum(axis=0) >= min_views)
     todo = np.flatnonzero(~settled)
     if todo.size:
-        size = max(64, int(np.ceil(2 ** (np.ceil(4 * np.log2(todo.size)) / 4))))
-        pick = np.concatenate([todo, np.full(size - todo.size, todo[0])])
-        again = _robust_jit(rig, uv[:, pick], w[:, pick], **opts)
-        k = todo.size
-        out[0][todo] = np.asarray(again.points)[:k]
-        out[1][:, todo] = np.asarray(again.used)[:, :k]
-        out[2][:, todo] = np.asarray(again.errors)[:, :k]
-        out[3][todo] = np.asarray(again.error)[:k]
+        again = _robust_blocks(rig, uv, w, todo, opts)
+        out[0][todo] = again[0]
+        out[1][:, todo] = again[1]
+        out[2][:, todo] = again[2]
+        out[3][todo] = again[3]
     return RobustTriangulation(*out)

@@ -69,6 +69,12 @@ def load_pose_arrays(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
+            if software == "DeepLabCut" and path.suffix.lower() == ".csv":
+                from jaxpose.io.dlc_csv import read_dlc_csv
+
+                lean = read_dlc_csv(path, header_lines, individual)
+                if lean is not None:
+                    return lean
             if software == "DeepLabCut":
                 df = _dlc_frame(path, header_lines)
                 frames = dlc_frame_numbers(list(df.index), path, header_lines)
@@ -131,7 +137,12 @@ def _dlc_frame(path: Path, header_lines: int):
 def _check_columns(df, path: Path) -> None:
     """Every (individual,) body part has the same coords, once each, in one block: the
     layout ``movement`` reshapes the table by (else its frames would be garbled)."""
-    names = list(df.columns.names)
+    check_header(list(df.columns.names), list(df.columns), path)
+
+
+def check_header(names: list[str], columns: list[tuple], path: Path) -> None:
+    """:func:`_check_columns` of a table's column level ``names`` and its ``columns`` (one
+    tuple of levels each)."""
     if "bodyparts" not in names or "coords" not in names:
         raise JaxposeError(
             "is not a DeepLabCut table: it has no bodyparts and coords column levels.",
@@ -139,7 +150,7 @@ def _check_columns(df, path: Path) -> None:
             fix="Export the detections from DeepLabCut (or Lightning Pose).",
         )
     levels = [lv for lv in ("individuals", "bodyparts") if lv in names]
-    got = [tuple(str(c[names.index(lv)]) for lv in (*levels, "coords")) for c in df.columns]
+    got = [tuple(str(c[names.index(lv)]) for lv in (*levels, "coords")) for c in columns]
     uniques = [list(dict.fromkeys(g[i] for g in got)) for i in range(len(levels) + 1)]
     expected = list(itertools.product(*uniques))
     if got != expected:
@@ -424,6 +435,7 @@ def _line(row: int, header_lines: int) -> str:
 __all__ = [
     "SLEAP_SCORE_MAX",
     "PoseArrays",
+    "check_header",
     "choose_individual",
     "dlc_frame_numbers",
     "likelihood_in_range",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpose.errors import JaxposeError
-from jaxpose.io.atomic import save_npz, write_text
+from jaxpose.io.atomic import atomic_path, save_npz, write_text
 
 POSES_FILE = "poses.npz"
 POSES_CSV = "poses.csv"
@@ -227,44 +228,61 @@ def poses_csv_text(poses: Poses) -> str:
     std_y, std_z (mm, the square roots of ``joints_cov``'s diagonal), then x_<method>,
     y_<method>, z_<method> for each method (empty cell = NaN)."""
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    _write_poses_csv_rows(buf, poses)
+    return buf.getvalue()
+
+
+def _write_poses_csv_rows(out, poses: Poses, frames_per_block: int = 256) -> None:
+    """:func:`poses_csv_text`'s rows written to ``out`` a block of frames at a time, so that
+    a long run's CSV is never held whole (its text is ~50 times its poses)."""
     methods = list(poses.methods)
     header = ["frame", "leg", "joint", "x", "y", "z", "status", "steps", "cost"]
     header += ["std_x", "std_y", "std_z"]
     for m in methods:
         header += [f"x_{m}", f"y_{m}", f"z_{m}"]
-    w.writerow(header)
-    joints = poses.joints
-    n_frames, n_legs, n_joints, _ = joints.shape
-    per_method = [poses.methods[m] for m in methods]
+    csv.writer(out, lineterminator="\n").writerow(header)
+    n_frames, n_legs, n_joints, _ = poses.joints.shape
+    # x y z status steps cost std (3) and 3 per method: %.6f is _cell's format, %d int()'s
+    row_format = ",".join(["%.6f"] * 3 + ["%d", "%d", "%.6f"] + ["%.6f"] * (3 + 3 * len(methods)))
+    labels = [f"{leg},{j}," for leg in poses.names.legs for j in range(n_joints)]
+    for t0 in range(0, n_frames, frames_per_block):
+        t1 = min(t0 + frames_per_block, n_frames)
+        numbers = _csv_numbers(poses, methods, t0, t1).tolist()
+        # the number cells alone go through the replacement: a leg's name may hold "nan"
+        text = "\n".join(row_format % tuple(row) for row in numbers)
+        cells = text.replace("nan", "").replace("-inf", "").replace("inf", "").split("\n")
+        prefixes = (f"{t}," + label for t in range(t0, t1) for label in labels)
+        out.write("".join(p + c + "\n" for p, c in zip(prefixes, cells, strict=True)))
+
+
+def _csv_numbers(poses: Poses, methods: list[str], t0: int, t1: int) -> np.ndarray:
+    """Frames ``t0..t1``'s number cells of poses.csv, one row per frame and joint."""
+    n_legs, n_joints = poses.joints.shape[1:3]
+    rows = (t1 - t0) * n_legs * n_joints
+    joints = poses.joints[t0:t1].reshape(rows, 3)
     if poses.cov is None:
         std = np.full_like(joints, np.nan)
     else:
-        std = np.sqrt(np.clip(np.diagonal(poses.cov, axis1=-2, axis2=-1), 0.0, None))
-    legs = poses.names.legs
-    for t in range(n_frames):
-        for li in range(n_legs):
-            st, sp, co = poses.status[t, li], poses.steps[t, li], poses.cost[t, li]
-            for j in range(n_joints):
-                row = [
-                    t,
-                    legs[li],
-                    j,
-                    *(_cell(v) for v in joints[t, li, j]),
-                    int(st),
-                    int(sp),
-                    _cell(co),
-                    *(_cell(v) for v in std[t, li, j]),
-                ]
-                for arr in per_method:
-                    row += [_cell(v) for v in arr[t, li, j]]
-                w.writerow(row)
-    return buf.getvalue()
+        var = np.diagonal(poses.cov[t0:t1], axis1=-2, axis2=-1).reshape(rows, 3)
+        std = np.sqrt(np.clip(var, 0.0, None))
+
+    def per_joint(a):
+        return np.repeat(np.asarray(a[t0:t1]).reshape(-1), n_joints)[:, None]
+
+    columns = [joints, per_joint(poses.status), per_joint(poses.steps), per_joint(poses.cost)]
+    columns += [std, *(poses.methods[m][t0:t1].reshape(rows, 3) for m in methods)]
+    return np.concatenate([np.asarray(c, float) for c in columns], axis=1)
 
 
 def write_poses_csv(run_dir: Path, poses: Poses) -> Path:
-    """poses.csv (:func:`poses_csv_text`), atomically."""
-    return write_text(Path(run_dir) / POSES_CSV, poses_csv_text(poses))
+    """poses.csv (:func:`poses_csv_text`), atomically, written a block of frames at a time."""
+    path = Path(run_dir) / POSES_CSV
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as f:
+            _write_poses_csv_rows(f, poses)
+            f.flush()
+            os.fsync(f.fileno())
+    return path
 
 
 def write_body_points_csv(run_dir: Path, poses: Poses) -> Path:

@@ -12,6 +12,7 @@ folder's manifest is refused unless ``force`` (``--force``) starts it afresh.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -445,18 +446,21 @@ def _finish(
     body=None,
     anatomy=None,
 ) -> None:
-    from jaxpose.track.summary import assemble, degradation, run_report
+    from jaxpose.track.finished_run import assemble_streamed
+    from jaxpose.track.summary import degradation, run_report
 
     t0 = time.perf_counter()
-    names = [f.tag for f in fits]
-    chunks = [read_chunk(run_dir, k, names, MAIN_METHODS) for k in range(len(bounds))]
     main_methods = list(MAIN_METHODS)
+    fold = None
     if anatomy is not None:
         main_methods.append(seq.STAGE)
-        chunks = [_with_sequence(run_dir, k, chunk) for k, chunk in enumerate(chunks)]
+        fold = functools.partial(_with_sequence, run_dir)
     variant_names = [f.name for f in fits if f.name]
     names = Names.of(session.animal.legs, fits[0].prev.shape[1], session.cameras)
-    poses = assemble(chunks, n_total, names, main_methods, variant_names)
+    tags = [f.tag for f in fits]
+    poses, chunks = assemble_streamed(
+        run_dir, len(bounds), tags, n_total, names, main_methods, variant_names, fold
+    )
     report = run_report(chunks, poses, session, cfg, rig_meta, info)
     if anatomy is not None:
         report = report.replace(sequence=seq.anatomy_report(anatomy, session.animal.legs))
