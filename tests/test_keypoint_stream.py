@@ -115,8 +115,9 @@ def test_the_robust_triangulation_in_blocks_equals_one_call(monkeypatch):
 
     rig = toy_rig()
     rng = np.random.default_rng(4)
-    points = rng.uniform(-5, 5, size=(300, 3))
-    uv = np.asarray(project_rig(rig, points)) + rng.normal(0, 0.3, size=(2, 300, 2))
+    # 128 points, blocks of 64: three compiled shapes in all (whole, block, the search's)
+    points = rng.uniform(-5, 5, size=(128, 3))
+    uv = np.asarray(project_rig(rig, points)) + rng.normal(0, 0.3, size=(2, 128, 2))
     uv[0, ::7] += 40.0  # a view that disagrees: the subset search's points
     uv[1, ::11] = np.nan
     whole = tri.triangulate_robust_many(rig, uv, threshold_px=5.0)
