@@ -198,3 +198,61 @@ def test_a_run_tracked_in_chunks_equals_one_tracked_whole(tmp_path):
     for key in whole:
         np.testing.assert_array_equal(chunked[key], whole[key], err_msg=key)
     assert np.isfinite(whole["joints"]).all()
+
+
+def _chunk(rng, a, fit, method, n=3, legs=2, joints=3, cams=2, joints_too=True):
+    from jaxpose.record.chunks import FINAL, Chunk, FitChunk, Residuals
+    from jaxpose.record.chunks import KEYPOINTS as KP
+
+    pose = (n, legs, joints, 3)
+    solve = FitChunk(
+        rng.integers(0, 3, (n, legs)), rng.integers(0, 9, (n, legs)), rng.random((n, legs)),
+        rng.random(n), rng.normal(size=pose[1:]),
+    )  # fmt: skip
+    scored = FINAL if joints_too else method
+    return Chunk(
+        frames=np.arange(a, a + n),
+        fits={fit: solve},
+        methods={method: rng.normal(size=pose)},
+        method_covs={} if joints_too else {method: rng.normal(size=(*pose, 3))},
+        residuals={scored: Residuals(rng.random((n, cams)), rng.integers(1, 9, (n, cams)), KP)},
+        joints=rng.normal(size=pose) if joints_too else None,
+        cov=rng.normal(size=(*pose, 3)) if joints_too else None,
+        times_s={"read": rng.random(n)},
+        flags={a + 1: ["a flag"]},
+    )  # fmt: skip
+
+
+def test_the_finished_run_read_chunk_by_chunk_equals_the_chunks_read_whole(tmp_path):
+    """poses.npz's arrays and everything the report reads, with a sequence stage folded in."""
+    from jaxpose.record.chunks import read_chunk, write_chunk
+    from jaxpose.track.finished_run import assemble_streamed
+    from jaxpose.track.summary import assemble
+
+    rng = np.random.default_rng(7)
+    for k, a in enumerate((0, 3)):
+        write_chunk(tmp_path, k, _chunk(rng, a, "main", "joint"))
+        write_chunk(
+            tmp_path, k, _chunk(rng, a, "sequence", "sequence", joints_too=False), "sequence"
+        )
+
+    def fold(k, chunk):
+        stage = read_chunk(tmp_path, k, ["sequence"], ("fabrik", "paper", "joint"), "sequence")
+        return chunk.with_sequence(stage, "sequence")
+
+    methods, names = ["joint", "sequence"], Names.of(("L1", "R1"), 3)
+    whole = [
+        fold(k, read_chunk(tmp_path, k, ["main"], ("fabrik", "paper", "joint"))) for k in (0, 1)
+    ]
+    want = assemble(whole, 8, names, methods, [])
+    got, kept = assemble_streamed(tmp_path, 2, ["main"], 8, names, methods, [], fold)
+    for key, value in want.to_arrays().items():
+        np.testing.assert_array_equal(got.to_arrays()[key], value, err_msg=key)
+    for light, full in zip(kept, whole, strict=True):
+        assert light.joints is None and not light.methods and not light.sequence.methods
+        assert dict(light.flags) == dict(full.flags)
+        for part in ("all_fits", "all_residuals", "timings_s"):
+            a, b = getattr(light, part)(), getattr(full, part)()
+            assert list(a) == list(b), part
+            for name in b:  # the arrays are small: their reprs are their values
+                assert repr(a[name]) == repr(b[name]), (part, name)
