@@ -317,7 +317,7 @@ def _padded_size(n: int) -> int:
     return min(ROBUST_BLOCK, max(64, int(np.ceil(2 ** (np.ceil(4 * np.log2(max(n, 1))) / 4)))))
 
 
-def _robust_blocks(rig, uv, w, index, opts, subsets=None):
+def _robust_blocks(rig, uv, w, index, opts, subsets=None, pad_to: int = 0):
     """:func:`triangulate_robust` of the points ``index`` (``uv`` ``(cams, n, 2)``), a block
     of :data:`ROBUST_BLOCK` at a time, padded with the block's first point to
     :func:`_padded_size` (fewer points than a block) or to a whole block (each point is
@@ -327,6 +327,7 @@ def _robust_blocks(rig, uv, w, index, opts, subsets=None):
         block = index[lo : lo + ROBUST_BLOCK]
         # many points: every block full, so that long sessions share one compiled call
         size = ROBUST_BLOCK if index.size > ROBUST_BLOCK else _padded_size(block.size)
+        size = max(size, min(pad_to, ROBUST_BLOCK))
         pick = np.concatenate([block, np.full(size - block.size, block[0])])
         kw = {} if subsets is None else {"subsets": subsets}
         got = _robust_jit(rig, uv[:, pick], w[:, pick], **kw, **opts)
@@ -350,6 +351,7 @@ def triangulate_robust_many(
     threshold_px: float,
     min_views: int = 2,
     iterations: int = TRIANGULATE_ITERATIONS,
+    pad_to: int | None = None,
 ) -> RobustTriangulation:
     """:func:`triangulate_robust` of ``(cams, n, 2)`` points, the same result in two passes.
 
@@ -362,6 +364,10 @@ def triangulate_robust_many(
     of :data:`ROBUST_BLOCK` points padded to one of four sizes per octave, so memory does not
     grow with the points and runs of similar sizes share a compile. Not jittable (the second
     pass's size depends on the data); NumPy arrays out.
+
+    ``pad_to``: the second pass padded to at least this many points (at most a block). A
+    caller that triangulates several versions of one data set (each camera left out in turn)
+    passes the point count, so that every version runs one compiled search.
     """
     uv = np.asarray(points_2d, float)
     n_cams, n = uv.shape[0], uv.shape[1]
@@ -377,7 +383,7 @@ def triangulate_robust_many(
     settled = np.all(out[1] == seen, axis=0) & (seen.sum(axis=0) >= min_views)
     todo = np.flatnonzero(~settled)
     if todo.size:
-        again = _robust_blocks(rig, uv, w, todo, opts)
+        again = _robust_blocks(rig, uv, w, todo, opts, pad_to=pad_to or 0)
         out[0][todo] = again[0]
         out[1][:, todo] = again[1]
         out[2][:, todo] = again[2]
