@@ -418,11 +418,11 @@ def annotate(
 
 @app.command(name="import")
 def import_(
-    kind: str = typer.Argument(..., help="dannce, sleap-anipose or anipose."),
+    kind: str = typer.Argument(..., help="dannce, deepfly3d, sleap-anipose or anipose."),
     src: Path = typer.Argument(..., help="The lab's files (read only, never modified)."),
     dest: Path = typer.Argument(..., help="The new session folder."),
     size: tuple[int, int] | None = typer.Option(
-        None, help="dannce: the images' width and height (the .mat does not hold them)."
+        None, help="dannce, deepfly3d: the images' width and height (where the file lacks them)."
     ),
     skeleton: Path | None = typer.Option(None, help="dannce: the skeleton .mat to use."),
     noise_seed: int | None = typer.Option(
@@ -433,7 +433,7 @@ def import_(
     fps: float | None = typer.Option(None, help="The recording's frame rate."),
     force: bool = _switch(False, "force", "Replace DEST if it holds files."),
 ) -> None:
-    """Make a jaxpose session from a lab's layout (DANNCE, sleap-anipose, anipose).
+    """Make a jaxpose session from a lab's layout (DANNCE, DeepFly3D, sleap-anipose, anipose).
 
     Example: jaxpose import dannce dannce-mouse/label3d_dannce.mat mouse --size 1152 1024
     """

@@ -1,7 +1,7 @@
 """Lab layouts as jaxpose sessions: ``jaxpose import KIND SRC DEST``.
 
-One module per kind (``dannce``, ``sleap_anipose``, ``anipose``); each reads SRC (never
-modifies it) and writes a new session folder DEST that every later command reads
+One module per kind (``dannce``, ``deepfly3d``, ``sleap_anipose``, ``anipose``); each reads
+SRC (never modifies it) and writes a new session folder DEST that every later command reads
 (``check``, ``calibrate``, ``track``, ``evaluate``). Shared: the destination folder
 (:mod:`~jaxpose.importers.destination`) and the boards as anipose states them
 (:mod:`~jaxpose.importers.boards`).
@@ -14,9 +14,10 @@ from typing import Any
 
 from jaxpose.errors import JaxposeError
 
-KINDS = ("dannce", "sleap-anipose", "anipose")
+KINDS = ("dannce", "deepfly3d", "sleap-anipose", "anipose")
 _OPTIONS = {
     "dannce": {"size", "skeleton_file", "noise_seed", "fps"},
+    "deepfly3d": {"size", "fps"},
     "sleap-anipose": {"fps", "videos"},
     "anipose": {"fps", "videos", "trial"},
 }
@@ -56,6 +57,10 @@ def import_session(kind: str, src: str | Path, dest: str | Path, *, force: bool 
         from jaxpose.importers.dannce import import_dannce
 
         return import_dannce(src, dest, force=force, **given)
+    if kind == "deepfly3d":
+        from jaxpose.importers.deepfly3d import import_deepfly3d
+
+        return import_deepfly3d(src, dest, force=force, **given)
     if kind == "sleap-anipose":
         from jaxpose.importers.sleap_anipose import import_sleap_anipose
 
