@@ -112,6 +112,24 @@ def write_result(path: Path, overrides: dict | None = None, seed: int = 0) -> di
     return data
 
 
+def dlt(data: dict) -> np.ndarray:
+    """``(frames, 38, 3)``: each point triangulated alone (linear, SVD) from the cameras that
+    see it, with the pickle's own cameras and (row, column) normalized 2D: the reference."""
+    w, h = data["image_shape"]
+    p2 = data["points2d"]
+    proj = [c["intr"] @ np.c_[c["R"], c["tvec"]] for c in (data[i] for i in range(len(p2)))]
+    out = np.full(p2.shape[1:3] + (3,), np.nan)
+    for t, j in np.ndindex(*p2.shape[1:3]):
+        rows = []
+        for c, pm in enumerate(proj):
+            y, x = p2[c, t, j] * (h, w)
+            if x and y:
+                rows += [x * pm[2] - pm[0], y * pm[2] - pm[1]]
+        v = np.linalg.svd(np.array(rows))[2][-1]
+        out[t, j] = v[:3] / v[3]
+    return out
+
+
 @pytest.fixture(scope="module")
 def tracked(tmp_path_factory):
     """The fixture imported, checked and tracked with defaults through the CLI."""
@@ -123,19 +141,19 @@ def tracked(tmp_path_factory):
     root = tmp_path_factory.mktemp("deepfly3d")
     src = root / "images_df3d"
     src.mkdir()
-    write_result(src / "df3d_result_images.pkl")
+    data = write_result(src / "df3d_result_images.pkl")
     dest = root / "fly"
     runner = CliRunner()
     imported = runner.invoke(app, ["import", "deepfly3d", str(src), str(dest)])
     checked = runner.invoke(app, ["check", str(dest)])
     run = runner.invoke(app, ["track", str(dest)])
-    return dest, imported, checked, run
+    return dest, imported, checked, run, data
 
 
 def test_the_fly_is_imported_checked_and_tracked_with_all_38_points(tracked):
     from jaxpose.skeleton import preset
 
-    dest, imported, checked, run = tracked
+    dest, imported, checked, run, data = tracked
     assert imported.exit_code == 0, imported.output
     assert checked.exit_code == 0, checked.output
     assert run.exit_code == 0, run.output
@@ -146,17 +164,19 @@ def test_the_fly_is_imported_checked_and_tracked_with_all_38_points(tracked):
     assert np.isfinite(points).all()
     truth = np.load(dest / "truth" / "joints.npz")["joints"]
     err = np.linalg.norm(points - truth, axis=-1)
+    ref = np.linalg.norm(dlt(data) - truth, axis=-1)
     # 0.5 px at 90 mm with f = 9000 px is 5 um per view; 2-3 views per point
     px_mm = RADIUS / FOCAL
-    print(f"fly: mean 3D error {err.mean() * 1e3:.1f} um = {err.mean() / px_mm:.2f} px-equiv")
+    print(f"fly: mean 3D error {err.mean() * 1e3:.2f} um ({err.mean() / px_mm:.2f} px at the "
+          f"fly), each point triangulated alone {ref.mean() * 1e3:.2f} um")  # fmt: skip
     assert err.mean() < 2 * NOISE_PX * px_mm, err.mean()
+    assert err.mean() <= ref.mean(), (err.mean(), ref.mean())
 
 
 def test_the_pixels_are_denormalized_in_x_y_order(tracked):
     import h5py
 
-    dest = tracked[0]
-    data = write_result(dest.parent / "again.pkl")
+    dest, data = tracked[0], tracked[-1]
     with h5py.File(dest / "keypoints" / "camera_1.analysis.h5", "r") as f:
         tracks = np.asarray(f["tracks"])  # (tracks, 2, nodes, frames)
     xy = np.moveaxis(tracks[0], [0, 1, 2], [2, 1, 0])  # (frames, nodes, 2)
