@@ -34,26 +34,13 @@ import numpy as np
 import jaxpose  # noqa: F401  (float64)
 from jaxpose.fit.skeleton_fit import fit_skeleton_run
 from jaxpose.fit.skeleton_init import skeleton_problem, skeleton_start
+from jaxpose.importers.label_noise import noisy_labels
 from jaxpose.io.dannce import deskew, read_dannce_labels
 from jaxpose.io.skeleton_files import read_dannce_mat
 from jaxpose.skeleton import Skeleton
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = (1152, 1024)
-
-
-def noisy_2d(points_2d: np.ndarray, seed: int, *, noise_px=1.0, missing=0.05, outliers=0.02):
-    """The labels with detector-like errors: jitter, missing points, confident outliers."""
-    rng = np.random.default_rng(seed)
-    uv = points_2d + rng.normal(0.0, noise_px, points_2d.shape)
-    n_s, n_c, n_k, _ = uv.shape
-    gone = rng.random((n_s, n_c, n_k)) < missing
-    bad = (rng.random((n_s, n_c, n_k)) < outliers) & ~gone
-    other = (np.arange(n_k)[None, None, :] + rng.integers(1, n_k, (n_s, n_c, n_k))) % n_k
-    swapped = np.take_along_axis(uv, other[..., None].repeat(2, -1), axis=2)
-    uv = np.where(bad[..., None], swapped, uv)
-    uv[gone] = np.nan
-    return uv, bad
 
 
 def jaxpose_fit(rig, uv, skeleton: Skeleton):
@@ -137,7 +124,7 @@ def main() -> None:
     skeleton = read_dannce_mat(args.data / "mouse22_skeleton.mat")
     rig = labels.rig(SIZE, skew=False)  # the 2D are de-skewed below
     clean = deskew(labels, labels.points_2d)
-    uv, bad = noisy_2d(clean, args.seed)
+    uv, bad = noisy_labels(clean, args.seed)
     truth = labels.points_3d
     print(
         f"dannce-mouse: {len(labels.cameras)} cameras, {uv.shape[0]} samples, "

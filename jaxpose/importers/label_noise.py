@@ -1,8 +1,8 @@
 """Detector-like errors on 2D labels that are exact projections (labels made in 3D, as
 Label3D's): jitter, missing points and confident outliers, with a fixed seed.
 
-The same draw as ``experiments/bench_skeleton_dannce.py``'s, so an imported session and the
-benchmark see the same 2D for the same seed.
+``experiments/bench_skeleton_dannce.py`` draws its 2D with this function, so an imported
+session and the benchmark see the same 2D for the same seed.
 """
 
 from __future__ import annotations
