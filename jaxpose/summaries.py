@@ -92,11 +92,12 @@ def per_camera_metadata(metadata: dict, cameras: tuple[str, ...]):
 
 
 def track_summary(run_dir: Path) -> None:
-    report_file = run_dir / "report.json"
-    if not report_file.is_file():
+    from jaxpose.record.report import read_report, report_path
+
+    if not report_path(run_dir).is_file():
         console().print(f"run folder: {escape(str(run_dir))}")
         return
-    report = json.loads(report_file.read_text())
+    report = read_report(run_dir).to_dict()
     ms = report.get("ms_per_frame") or {}
     convergence = report.get("convergence") or {}
     rows = [["frames", report.get("n_frames")], ["frames lost", report.get("frames_lost")]]

@@ -247,9 +247,7 @@ def test_only_the_record_names_report_json():
             for n in ast.walk(ast.parse(p.read_text()))
         )
     }
-    # the CLI's run summary still reads the file itself (it moves out of cli.py with the
-    # other summaries)
-    assert found <= {"cli.py"}, found
+    assert found == set(), found  # the run summary reads it through the record too
 
 
 def test_a_report_reads_and_writes_back_the_same(tmp_path):
