@@ -44,17 +44,8 @@ def calibrate_rig(name: str, instants: int, noise: float, seed: int) -> bool:
     cfg = dataclasses.replace(cfg, board=dataclasses.replace(cfg.board, instants=instants))
     t0 = time.perf_counter()
     bc = board_corners(cfg, seed, noise)
-    n_cams, n_inst = bc.corners.shape[:2]
-    det = Detections(
-        tuple(bc.rig.names),
-        tuple(f"{i:04d}" for i in range(n_inst)),
-        bc.corners,
-        np.ones((n_cams, n_inst), bool),
-        np.array(bc.rig.sizes),
-        tuple(tuple("" for _ in range(n_inst)) for _ in range(n_cams)),
-        bc.board_points,
-        True,
-    )
+    n_inst = bc.corners.shape[1]
+    det = Detections.of_corners(bc.rig.names, bc.corners, bc.rig.sizes, bc.board_points)
     pipeline.detect_session = lambda session, cfg, **kw: det
     root = Path(tempfile.mkdtemp()) / "session"
     root.mkdir()

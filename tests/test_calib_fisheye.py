@@ -25,17 +25,7 @@ INSTANTS = 24
 
 
 def _detections(bc) -> Detections:
-    n_cams, n_inst = bc.corners.shape[:2]
-    return Detections(
-        tuple(bc.rig.names),
-        tuple(f"{i:04d}" for i in range(n_inst)),
-        bc.corners,
-        np.ones((n_cams, n_inst), bool),
-        np.array(bc.rig.sizes),
-        tuple(tuple("" for _ in range(n_inst)) for _ in range(n_cams)),
-        bc.board_points,
-        True,
-    )
+    return Detections.of_corners(bc.rig.names, bc.corners, bc.rig.sizes, bc.board_points)
 
 
 def _session(root: Path, bc, square_mm: float):

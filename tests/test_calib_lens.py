@@ -61,17 +61,7 @@ def _session(tmp_path, sb):
 
 
 def _detections(sb) -> Detections:
-    n_cams, n_inst = sb.corners.shape[:2]
-    return Detections(
-        tuple(sb.rig.names),
-        tuple(f"{i:04d}" for i in range(n_inst)),
-        sb.corners,
-        np.ones((n_cams, n_inst), bool),
-        np.array(sb.rig.sizes),
-        tuple(tuple("" for _ in range(n_inst)) for _ in range(n_cams)),
-        sb.board_points,
-        True,
-    )
+    return Detections.of_corners(sb.rig.names, sb.corners, sb.rig.sizes, sb.board_points)
 
 
 @pytest.fixture(scope="module", params=list(LENSES))

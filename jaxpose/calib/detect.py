@@ -63,6 +63,22 @@ class Detections:
     deferred: np.ndarray | None = None
     keys: tuple[tuple[str, ...], ...] | None = None
 
+    @classmethod
+    def of_corners(cls, cameras, corners: np.ndarray, image_sizes, board_points) -> Detections:
+        """Known corners ``(cams, instants, n, 2)`` (NaN = unseen) as detections of images that
+        all exist (synthetic boards, no files): instants named ``0000``..., no sources."""
+        n_cams, n_inst = corners.shape[:2]
+        return cls(
+            tuple(cameras),
+            tuple(f"{i:04d}" for i in range(n_inst)),
+            corners,
+            np.ones((n_cams, n_inst), bool),
+            np.array(image_sizes),
+            tuple(tuple("" for _ in range(n_inst)) for _ in range(n_cams)),
+            board_points,
+            True,
+        )
+
     @property
     def found(self) -> np.ndarray:
         """``(cams, instants)`` a board was detected."""

@@ -30,12 +30,12 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from jaxpose.config import to_dict
 from jaxpose.io.atomic import save_npz, write_text
 from jaxpose.io.rigfile import write_rig
 from jaxpose.skeleton import Skeleton
 from jaxpose.synth.config import SynthConfig, camera_names, load_config
 from jaxpose.synth.keypoints import Detections, _bad_views, detect, dlc_csv_text
+from jaxpose.synth.marker import write_marker
 from jaxpose.synth.rays import cameras_from_arrays
 from jaxpose.synth.rig import make_rig, rig_arrays, scale_rig
 from jaxpose.synth.rodent import LIMBS, RodentMotion, rodent_skeleton, simulate_rodent
@@ -163,7 +163,7 @@ def session_dict(cfg: SynthConfig, skeleton: Skeleton) -> dict[str, Any]:
     }
 
 
-def write_rodent_files(tmp: Path, cfg: SynthConfig, frames: int, seed: int, marker: str) -> None:
+def write_rodent_files(tmp: Path, cfg: SynthConfig, frames: int, seed: int) -> None:
     """Write a rodent session's files into ``tmp`` (the writer moves them into place)."""
     scene = scene_of(cfg, frames, seed)
     s = cfg.scale
@@ -200,15 +200,7 @@ def write_rodent_files(tmp: Path, cfg: SynthConfig, frames: int, seed: int, mark
         cameras=np.array(cams),
         nodes=nodes,
     )
-    files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
-    synth = {
-        "seed": seed,
-        "frames": frames,
-        "scale": s,
-        "config": to_dict(cfg),
-        "files": sorted({*files, marker}),
-    }
-    write_text(tmp / marker, tomli_w.dumps(synth))
+    write_marker(tmp, cfg, seed, frames)
 
 
 def planned_files(cfg: SynthConfig) -> list[str]:

@@ -63,7 +63,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from jaxpose.config import read_toml, to_dict
+from jaxpose.config import read_toml
 from jaxpose.errors import JaxposeError
 from jaxpose.io.atomic import save_npz, write_text
 from jaxpose.io.init_file import InitClicks, write_init
@@ -85,11 +85,11 @@ from jaxpose.synth.keypoints import (
     part_names,
     write_keypoint_files,
 )
+from jaxpose.synth.marker import MARKER, write_marker
 from jaxpose.synth.rays import cameras_from_arrays
 from jaxpose.synth.render_animal import leg_radii
 from jaxpose.synth.rig import make_rig, rig_arrays, scale_rig
 
-MARKER = "truth/synth.toml"
 CHUNK = 25
 
 
@@ -412,7 +412,7 @@ def write_synthetic_session(
     scratch = Path(tempfile.mkdtemp(prefix="jaxpose-synth-"))
     try:
         if cfg.animal.kind == "rodent":  # a keypoint session: nothing is rendered
-            rodent_session.write_rodent_files(tmp, cfg, frames, seed, MARKER)
+            rodent_session.write_rodent_files(tmp, cfg, frames, seed)
         else:
             scene, rig, motion, boards = _build(cfg, seed, frames, tmp, scratch)
             results = _run_jobs(scene, cfg, frames)
@@ -570,16 +570,7 @@ def _write_texts(tmp, cfg, rig, motion, boards, scene, vis, frames, seed) -> Non
             legs=np.array(LEGS),
             **extra,
         )
-    files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
-    synth = {
-        "seed": seed,
-        "frames": frames,
-        "scale": s,
-        "config": to_dict(cfg),
-        # what this session wrote: `synth --force` deletes these and nothing else
-        "files": sorted({*files, MARKER}),
-    }
-    write_text(tmp / MARKER, tomli_w.dumps(synth))
+    write_marker(tmp, cfg, seed, frames)
 
 
 def _write_board_truth(tmp: Path, cfg: SynthConfig, scene: jobs.Scene, boards) -> None:
